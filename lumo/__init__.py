@@ -1,0 +1,64 @@
+"""lumo: fit the parameters of classic reflectance models to images.
+
+    import lumo
+    result = lumo.fit(lumo.load_spec("fits/phong_sphere.toml"))
+    print(result.parameters["n"]["value"])
+
+Importing lumo activates a Mitsuba variant (`LUMO_VARIANT`, else `llvm_ad_rgb`) unless
+one is already active, after checking that its backend works, and registers lumo's
+plugins (`lumo_phong`, `lumo_whitted`) with it and with any variant set later. JAX is
+imported only by what needs it (`fit`, `jax_renderer`).
+"""
+
+from lumo.backend import set_variant
+from lumo.errors import BackendError, ImageError, LumoError, SceneError, SpecError
+from lumo.io import read_exr, write_exr, write_json
+from lumo.problem import Renderer
+from lumo.result import FitResult
+from lumo.scene import load_scene
+from lumo.spec import FitSpec, ParameterSpec, TargetSpec, load_spec, parse_spec
+
+__all__ = [
+    "BackendError",
+    "FitResult",
+    "FitSpec",
+    "ImageError",
+    "LumoError",
+    "ParameterSpec",
+    "Renderer",
+    "SceneError",
+    "SpecError",
+    "TargetSpec",
+    "fit",
+    "jax_renderer",
+    "load_scene",
+    "load_spec",
+    "parse_spec",
+    "read_exr",
+    "set_variant",
+    "write_exr",
+    "write_json",
+]
+
+
+def fit(spec, **kwargs):
+    """Fit a `FitSpec` (or the path of a fit file); see `lumo.fitting.fit`."""
+    from lumo.fitting import fit as _fit
+
+    return _fit(spec, **kwargs)
+
+
+def jax_renderer(renderer):
+    """The renderer as a JAX function; see `lumo.bridge.jax_renderer`."""
+    from lumo.bridge import jax_renderer as _jax_renderer
+
+    return _jax_renderer(renderer)
+
+
+def _activate() -> None:
+    from lumo import backend
+
+    backend.ensure_variant()
+
+
+_activate()

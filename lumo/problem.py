@@ -1,0 +1,153 @@
+"""Images and their Jacobians from Dr.Jit, for a set of fitted scene parameters.
+
+A `Renderer` holds one or more scenes (one per target: the same scene under other
+lights or views) and a list of `mi.traverse` keys. It maps a flat vector `x` of
+*physical* parameter values (a Color3f key takes three entries) to the stacked images
+`(targets, height, width, channels)`, and in forward mode to their Jacobian
+`(targets, height, width, channels, len(x))`: one primal render, then one
+forward-mode pass per entry of `x` (`ADIntegrator.render_forward`).
+
+Parameter values reach the kernels as opaque variables (`dr.opaque`), never as
+literals, so a new `x` reuses the kernels compiled for the first one: a fit compiles
+on its first step only (tested with Dr.Jit's kernel history).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lumo.errors import SceneError
+from lumo.scene import check_key
+
+
+@dataclasses.dataclass(frozen=True)
+class Component:
+    """One entry of the parameter vector: a scene key and, for colours, a channel."""
+
+    key: str
+    channel: int | None  # None for a Float parameter, 0..2 for a Color3f one
+
+    @property
+    def label(self) -> str:
+        return self.key if self.channel is None else f"{self.key}[{'rgb'[self.channel]}]"
+
+
+class Renderer:
+    """Render scenes at given values of their fitted parameters, with Jacobians.
+
+    Arguments:
+        scenes: the scenes (`mi.Scene`), all with the same film size.
+        keys: `mi.traverse` keys of Float or Color3f parameters, present in every scene.
+        spp: samples per pixel; seed: the sampler's seed (the same every render, so
+            that successive renders differ only through the parameters).
+    """
+
+    def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
+                 spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
+                 source=None):
+        self.scenes = [scenes] if isinstance(scenes, mi.Scene) else list(scenes)
+        if not self.scenes:
+            raise ValueError("Renderer needs at least one scene")
+        self.keys = list(keys)
+        self.spp = int(spp)
+        self.seed = int(seed)
+        self.params = [mi.traverse(s) for s in self.scenes]
+        self.components: list[Component] = []
+        for key in self.keys:
+            for params in self.params:
+                check_key(params, key, file=source)
+            value = self.params[0][key]
+            if isinstance(value, mi.Color3f):
+                self.components += [Component(key, c) for c in range(3)]
+            elif isinstance(value, mi.Float) and dr.width(value) == 1:
+                self.components.append(Component(key, None))
+            else:
+                raise SceneError(
+                    f"parameter '{key}' is a {type(value).__name__} of width "
+                    f"{dr.width(value)}; lumo fits Float and Color3f values", file=source)
+        if resolution is not None:
+            for params in self.params:
+                params["sensor.film.size"] = mi.ScalarVector2u(*resolution)
+                params.update()
+        sizes = {tuple(s.sensors()[0].film().size()) for s in self.scenes}
+        if len(sizes) != 1:
+            raise SceneError(f"the targets' scenes have different film sizes: {sorted(sizes)}",
+                             file=source)
+        self.renders = 0  # primal renders and forward-mode passes, counted alike
+        self._cache_x: np.ndarray | None = None
+        self._cache_images: np.ndarray | None = None
+        self._cache_jacobian: np.ndarray | None = None
+
+    @property
+    def size(self) -> int:
+        """The length of the parameter vector."""
+        return len(self.components)
+
+    def current_values(self) -> np.ndarray:
+        """The parameter vector as the (first) scene holds it now."""
+        x = []
+        for comp in self.components:
+            value = np.array(self.params[0][comp.key], dtype=np.float64).reshape(-1)
+            x.append(value[0] if comp.channel is None else value[comp.channel])
+        return np.array(x)
+
+    # ------------------------------------------------------------------ setting values
+    def _assign(self, x: np.ndarray, grad_index: int | None = None):
+        """Write `x` into every scene as opaque values; enable the gradient of one."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if x.shape != (self.size,):
+            raise ValueError(f"expected {self.size} parameter values, got shape {x.shape}")
+        leaf = None
+        values: dict[str, list] = {}
+        for i, comp in enumerate(self.components):
+            v = dr.opaque(mi.Float, float(x[i]))
+            if i == grad_index:
+                dr.enable_grad(v)
+                leaf = v
+            values.setdefault(comp.key, []).append(v)
+        for params in self.params:
+            for key, vs in values.items():
+                params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
+            params.update()
+        return leaf
+
+    # --------------------------------------------------------------------- rendering
+    def _render_all(self) -> np.ndarray:
+        images = [mi.render(s, spp=self.spp, seed=self.seed) for s in self.scenes]
+        self.renders += len(self.scenes)
+        return np.stack([np.asarray(img, dtype=np.float32) for img in images])
+
+    def render(self, x) -> np.ndarray:
+        """The images `(targets, height, width, channels)` at parameter values `x`."""
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if self._cache_x is not None and np.array_equal(x, self._cache_x):
+            return self._cache_images
+        self._assign(x)
+        images = self._render_all()
+        self._cache_x, self._cache_images, self._cache_jacobian = x.copy(), images, None
+        return images
+
+    def render_with_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The images and their Jacobian `(targets, height, width, channels, len(x))`."""
+        images = self.render(x)
+        if self._cache_jacobian is not None:
+            return images, self._cache_jacobian
+        columns = []
+        for i in range(self.size):
+            leaf = self._assign(self._cache_x, grad_index=i)
+            dr.set_grad(leaf, 1.0)
+            grads = []
+            for scene, params in zip(self.scenes, self.params, strict=True):
+                grad = scene.integrator().render_forward(scene, params, seed=self.seed,
+                                                         spp=self.spp)
+                grads.append(np.asarray(grad, dtype=np.float32))
+            self.renders += len(self.scenes)
+            columns.append(np.stack(grads))
+        self._assign(self._cache_x)  # leave no gradient-enabled value in the scenes
+        self._cache_jacobian = np.stack(columns, axis=-1)
+        return images, self._cache_jacobian

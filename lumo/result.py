@@ -1,0 +1,80 @@
+"""`FitResult`: what a fit found, how it ended, and what it cost."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from lumo.io import write_exr, write_json
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """The outcome of one fit.
+
+    Attributes:
+        status: how the solver ended (`successful`, `max_steps_reached`, or
+            optimistix's message for another outcome); never an exception.
+        steps: solver steps taken; renders: primal renders plus forward/reverse passes.
+        seconds: wall-clock time of the solve (scene loading and targets excluded).
+        parameters: per name, `{"value", "init", "truth"}` in physical units (a float,
+            or a list for RGB); `truth` is None where unknown.
+        history: per step, `{"step", "seconds", "renders", "loss", "values"}`.
+        method: the solver's name; loss: the final `0.5 * sum(r^2)`.
+        images, targets: the final renders and the targets, `(targets, h, w, c)`.
+    """
+
+    status: str
+    steps: int
+    renders: int
+    seconds: float
+    parameters: dict[str, dict[str, Any]]
+    history: list[dict[str, Any]]
+    method: str
+    loss: float
+    images: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    targets: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    source: str | None = None
+
+    @property
+    def values(self) -> dict[str, Any]:
+        return {name: p["value"] for name, p in self.parameters.items()}
+
+    def relative_errors(self) -> dict[str, float | None]:
+        """`max |value - truth| / |truth|` per parameter, None where truth is unknown."""
+        errors: dict[str, float | None] = {}
+        for name, p in self.parameters.items():
+            if p["truth"] is None:
+                errors[name] = None
+                continue
+            value, truth = np.atleast_1d(p["value"]), np.atleast_1d(p["truth"])
+            errors[name] = float(np.max(np.abs(value - truth) / np.maximum(np.abs(truth), 1e-30)))
+        return errors
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "method": self.method,
+            "steps": self.steps,
+            "renders": self.renders,
+            "seconds": self.seconds,
+            "loss": self.loss,
+            "parameters": self.parameters,
+            "relative_errors": self.relative_errors(),
+            "history": self.history,
+            "source": self.source,
+        }
+
+    def save(self, directory) -> pathlib.Path:
+        """Write `result.json` and the final renders and residuals (EXR) to `directory`."""
+        directory = pathlib.Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        if self.images is not None:
+            for i, image in enumerate(self.images):
+                write_exr(directory / f"render_{i}.exr", image)
+                if self.targets is not None:
+                    write_exr(directory / f"residual_{i}.exr", image - self.targets[i])
+        return write_json(directory / "result.json", self.to_json())

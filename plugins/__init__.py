@@ -1,0 +1,34 @@
+"""lumo's Mitsuba plugins, installed as `lumo.plugins`.
+
+Each module defines its classes against the *current* Mitsuba variant (`mi.BSDF` is a
+different class in each variant) and registers them at its bottom. So `register()`
+executes every module afresh for the variant that is active; lumo calls it whenever
+the variant changes (`lumo.backend`).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import pathlib
+
+import mitsuba as mi
+
+PLUGINS = {"lumo_phong": "phong", "lumo_whitted": "whitted"}
+_registered: set[str] = set()
+
+
+def register() -> None:
+    """Register every lumo plugin with the active Mitsuba variant (idempotent)."""
+    variant = mi.variant()
+    # The integrator derives from `mi.ad`, which only the AD variants have.
+    if variant is None or "_ad_" not in variant or variant in _registered:
+        return
+    here = pathlib.Path(__file__).parent
+    for module_name in sorted(set(PLUGINS.values())):
+        spec = importlib.util.spec_from_file_location(
+            f"lumo.plugins._{module_name}_{variant}", here / f"{module_name}.py"
+        )
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+    _registered.add(variant)
