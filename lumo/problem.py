@@ -97,24 +97,28 @@ class Renderer:
         return np.array(x)
 
     # ------------------------------------------------------------------ setting values
+    def assign(self, values) -> None:
+        """Write Dr.Jit `mi.Float` values (one per component) into every scene."""
+        if len(values) != self.size:
+            raise ValueError(f"expected {self.size} parameter values, got {len(values)}")
+        by_key: dict[str, list] = {}
+        for comp, v in zip(self.components, values, strict=True):
+            by_key.setdefault(comp.key, []).append(v)
+        for params in self.params:
+            for key, vs in by_key.items():
+                params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
+            params.update()
+
     def _assign(self, x: np.ndarray, grad_index: int | None = None):
         """Write `x` into every scene as opaque values; enable the gradient of one."""
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if x.shape != (self.size,):
             raise ValueError(f"expected {self.size} parameter values, got shape {x.shape}")
-        leaf = None
-        values: dict[str, list] = {}
-        for i, comp in enumerate(self.components):
-            v = dr.opaque(mi.Float, float(x[i]))
-            if i == grad_index:
-                dr.enable_grad(v)
-                leaf = v
-            values.setdefault(comp.key, []).append(v)
-        for params in self.params:
-            for key, vs in values.items():
-                params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
-            params.update()
-        return leaf
+        values = [dr.opaque(mi.Float, float(v)) for v in x]
+        if grad_index is not None:
+            dr.enable_grad(values[grad_index])
+        self.assign(values)
+        return None if grad_index is None else values[grad_index]
 
     # --------------------------------------------------------------------- rendering
     def _render_all(self) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""Fit definitions (TOML), shipped inside the wheel as `lumo.fits`."""

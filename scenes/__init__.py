@@ -1,0 +1,1 @@
+"""Mitsuba XML scenes, shipped inside the wheel as `lumo.scenes`."""
