@@ -23,7 +23,7 @@ from lumo.models import phong as model
 
 
 def _color(props, name, default):
-    if not props.has_property(name):
+    if name not in props:
         return mi.Color3f(default)
     value = props[name]
     if isinstance(value, float | int):
@@ -49,7 +49,7 @@ class PhongBSDF(mi.BSDF):
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
         self.kd = _color(props, "kd", 0.5)
-        self.ka = _color(props, "ka", 0.0) if props.has_property("ka") else None
+        self.ka = _color(props, "ka", 0.0) if "ka" in props else None
         self.ks = _nonnegative(props, "ks", 0.2)
         self.n = _nonnegative(props, "n", 20.0)
         self.lobe = _choice(props, "lobe", "half", model.LOBES)
