@@ -1,0 +1,53 @@
+"""(d) Recovery on noise-free targets: from starts 50% off in ks and a factor of 2 off
+in n, LM recovers both to a relative 1e-3, Adam to 1e-2."""
+
+import dataclasses
+
+import pytest
+
+import lumo
+
+
+@pytest.fixture(scope="module")
+def spec(root):
+    return lumo.load_spec(root / "fits" / "phong_sphere.toml")
+
+
+@pytest.mark.parametrize(
+    "ks0,n0",
+    [(0.2, 80.0), (0.6, 20.0)],  # ks -50% / n x2, and ks +50% / n /2
+)
+def test_lm_recovers_ks_and_n(spec, ks0, n0):
+    params = tuple(
+        dataclasses.replace(p, init=ks0 if p.name == "ks" else n0) for p in spec.parameters
+    )
+    result = lumo.fit(spec.replace(parameters=params), method="lm")
+    assert result.status == "successful"
+    for name, err in result.relative_errors().items():
+        assert err < 1e-3, f"{name}: relative error {err:.2e}"
+    # The history starts at the initial values and records every step.
+    assert result.history[0]["values"] == {"ks": ks0, "n": pytest.approx(n0)}
+    assert len(result.history) == result.steps + 1
+    assert result.history[-1]["loss"] < 1e-6 * result.history[0]["loss"]
+
+
+@pytest.mark.slow
+def test_adam_recovers_to_1e_2(spec):
+    result = lumo.fit(spec, method="adam", max_steps=400)
+    for name, err in result.relative_errors().items():
+        assert err < 1e-2, f"{name}: relative error {err:.2e}"
+    # 2 targets x (primal + reverse) per step, and the final render of both targets.
+    assert result.renders == 4 * result.steps + 2
+
+
+@pytest.mark.parametrize("lobe", ["mirror"])
+def test_lm_recovers_kd_with_mirror_lobe_and_energy_normalization(spec, lobe):
+    kd = lumo.ParameterSpec("kd", "mat.kd", (0.4, 0.4, 0.4), (0.0, 1.0), (0.2, 0.3, 0.6))
+    spec = spec.replace(
+        scene_set={**spec.scene_set, "lobe": lobe, "normalization": "energy", "resolution": 32},
+        parameters=spec.parameters + (kd,),
+    )
+    result = lumo.fit(spec)
+    assert result.status == "successful"
+    for name, err in result.relative_errors().items():
+        assert err < 1e-3, f"{name}: relative error {err:.2e}"
