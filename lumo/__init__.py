@@ -58,7 +58,12 @@ def jax_renderer(renderer):
 def _activate() -> None:
     from lumo import backend
 
-    backend.ensure_variant()
+    try:
+        backend.ensure_variant()
+    except BackendError:
+        # Importing must not fail on the environment: the same check runs again, and
+        # raises with its message, when lumo first loads a scene or renders.
+        pass
 
 
 _activate()

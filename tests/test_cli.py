@@ -1,0 +1,95 @@
+"""(f) The CLI as a user runs it: the default fit, `lumo render`, and bad input."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lumo.io import read_exr
+
+LUMO = [sys.executable, "-m", "lumo.cli"]
+
+
+def run(args, cwd, **kwargs):
+    return subprocess.run(LUMO + args, cwd=cwd, capture_output=True, text=True, timeout=600,
+                          **kwargs)
+
+
+@pytest.mark.slow
+def test_default_fit_recovers_the_truth(tmp_path):
+    proc = run(["fit", "--quiet", "-o", "out"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "successful" in proc.stdout
+    result = json.loads((tmp_path / "out" / "result.json").read_text())
+    for key in ("status", "steps", "renders", "seconds", "parameters"):
+        assert key in result
+    for name in ("ks", "n"):
+        p = result["parameters"][name]
+        assert set(p) >= {"value", "init", "truth"}
+        assert abs(p["value"] - p["truth"]) / p["truth"] < 1e-3
+    assert (tmp_path / "out" / "render_0.exr").is_file()
+
+
+def test_render_writes_an_exr_and_applies_sets(tmp_path, phong_scene_path):
+    out = tmp_path / "a.exr"
+    proc = run(["render", str(phong_scene_path), "-o", str(out), "--set", "resolution=20",
+                "--set", "mat.ks=0.0"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    image = read_exr(out)
+    assert image.shape == (20, 20, 3)
+    proc = run(["render", str(phong_scene_path), "-o", str(tmp_path / "b.exr"), "--set",
+                "resolution=20", "--set", "mat.ks=0.9"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert read_exr(tmp_path / "b.exr").max() > image.max()  # the highlight appears
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["fit", "missing.toml"], "missing.toml: no such fit file"),
+        (["render", "missing.xml", "-o", "x.exr"], "missing.xml: no such scene file"),
+        (["fit", "--variant", "llvm_ad_rbg"], "did you mean 'llvm_ad_rgb'"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
+    proc = run(args, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_bad_fit_file_names_the_field(tmp_path, root):
+    text = (root / "fits" / "phong_sphere.toml").read_text()
+    text = text.replace('file = "../scenes/phong_sphere.xml"',
+                        f'file = "{root / "scenes" / "phong_sphere.xml"}"')
+    (tmp_path / "bad.toml").write_text(text.replace("bounds = [1.0, 1000.0]",
+                                                    "bounds = [1000.0, 1.0]"))
+    proc = run(["fit", "bad.toml"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "bad.toml, field 'parameters.n.bounds': lo must be < hi" in proc.stderr
+    proc = run(["fit", "bad.toml", "--debug"], cwd=tmp_path)
+    assert "Traceback" in proc.stderr
+
+
+def test_a_key_the_scene_lacks_lists_the_keys(tmp_path, root):
+    text = (root / "fits" / "phong_sphere.toml").read_text()
+    text = text.replace('file = "../scenes/phong_sphere.xml"',
+                        f'file = "{root / "scenes" / "phong_sphere.xml"}"')
+    (tmp_path / "key.toml").write_text(text.replace('key = "mat.n"', 'key = "mat.nn"'))
+    proc = run(["fit", "key.toml"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "no parameter 'mat.nn' (did you mean 'mat.n'?)" in proc.stderr
+    assert "mat.ks" in proc.stderr
+
+
+def test_variant_from_the_environment(tmp_path, phong_scene_path):
+    env = {**os.environ, "LUMO_VARIANT": "cuda_ad_rgbx"}
+    proc = run(["render", str(phong_scene_path), "-o", "x.exr"], cwd=tmp_path, env=env)
+    assert proc.returncode == 2
+    assert "LUMO_VARIANT: unknown variant 'cuda_ad_rgbx'" in proc.stderr
+    assert not pathlib.Path(tmp_path / "x.exr").exists()
