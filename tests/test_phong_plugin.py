@@ -181,8 +181,8 @@ def test05_traverse():
         assert params.flags(key) == mi.ParamFlags.Differentiable, key
         assert not params.flags(key) & mi.ParamFlags.NonDifferentiable, key
     # ... and gradients do reach each of them through eval().
-    si = _interaction(mi.Vector3f(0.3, 0.1, np.sqrt(0.9)))
-    wo = mi.Vector3f(-0.25, -0.1, np.sqrt(1 - 0.0725))
+    si = _interaction(mi.Vector3f(0.3, 0.1, 0.9**0.5))
+    wo = mi.Vector3f(-0.25, -0.1, (1 - 0.0725) ** 0.5)
     for key in ("kd", "ks", "n"):
         dr.enable_grad(params[key])
         params.update()
@@ -201,7 +201,7 @@ def _albedo(bsdf, cos_theta=1.0, count=1 << 22):
     """MC estimate (uniform hemisphere sampling) of the integral of eval(), and its error."""
     rng = mi.PCG32(size=count, initstate=7)
     wo = mi.warp.square_to_uniform_hemisphere(mi.Point2f(rng.next_float32(), rng.next_float32()))
-    wi = mi.Vector3f(np.sqrt(1 - cos_theta**2), 0.0, cos_theta)
+    wi = mi.Vector3f((1 - cos_theta**2) ** 0.5, 0.0, cos_theta)
     f = bsdf.eval(mi.BSDFContext(), _interaction(wi), wo).numpy() * (2 * np.pi)
     return f.mean(axis=1), f.std(axis=1) / np.sqrt(count)
 
@@ -313,8 +313,8 @@ def test09_render_point_light(integrator, lobe):
     assert lit.sum() > 0.2 * ref.size  # the sphere is lit over a good part of the image
     assert ref.max() > 2 * np.median(ref[lit])  # ... and has a highlight
     # Measured: bit-identical (max relative difference 0) on LLVM.
-    rel = np.abs(img - ref) / ref
-    assert rel[lit].max() < 1e-5, rel[lit].max()
+    rel = np.abs(img - ref)[lit] / ref[lit]
+    assert rel.max() < 1e-5, rel.max()
     assert np.abs(img - ref)[~lit].max() <= 1e-5 * ref.max()
 
 

@@ -1,0 +1,64 @@
+"""The wheel: built, installed into a clean virtual environment, used from outside the
+repository, it registers the plugins with `import lumo`.
+
+The new environment takes lumo from the wheel alone; its dependencies (Mitsuba, Dr.Jit,
+JAX: hundreds of MB) come from this test run's environment through a `.pth` line
+rather than a second download, and that line adds no copy of lumo itself.
+"""
+
+import pathlib
+import site
+import subprocess
+import sys
+import venv
+
+import pytest
+
+XML = """<scene version="3.0.0">
+    <integrator type="lumo_whitted"/>
+    <sensor type="orthographic"><film type="hdrfilm"><integer name="width" value="8"/>
+        <integer name="height" value="8"/></film></sensor>
+    <bsdf type="lumo_phong" id="mat"><float name="ks" value="0.5"/></bsdf>
+    <shape type="sphere"><ref id="mat"/><transform name="to_world">
+        <translate z="3"/></transform></shape>
+    <emitter type="point"><point name="position" x="0" y="0" z="0"/></emitter>
+</scene>"""
+
+CHECK = f"""
+import lumo, mitsuba as mi, numpy as np
+scene = mi.load_string('''{XML}''')
+image = np.asarray(mi.render(scene, spp=1))
+print(lumo.__file__)
+print(image.shape, float(image.max()) > 0)
+print(pathlib.Path(lumo.spec.default_spec_path()).is_file())
+"""
+
+
+@pytest.mark.slow
+def test_wheel_in_a_clean_venv_registers_the_plugins(tmp_path, root):
+    dist = tmp_path / "dist"
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(dist), str(root)],
+        capture_output=True, text=True, timeout=600)
+    assert build.returncode == 0, build.stderr
+    (wheel,) = dist.glob("lumo-*.whl")
+
+    env_dir = tmp_path / "venv"
+    venv.create(env_dir, with_pip=True)
+    python = env_dir / "bin" / "python"
+    purelib = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                             capture_output=True, text=True, check=True).stdout.strip()
+    deps = [p for p in site.getsitepackages() if pathlib.Path(p).is_dir()]
+    (pathlib.Path(purelib) / "_lumo_test_deps.pth").write_text("\n".join(deps) + "\n")
+    install = subprocess.run([python, "-m", "pip", "install", "--no-deps", "--no-index", "--quiet",
+                              str(wheel)], capture_output=True, text=True, timeout=600)
+    assert install.returncode == 0, install.stderr
+
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    proc = subprocess.run([python, "-c", "import pathlib\n" + CHECK], cwd=outside,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    assert lines[0].startswith(str(pathlib.Path(purelib)))  # lumo came from the wheel
+    assert lines[1:] == ["(8, 8, 3) True", "True"]
