@@ -76,11 +76,13 @@ def _fit(args) -> int:
     path = pathlib.Path(args.fit) if args.fit else default_spec_path()
     spec = load_spec(path)
     console = Console(stderr=False)
-    console.print(f"[bold]lumo fit[/bold] {path} ({spec.solver.method if not args.method else args.method})")
+    method = args.method or spec.solver.method
+    console.print(f"[bold]lumo fit[/bold] {path} ({method})")
     max_steps = args.max_steps or spec.solver.max_steps
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("step {task.completed}/{task.total}"),
-                  TextColumn("loss {task.fields[loss]:.3e}"), TimeElapsedColumn(),
-                  console=console, transient=True, disable=args.quiet) as progress:
+    columns = (TextColumn("{task.description}"), BarColumn(),
+               TextColumn("step {task.completed}/{task.total}"),
+               TextColumn("loss {task.fields[loss]:.3e}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True, disable=args.quiet) as progress:
         task = progress.add_task("fitting", total=max_steps, loss=float("nan"))
 
         def on_step(entry):
@@ -118,7 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     def common(p):
-        p.add_argument("--variant", help="Mitsuba variant (default: $LUMO_VARIANT or llvm_ad_rgb)")
+        p.add_argument("--variant",
+                       help="Mitsuba variant (default: $LUMO_VARIANT or llvm_ad_rgb)")
         p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
     render = commands.add_parser("render", help="render a scene to an EXR file")
@@ -126,12 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("-o", "--output", required=True, help="output EXR file")
     render.add_argument("--set", action="append", metavar="KEY=VALUE",
                         help="a $name scene parameter, or a mi.traverse key (with a dot)")
-    render.add_argument("--spp", type=int, default=0, help="samples per pixel (default: the scene's)")
+    render.add_argument("--spp", type=int, default=0,
+                        help="samples per pixel (default: the scene's)")
     render.add_argument("--seed", type=int, default=0)
     common(render)
     render.set_defaults(run=_render)
 
-    fit = commands.add_parser("fit", help="fit parameters to targets (default: fits/phong_sphere.toml)")
+    fit = commands.add_parser("fit",
+                              help="fit parameters to targets (default: fits/phong_sphere.toml)")
     fit.add_argument("fit", nargs="?", help="fit file (TOML); default: the embedded phong_sphere")
     fit.add_argument("-o", "--output", help="directory for result.json and the renders")
     fit.add_argument("--method", choices=("lm", "adam"), help="override [solver] method")

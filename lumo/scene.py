@@ -47,7 +47,8 @@ def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None) ->
     """Raise a `SceneError` naming the keys that exist if `key` is not one of them."""
     if key in params.keys():
         return
-    differentiable = [k for k in params.keys() if params.flags(k) & mi.ParamFlags.NonDifferentiable.value == 0]
+    differentiable = [k for k in params.keys()
+                      if params.flags(k) & mi.ParamFlags.NonDifferentiable.value == 0]
     raise SceneError(
         f"the scene has no parameter '{key}'{did_you_mean(key, params.keys())}; "
         f"its differentiable parameters are: {', '.join(differentiable)}",

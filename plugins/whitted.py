@@ -30,7 +30,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         ambient = props.get("ambient", 0.0)
-        self.ambient = mi.Color3f(float(ambient)) if isinstance(ambient, float | int) else mi.Color3f(ambient)
+        if isinstance(ambient, float | int):
+            ambient = float(ambient)
+        self.ambient = mi.Color3f(ambient)
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
 

@@ -12,7 +12,8 @@ from lumo import backend
 
 
 def libllvm(major):
-    found = sorted(glob.glob(f"/usr/lib/*/libLLVM-{major}.so*") + glob.glob(f"/usr/lib/*/libLLVM.so.{major}*"))
+    found = sorted(glob.glob(f"/usr/lib/*/libLLVM-{major}.so*")
+                   + glob.glob(f"/usr/lib/*/libLLVM.so.{major}*"))
     return found[0] if found else None
 
 

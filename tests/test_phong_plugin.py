@@ -11,12 +11,12 @@ test09-10  Mitsuba's integrators (direct, path, prb) render it like `lumo_whitte
 from __future__ import annotations
 
 import drjit as dr
-import lumo  # noqa: F401  (activates the variant and registers lumo's plugins)
 import mitsuba as mi
 import numpy as np
 import pytest
 from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
 
+import lumo  # noqa: F401  (activates the variant and registers lumo's plugins)
 from lumo.models import phong as model
 
 LOBES = ("half", "mirror")
@@ -206,18 +206,23 @@ def _albedo(bsdf, cos_theta=1.0, count=1 << 22):
     return f.mean(axis=1), f.std(axis=1) / np.sqrt(count)
 
 
-@pytest.mark.xfail(
+HALF_ENERGY_BUG = pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
     reason="lumo_phong bug: the (n+8)/(8 pi) Blinn factor of normalization=energy is not "
-    "energy conserving; at normal incidence the albedo of ks=1 is 1 + O(1e-2): 1.024 (n=1), "
-    "1.075 (n=10), 1.018 (n=100). The exact factor is (n+2)(n+4)/(8 pi (2^(-n/2) + n)).",
+    "energy conserving; at normal incidence the albedo of ks=1 is 1.024 (n=1), 1.075 (n=10), "
+    "1.018 (n=100). The exact factor is (n+2)(n+4)/(8 pi (2^(-n/2) + n)).",
 )
+
+
 @pytest.mark.parametrize("n", [1.0, 10.0, 100.0])
-def test06_albedo_specular(n):
-    bsdf = _bsdf(kd=0.0, ks=1.0, n=n, lobe="half", normalization="energy")
+@pytest.mark.parametrize("lobe", [pytest.param("half", marks=HALF_ENERGY_BUG), "mirror"])
+def test06_albedo_specular(lobe, n):
+    # The mirror lobe, whose (n+2)/(2 pi) is exact at normal incidence, is the control.
+    bsdf = _bsdf(kd=0.0, ks=1.0, n=n, lobe=lobe, normalization="energy")
     albedo, error = _albedo(bsdf)
-    assert np.all(error < 5e-3)
+    if not np.all(error < 5e-3):  # not an AssertionError: the xfail must not swallow it
+        raise RuntimeError(f"MC error {error} too large for the test to mean anything")
     assert np.all(albedo <= 1.0 + 4 * error), (albedo, error)
 
 
@@ -318,29 +323,33 @@ def test09_render_point_light(integrator, lobe):
     assert np.abs(img - ref)[~lit].max() <= 1e-5 * ref.max()
 
 
-def _mean_and_error(integrator, seeds, spp=32):
-    """Per-block means (4 x 4 blocks of 8 x 8 pixels, RGB) over independent renders,
-    and their standard errors estimated from the spread between the renders."""
+def _renders(integrator, seeds, spp=64):
+    """Independent renders of the area-light scene, one per seed, as an array."""
     scene = _scene(integrator, AREA_LIGHT)
-    blocks = np.array(
-        [
-            np.array(mi.render(scene, seed=seed, spp=spp)).reshape(4, 8, 4, 8, 3).mean(axis=(1, 3))
-            for seed in seeds
-        ]
-    )
-    return blocks.mean(axis=0), blocks.std(axis=0, ddof=1) / np.sqrt(len(seeds))
+    return np.array([np.array(mi.render(scene, seed=seed, spp=spp)) for seed in seeds])
+
+
+def _mean_and_error(samples):
+    """Mean over the first axis and its standard error, from the spread of the samples."""
+    return samples.mean(axis=0), samples.std(axis=0, ddof=1) / np.sqrt(len(samples))
 
 
 @pytest.mark.parametrize("integrator", list(INTEGRATORS))
 def test10_render_area_light(integrator):
     # Independent seeds for the two integrators, so that their errors are independent.
-    ref, ref_error = _mean_and_error(WHITTED, range(16))
-    img, img_error = _mean_and_error(INTEGRATORS[integrator], range(100, 116))
-    error = np.sqrt(ref_error**2 + img_error**2)
-    lit = ref > 1e-3 * ref.max()
-    assert lit.sum() > 10
-    assert np.all(error[lit] < 0.02 * ref[lit])  # enough samples for the test to mean much
-    z = np.abs(img - ref)[lit] / error[lit]
-    assert z.max() < 5.0, z.max()
-    np.testing.assert_allclose(img.mean(axis=(0, 1)), ref.mean(axis=(0, 1)), rtol=5e-3)
-    assert np.abs(img - ref)[~lit].max() <= 1e-3 * ref.max()
+    ref_renders = _renders(WHITTED, range(16))
+    img_renders = _renders(INTEGRATORS[integrator], range(100, 116))
+    # Compared in 4 x 4 blocks of 8 x 8 pixels (RGB), and over the whole image.
+    for reduce in (
+        lambda r: r.reshape(len(r), 4, 8, 4, 8, 3).mean(axis=(2, 4)),
+        lambda r: r.mean(axis=(1, 2)),
+    ):
+        ref, ref_error = _mean_and_error(reduce(ref_renders))
+        img, img_error = _mean_and_error(reduce(img_renders))
+        error = np.sqrt(ref_error**2 + img_error**2)
+        lit = ref > 1e-3 * ref.max()
+        assert lit.sum() >= 3
+        assert np.all(error[lit] < 0.02 * ref[lit])  # enough samples for the test to mean much
+        z = np.abs(img - ref)[lit] / error[lit]
+        assert z.max() < 5.0, z.max()
+        assert np.abs(img - ref)[~lit].max(initial=0) <= 1e-3 * ref.max()

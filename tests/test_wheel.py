@@ -46,8 +46,9 @@ def test_wheel_in_a_clean_venv_registers_the_plugins(tmp_path, root):
     env_dir = tmp_path / "venv"
     venv.create(env_dir, with_pip=True)
     python = env_dir / "bin" / "python"
-    purelib = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             capture_output=True, text=True, check=True).stdout.strip()
+    code = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    purelib = subprocess.run([python, "-c", code], capture_output=True, text=True,
+                             check=True).stdout.strip()
     deps = [p for p in site.getsitepackages() if pathlib.Path(p).is_dir()]
     (pathlib.Path(purelib) / "_lumo_test_deps.pth").write_text("\n".join(deps) + "\n")
     install = subprocess.run([python, "-m", "pip", "install", "--no-deps", "--no-index", "--quiet",
