@@ -12,29 +12,90 @@ other direction itself. If this looks like word soup, here is what is going on:
 - The primal alone (no derivative asked for) renders without the Jacobian.
 - `vmap_method="expand_dims"`: under `jax.vmap` the callback sees a leading batch axis
   (of size 1 for unbatched arguments) and renders each row.
+- Renderers are looked up by an integer id that travels as an ordinary (traced)
+  argument, and the image shape is static: so one compiled JAX function serves every
+  renderer of the same shape, and a second fit of the same shape compiles nothing.
 
-The renderer caches the last point, so LM's repeated requests for the same Jacobian
-cost nothing.
+The renderer caches the last point, so repeated requests for the same Jacobian cost
+nothing. Importing this module enables float64 in JAX (`jax_enable_x64`): the
+solvers need it, the images stay float32 in Dr.Jit.
 """
 
 from __future__ import annotations
 
+import functools
+import itertools
+import weakref
+from collections.abc import Callable
+
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-from lumo.problem import Renderer
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lumo.problem import Renderer  # noqa: E402
+
+# id -> (renderer, hook called with (x, images) after each Jacobian)
+_REGISTRY: dict[int, tuple[Renderer, Callable | None]] = {}
+_ids = itertools.count()
 
 
-def _batched(fn, x: np.ndarray, n_out: int):
-    """Apply `fn` to each row of `x` (shape (..., P)); stack the outputs."""
+def register(renderer: Renderer, hook: Callable | None = None) -> int:
+    """Make `renderer` callable from JAX by id; `hook(x, images)` runs after each
+    Jacobian (lumo's fits record their per-step history with it)."""
+    rid = next(_ids)
+    _REGISTRY[rid] = (renderer, hook)
+    return rid
+
+
+def unregister(rid: int) -> None:
+    _REGISTRY.pop(rid, None)
+
+
+def _rows(x: np.ndarray, rid: np.ndarray):
     x = np.asarray(x)
-    batch = x.shape[:-1]
-    rows = x.reshape(-1, x.shape[-1])
-    outs = [fn(row) for row in rows]
-    return tuple(
-        np.stack([o[k] for o in outs]).reshape(batch + outs[0][k].shape) for k in range(n_out)
-    )
+    rid = np.broadcast_to(np.asarray(rid), x.shape[:-1])
+    return x.shape[:-1], x.reshape(-1, x.shape[-1]), rid.reshape(-1)
+
+
+def _host_images(x, rid):
+    batch, rows, ids = _rows(x, rid)
+    out = [_REGISTRY[int(i)][0].render(row) for row, i in zip(rows, ids, strict=True)]
+    return np.stack(out).reshape(batch + out[0].shape).astype(x.dtype)
+
+
+def _host_images_and_jacobian(x, rid):
+    batch, rows, ids = _rows(x, rid)
+    images, jacobians = [], []
+    for row, i in zip(rows, ids, strict=True):
+        renderer, hook = _REGISTRY[int(i)]
+        image, jac = renderer.render_with_jacobian(row)
+        if hook is not None:
+            hook(row, image)
+        images.append(image)
+        jacobians.append(jac)
+    return (np.stack(images).reshape(batch + images[0].shape).astype(x.dtype),
+            np.stack(jacobians).reshape(batch + jacobians[0].shape).astype(x.dtype))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def render_by_id(x, rid, shape: tuple[int, ...]):
+    """The images `shape` of the registered renderer `rid` at physical values `x`."""
+    out = jax.ShapeDtypeStruct(shape, x.dtype)
+    return jax.pure_callback(_host_images, out, x, rid, vmap_method="expand_dims")
+
+
+@render_by_id.defjvp
+def _render_by_id_jvp(shape, primals, tangents):
+    x, rid = primals
+    t, _ = tangents
+    out = (jax.ShapeDtypeStruct(shape, x.dtype),
+           jax.ShapeDtypeStruct(shape + (x.shape[-1],), x.dtype))
+    images, jac = jax.pure_callback(_host_images_and_jacobian, out, x, rid,
+                                    vmap_method="expand_dims")
+    return images, jnp.tensordot(jac, t, axes=1)
 
 
 def jax_renderer(renderer: Renderer):
@@ -48,46 +109,11 @@ def jax_renderer(renderer: Renderer):
         shape `(targets, height, width, channels)` in `x`'s dtype. It works under
         `jax.jit`, `jax.grad`, `jax.jacfwd`, `jax.jacrev` and `jax.vmap`.
     """
-    shape = None
+    shape = tuple(renderer.render(renderer.current_values()).shape)
+    rid = register(renderer)
 
-    def image_shape():
-        nonlocal shape
-        if shape is None:
-            shape = renderer.render(renderer.current_values()).shape
-        return shape
-
-    def host_images(x):
-        def one(row):
-            return (renderer.render(row).astype(x.dtype),)
-
-        return _batched(one, x, 1)[0]
-
-    def host_images_and_jacobian(x):
-        def one(row):
-            images, jac = renderer.render_with_jacobian(row)
-            return images.astype(x.dtype), jac.astype(x.dtype)
-
-        return _batched(one, x, 2)
-
-    def call_images(x):
-        out = jax.ShapeDtypeStruct(image_shape(), x.dtype)
-        return jax.pure_callback(host_images, out, x, vmap_method="expand_dims")
-
-    def call_images_and_jacobian(x):
-        out = (
-            jax.ShapeDtypeStruct(image_shape(), x.dtype),
-            jax.ShapeDtypeStruct(image_shape() + (renderer.size,), x.dtype),
-        )
-        return jax.pure_callback(host_images_and_jacobian, out, x, vmap_method="expand_dims")
-
-    @jax.custom_jvp
     def render(x):
-        return call_images(x)
+        return render_by_id(x, jnp.asarray(rid, dtype=jnp.int32), shape)
 
-    @render.defjvp
-    def render_jvp(primals, tangents):
-        (x,), (t,) = primals, tangents
-        images, jac = call_images_and_jacobian(x)
-        return images, jnp.tensordot(jac, t, axes=1)
-
+    weakref.finalize(render, unregister, rid)
     return render

@@ -139,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
                               help="fit parameters to targets (default: fits/phong_sphere.toml)")
     fit.add_argument("fit", nargs="?", help="fit file (TOML); default: the embedded phong_sphere")
     fit.add_argument("-o", "--output", help="directory for result.json and the renders")
-    fit.add_argument("--method", choices=("lm", "adam"), help="override [solver] method")
+    fit.add_argument("--method", choices=("lm", "gn", "dogleg", "bfgs", "adam"),
+                     help="override [solver] method")
     fit.add_argument("--max-steps", type=int, help="override [solver] max_steps")
     fit.add_argument("--quiet", action="store_true", help="no progress display")
     common(fit)

@@ -24,6 +24,7 @@ from lumo.params import Packing
 from lumo.problem import Renderer
 from lumo.result import FitResult
 from lumo.scene import load_scene
+from lumo.solvers import Outcome
 from lumo.spec import FitSpec, load_spec
 
 
@@ -67,7 +68,11 @@ class Problem:
             if t.synthetic:
                 if synthetic is None:
                     synthetic = self.renderer.render(self.x_truth).copy()
-                images.append(synthetic[i])
+                image = synthetic[i]
+                if t.noise > 0:
+                    rng = np.random.default_rng(t.noise_seed)
+                    image = image + rng.normal(0.0, t.noise, image.shape).astype(np.float32)
+                images.append(image)
             else:
                 images.append(read_exr(t.image, shape=shape, field=f"targets[{i}].image"))
             if t.mask is not None:
@@ -87,18 +92,73 @@ class Problem:
         return r[self.masks]
 
     def loss(self, x) -> float:
-        r = self.residual_numpy(x)
+        return self.loss_of_images(self.renderer.render(x))
+
+    def loss_of_images(self, images) -> float:
+        r = (self.sqrt_w[:, None, None, None] * (images - self.targets))[self.masks]
         return float(0.5 * np.dot(r, r))
 
-    def parameters_json(self, x) -> dict:
+    @property
+    def labels(self) -> list[str]:
+        """A name per component: the parameter's, with `[r]`, `[g]`, `[b]` for RGB."""
+        labels = []
+        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
+            labels += [p.name] if size == 1 else [f"{p.name}[{c}]" for c in "rgb"]
+        return labels
+
+    def relative_errors(self, x) -> dict[str, float] | None:
+        """Per parameter, `max |x - truth| / |truth|` over its components; None if any
+        truth is unknown."""
+        if any(p.truth is None for p in self.spec.parameters):
+            return None
+        values, truths = self.packing.unflatten(x), self.packing.unflatten(self.x_truth)
+        return {name: float(np.max(np.abs(np.subtract(values[name], truths[name]))
+                                   / np.maximum(np.abs(truths[name]), 1e-30)))
+                for name in values}
+
+    def plain_render_seconds(self, repeats: int = 3) -> float:
+        """The time of one plain render of every target at the initial values (the
+        unit of render equivalents); measured here, not counted as the fit's."""
+        renders = self.renderer.renders
+        self.renderer.render(self.x_init)
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            self.renderer._render_all()
+            times.append(time.perf_counter() - t)
+        self.renderer.renders = renders
+        return min(times)
+
+    def jacobian_of_residuals(self, x) -> np.ndarray:
+        """`d r / d x` (m, p) in physical units."""
+        _, jac = self.renderer.render_with_jacobian(x)
+        return (self.sqrt_w[:, None, None, None, None] * jac)[self.masks]
+
+    def uncertainty(self, x):
+        from lumo.uncertainty import covariance
+
+        scales = []
+        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
+            lo, hi = p.bounds
+            scales += [hi - lo if np.isfinite(hi - lo) else 1.0] * size
+        return covariance(self.jacobian_of_residuals(x), self.residual_numpy(x), self.labels,
+                          scales=scales)
+
+    def parameters_json(self, x, uncertainty=None) -> dict:
         values = self.packing.unflatten(x)
         inits = self.packing.unflatten(self.x_init)
         out = {}
-        for p in self.spec.parameters:
+        i = 0
+        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
             truth = None if p.truth is None else (list(p.truth) if isinstance(p.truth, tuple)
                                                  else p.truth)
+            se = None
+            if uncertainty is not None:
+                chunk = list(uncertainty.standard_errors[i:i + size])
+                se = None if any(s is None for s in chunk) else (chunk[0] if size == 1 else chunk)
+            i += size
             out[p.name] = {"value": values[p.name], "init": inits[p.name], "truth": truth,
-                           "key": p.key}
+                           "standard_error": se, "key": p.key}
         return out
 
 
@@ -128,7 +188,9 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
 
         spec = spec.replace(solver=replace(solver, method=method or solver.method,
                                            max_steps=max_steps or solver.max_steps))
-    if spec.solver.method not in ("lm", "adam"):
+    from lumo.solvers import METHODS
+
+    if spec.solver.method not in METHODS:
         raise SpecError(f"unknown method {spec.solver.method!r}", file=spec.source,
                         field="solver.method")
     if variant is not None:
@@ -139,31 +201,41 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     problem = Problem(spec)
     renderer, packing = problem.renderer, problem.packing
     u0 = packing.to_unconstrained(problem.x_init)
+    render_seconds = problem.plain_render_seconds()
     start = time.perf_counter()
 
     def physical(u) -> np.ndarray:
         return np.array([float(v) for v in packing.to_physical(list(u), np)])
 
-    def record(u, loss=None) -> dict:
-        x = physical(u)
-        return {"step": 0, "seconds": time.perf_counter() - start, "renders": renderer.renders,
+    def record(u, loss=None, x=None) -> dict:
+        seconds = time.perf_counter() - start
+        x = physical(u) if x is None else np.asarray(x, dtype=np.float64)
+        return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
+                "renders": renderer.renders,
                 "loss": problem.loss(x) if loss is None else float(loss),
-                "values": packing.unflatten(x)}
+                "values": packing.unflatten(x),
+                "errors": problem.relative_errors(x)}
 
     if spec.solver.method == "adam":
         outcome = _adam(problem, u0, record, on_step)
     else:
-        outcome = _least_squares(problem, u0, record, on_step)
+        outcome = _optimistix(problem, u0, record, on_step)
     seconds = time.perf_counter() - start
 
     x = physical(outcome.u)
     images = renderer.render(x)
+    renders = renderer.renders
+    # The analysis at the solution costs one Jacobian; it is not part of the solve's
+    # seconds and renders.
+    uncertainty = problem.uncertainty(x)
     return FitResult(
         status=outcome.status,
         steps=outcome.steps,
-        renders=renderer.renders,
+        renders=renders,
         seconds=seconds,
-        parameters=problem.parameters_json(x),
+        render_seconds=render_seconds,
+        parameters=problem.parameters_json(x, uncertainty),
+        uncertainty=uncertainty.to_json(),
         history=outcome.history,
         method=spec.solver.method,
         loss=problem.loss(x),
@@ -173,29 +245,37 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     )
 
 
-def _least_squares(problem: Problem, u0, record, on_step):
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
+def _optimistix(problem: Problem, u0, record, on_step):
     import jax.numpy as jnp
 
-    from lumo.bridge import jax_renderer
-    from lumo.solvers import solve_least_squares
+    from lumo import bridge
+    from lumo.solvers import solve_optimistix
 
-    render = jax_renderer(problem.renderer)
-    targets = jnp.asarray(problem.targets)
-    masks = np.asarray(problem.masks)
-    sqrt_w = jnp.asarray(problem.sqrt_w)[:, None, None, None]
-    packing = problem.packing
+    history: list[dict] = []
 
-    def residual(u):
-        x = jnp.stack(packing.to_physical(u, jnp))
-        r = sqrt_w * (render(x) - targets)
-        return r[masks]
+    def hook(x, images):
+        # Once per Jacobian, i.e. once per solver step, at the point it evaluates.
+        entry = record(None, problem.loss_of_images(images), x=x)
+        entry["step"] = len(history)
+        history.append(entry)
+        if on_step:
+            on_step(entry)
 
-    spec = problem.spec.solver
-    return solve_least_squares(residual, u0, method=spec.method, max_steps=spec.max_steps,
-                               rtol=spec.rtol, atol=spec.atol, record=record, on_step=on_step)
+    kinds, lo, hi = problem.packing.arrays()
+    renderer = problem.renderer
+    rid = bridge.register(renderer, hook)
+    try:
+        args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(problem.targets),
+                jnp.asarray(problem.sqrt_w[:, None, None, None]),
+                jnp.asarray(np.flatnonzero(problem.masks.reshape(-1))),
+                jnp.asarray(kinds), jnp.asarray(lo), jnp.asarray(hi))
+        spec = problem.spec.solver
+        u, status, steps = solve_optimistix(u0, args, problem.targets.shape, method=spec.method,
+                                            max_steps=spec.max_steps, rtol=spec.rtol,
+                                            atol=spec.atol)
+    finally:
+        bridge.unregister(rid)
+    return Outcome(u, status, steps, history)
 
 
 def _adam(problem: Problem, u0, record, on_step):

@@ -63,6 +63,19 @@ class Packing:
                 out.append(u[i])
         return out
 
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`(kinds, lo, hi)` per component for `lumo.solvers.physical`: kinds 0 bounded,
+        1 log, 2 identity; identity's bounds replaced by finite placeholders (a NaN or
+        inf in an unselected `jnp.where` branch would still poison its gradient)."""
+        codes = {"bounded": 0, "log": 1, "identity": 2}
+        kinds, lo, hi = [], [], []
+        for p in self._entries():
+            kinds.append(codes[p.transform])
+            a, b = p.bounds if p.transform != "identity" else (0.0, 1.0)
+            lo.append(a)
+            hi.append(b)
+        return np.array(kinds), np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
+
     def to_unconstrained(self, x) -> np.ndarray:
         """`u` from physical values `x` (NumPy, float64); values on a bound are nudged
         inside by a relative 1e-9 so that `u` stays finite."""

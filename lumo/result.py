@@ -24,6 +24,10 @@ class FitResult:
             or a list for RGB); `truth` is None where unknown.
         history: per step, `{"step", "seconds", "renders", "loss", "values"}`.
         method: the solver's name; loss: the final `0.5 * sum(r^2)`.
+        render_seconds: one plain render of every target, the unit of render
+            equivalents (`seconds / render_seconds`).
+        uncertainty: standard errors, correlations and unidentifiable parameters
+            from the Jacobian at the solution (`lumo.uncertainty`).
         images, targets: the final renders and the targets, `(targets, h, w, c)`.
     """
 
@@ -35,6 +39,8 @@ class FitResult:
     history: list[dict[str, Any]]
     method: str
     loss: float
+    render_seconds: float | None = None
+    uncertainty: dict[str, Any] | None = None
     images: np.ndarray | None = dataclasses.field(default=None, repr=False)
     targets: np.ndarray | None = dataclasses.field(default=None, repr=False)
     source: str | None = None
@@ -61,9 +67,13 @@ class FitResult:
             "steps": self.steps,
             "renders": self.renders,
             "seconds": self.seconds,
+            "render_seconds": self.render_seconds,
+            "render_equivalents": (None if not self.render_seconds
+                                   else self.seconds / self.render_seconds),
             "loss": self.loss,
             "parameters": self.parameters,
             "relative_errors": self.relative_errors(),
+            "uncertainty": self.uncertainty,
             "history": self.history,
             "source": self.source,
         }

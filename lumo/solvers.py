@@ -4,8 +4,10 @@ A method takes the problem in the unconstrained coordinates `u` and returns wher
 ended, how (`status`), and a per-step history. lumo configures these solvers; it does
 not write its own.
 
-- `lm`: `optimistix.LevenbergMarquardt`, driven step by step (`init`, `step`,
-  `terminate`) so that each step's time, renders and loss are recorded.
+- `lm`, `gn`, `dogleg`: optimistix's `LevenbergMarquardt`, `GaussNewton` and `Dogleg`
+  on the residuals; `bfgs`: optimistix's `BFGS` on the loss `0.5 |r|^2` (its gradient
+  comes from reverse mode through the bridge). Each is driven step by step (`init`,
+  `step`, `terminate`) so that each step's time, renders and loss are recorded.
 - `adam`: `mi.ad.Adam` in Dr.Jit's reverse mode through `mi.render`, the usual
   Mitsuba workflow, as the baseline. The learning rate decays exponentially to 1% of
   its start over `max_steps`; it stops once every `u` moves less than
@@ -15,12 +17,27 @@ not write its own.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Callable
 
 import numpy as np
 
 OnStep = Callable[[dict], None]
+
+LEAST_SQUARES_METHODS = ("lm", "gn", "dogleg")
+MINIMISER_METHODS = ("bfgs",)
+METHODS = LEAST_SQUARES_METHODS + MINIMISER_METHODS + ("adam",)
+
+
+def _optimistix_solver(method: str, rtol: float, atol: float):
+    import optimistix as optx
+
+    solvers = {"lm": optx.LevenbergMarquardt, "gn": optx.GaussNewton,
+               "dogleg": optx.Dogleg, "bfgs": optx.BFGS}
+    if method not in solvers:
+        raise ValueError(f"unknown optimistix method {method!r}; expected one of {tuple(solvers)}")
+    return solvers[method](rtol=rtol, atol=atol)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,52 +57,77 @@ def _status_name(result) -> str:
     return "unknown"
 
 
-def solve_least_squares(residual, u0: np.ndarray, *, method: str, max_steps: int,
-                        rtol: float, atol: float, record: Callable[[np.ndarray], dict],
-                        on_step: OnStep | None = None) -> Outcome:
-    """Minimise `0.5 |residual(u)|^2` with an optimistix least-squares solver.
+def physical(u, kinds, lo, hi):
+    """`x` from `u`, vectorised in `jnp` (see `lumo.params`; kinds 0 bounded, 1 log,
+    2 identity). `lo` and `hi` must be finite (placeholders for identity)."""
+    import jax.numpy as jnp
 
-    Arguments:
-        residual: a JAX function `u -> r` (float64).
-        record: `(u, loss or None) -> history entry`, called with each evaluated point.
-    """
-    import equinox as eqx
-    import jax
+    s = 1.0 / (1.0 + jnp.exp(-u))
+    bounded = lo + (hi - lo) * s
+    log_lo = jnp.log(jnp.where(kinds == 1, lo, 1.0))
+    log_hi = jnp.log(jnp.where(kinds == 1, hi, 1.0))
+    logarithmic = jnp.exp(log_lo + (log_hi - log_lo) * s)
+    return jnp.where(kinds == 0, bounded, jnp.where(kinds == 1, logarithmic, u))
+
+
+def residuals(u, args, shape):
+    """`sqrt(w) * (render(x(u)) - targets)` at the masked pixels, flattened."""
+    from lumo.bridge import render_by_id
+
+    rid, targets, weights, index, kinds, lo, hi = args
+    images = render_by_id(physical(u, kinds, lo, hi), rid, shape)
+    return (weights * (images - targets)).reshape(-1)[index]
+
+
+def _solve(u0, args, method, rtol, atol, max_steps, shape):
     import jax.numpy as jnp
     import optimistix as optx
 
-    if method != "lm":
-        raise ValueError(f"unknown least-squares method {method!r}")
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    solver = _optimistix_solver(method, rtol, atol)
+    if method in MINIMISER_METHODS:
+        def loss(y, a):
+            r = residuals(y, a, shape)
+            return 0.5 * jnp.sum(r * r)
 
-    def fn(y, args):
-        return residual(y), None
+        sol = optx.minimise(loss, solver, u0, args, max_steps=max_steps, throw=False)
+    else:
+        sol = optx.least_squares(lambda y, a: residuals(y, a, shape), solver, u0, args,
+                                 max_steps=max_steps, throw=False)
+    return sol.value, sol.result, sol.stats["num_steps"]
 
-    y = jnp.asarray(u0, dtype=jnp.float64)
-    f_struct = jax.ShapeDtypeStruct(jax.eval_shape(residual, y).shape, jnp.float64)
-    options: dict = {}
-    tags: frozenset = frozenset()
-    state = solver.init(fn, y, None, options, f_struct, None, tags)
-    step = eqx.filter_jit(lambda y, state: solver.step(fn, y, None, options, state, tags))
-    terminate = eqx.filter_jit(lambda y, state: solver.terminate(fn, y, None, options, state, tags))
 
-    history = [record(np.asarray(y), None)]
-    if on_step:
-        on_step(history[-1])
-    steps, status = 0, "max_steps_reached"
-    while steps < max_steps:
-        y, state, _ = step(y, state)
-        steps += 1
-        history.append(record(np.asarray(state.y_eval), None))
-        history[-1]["step"] = steps
-        if on_step:
-            on_step(history[-1])
-        done, result = terminate(y, state)
-        if bool(done):
-            status = _status_name(result)
-            break
-    # optimistix's `y` is the last accepted point; `y_eval` may be a rejected trial.
-    return Outcome(np.asarray(y), status, steps, history)
+@functools.cache
+def _compiled_solve():
+    import jax
+
+    # Module-level and keyed only by the static configuration and the shapes, so a
+    # second fit of the same shape reuses the compiled solver.
+    return jax.jit(_solve, static_argnums=(2, 3, 4, 5, 6))
+
+
+def solve_optimistix(u0: np.ndarray, args: tuple, shape: tuple[int, ...], *, method: str,
+                     max_steps: int, rtol: float, atol: float) -> tuple[np.ndarray, str, int]:
+    """Minimise `0.5 |residuals(u)|^2` with an optimistix solver (`lm`, `gn`, `dogleg`,
+    `bfgs`), the whole loop compiled by JAX.
+
+    Arguments:
+        u0: the start, unconstrained.
+        args: `(renderer id, targets, weights, index, kinds, lo, hi)` as JAX arrays.
+        shape: the images' shape `(targets, height, width, channels)`.
+
+    Returns:
+        The last accepted `u`, the status name, and the number of steps.
+    """
+    import jax.numpy as jnp
+
+    if method not in LEAST_SQUARES_METHODS + MINIMISER_METHODS:
+        raise ValueError(f"unknown optimistix method {method!r}")
+    u, result, steps = _compiled_solve()(jnp.asarray(u0, dtype=jnp.float64), args, method,
+                                         float(rtol), float(atol), int(max_steps), shape)
+    status = _status_name(result)
+    if status == "nonlinear_max_steps_reached":
+        status = "max_steps_reached"
+    return np.asarray(u), status, int(steps)
 
 
 def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_rate: float,

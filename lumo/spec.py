@@ -13,6 +13,8 @@ The format (paths are relative to the fit file):
     set = { light_x = -3 }                  #   optional $name values for this target
     mask = "mask.exr"                       #   optional: pixels > 0 take part
     weight = 1.0                            #   optional weight of its residuals
+    noise = 0.01                            #   optional: Gaussian noise of this sigma
+    noise_seed = 0                          #   added to a synthetic target
 
     [parameters.ks]                         # one table per fitted parameter
     key = "mat.ks"                          #   a mi.traverse key
@@ -22,7 +24,7 @@ The format (paths are relative to the fit file):
     transform = "bounded"                   #   optional: bounded | log | identity
 
     [solver]
-    method = "lm"                           # lm | adam
+    method = "lm"                           # lm | gn | dogleg | bfgs | adam
     max_steps = 50
     rtol = 1e-8                             # optional
     atol = 1e-8                             # optional
@@ -44,7 +46,7 @@ from typing import Any
 
 from lumo.errors import SpecError, did_you_mean
 
-METHODS = ("lm", "adam")
+METHODS = ("lm", "gn", "dogleg", "bfgs", "adam")
 TRANSFORMS = ("bounded", "log", "identity")
 Scalar = float | tuple[float, ...]
 
@@ -56,6 +58,8 @@ class TargetSpec:
     set: dict[str, Any] = dataclasses.field(default_factory=dict)
     mask: pathlib.Path | None = None
     weight: float = 1.0
+    noise: float = 0.0
+    noise_seed: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -115,7 +119,7 @@ def default_transform(bounds: tuple[float, float]) -> str:
 
 _TOP = {"scene", "targets", "parameters", "solver", "render"}
 _SCENE = {"file", "set"}
-_TARGET = {"image", "synthetic", "set", "mask", "weight"}
+_TARGET = {"image", "synthetic", "set", "mask", "weight", "noise", "noise_seed"}
 _PARAMETER = {"key", "init", "bounds", "truth", "transform"}
 _SOLVER = {f.name for f in dataclasses.fields(SolverSpec)}
 _RENDER = {f.name for f in dataclasses.fields(RenderSpec)}
@@ -217,6 +221,11 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
         weight = r.number(t.get("weight", 1.0), f"{field}.weight")
         if weight <= 0:
             r.fail(f"{field}.weight", f"must be > 0, got {weight}")
+        noise = r.number(t.get("noise", 0.0), f"{field}.noise")
+        if noise < 0:
+            r.fail(f"{field}.noise", f"must be >= 0, got {noise}")
+        if noise > 0 and not synthetic:
+            r.fail(f"{field}.noise", "noise is added to synthetic targets only")
         targets.append(
             TargetSpec(
                 image=r.path(t["image"], f"{field}.image") if has_image else None,
@@ -224,6 +233,8 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
                 set=r.table(t, "set", f"{field}.set"),
                 mask=r.path(t["mask"], f"{field}.mask") if "mask" in t else None,
                 weight=weight,
+                noise=noise,
+                noise_seed=r.integer(t.get("noise_seed", 0), f"{field}.noise_seed", 0),
             )
         )
 

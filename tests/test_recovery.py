@@ -25,9 +25,9 @@ def test_lm_recovers_ks_and_n(spec, ks0, n0):
     assert result.status == "successful"
     for name, err in result.relative_errors().items():
         assert err < 1e-3, f"{name}: relative error {err:.2e}"
-    # The history starts at the initial values and records every step.
-    assert result.history[0]["values"] == {"ks": ks0, "n": pytest.approx(n0)}
-    assert len(result.history) == result.steps + 1
+    # The history starts at the initial values and records every step's point.
+    assert result.history[0]["values"] == {"ks": pytest.approx(ks0), "n": pytest.approx(n0)}
+    assert len(result.history) == result.steps
     assert result.history[-1]["loss"] < 1e-6 * result.history[0]["loss"]
 
 

@@ -1,0 +1,98 @@
+"""Standard errors and correlations of fitted values, from the Jacobian at the solution.
+
+Near the solution of a least-squares fit the residuals are `r(x) ~ r* + J (x - x*)`.
+With Gaussian image noise of variance `s^2`, the estimate's covariance is
+`s^2 (J^T J)^-1`, where `s^2 = |r*|^2 / (m - p)` is estimated from the residuals
+themselves (`m` residuals, `p` parameters). Passing the true `s` instead gives the
+Cramer-Rao bound.
+
+A parameter the targets carry no information about shows up as a (nearly) zero or a
+nearly dependent column of `J`. lumo scales each column by the parameter's range (how
+much the residuals would move, to first order, across the whole range) and flags the
+columns below `rcond` times the largest; then it scales the rest to unit length and
+looks at the singular values: each direction whose singular value is below `rcond`
+times the largest names the parameters that dominate it. Flagged parameters are
+unidentifiable and get no number; the covariance of the others is computed without
+them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+RCOND = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class Uncertainty:
+    """Standard errors (None for unidentifiable components), correlations, and `s`."""
+
+    labels: tuple[str, ...]
+    standard_errors: tuple[float | None, ...]
+    correlations: tuple[tuple[float | None, ...], ...]
+    unidentifiable: tuple[str, ...]
+    sigma: float
+    condition: float
+
+    def to_json(self) -> dict:
+        return {
+            "labels": list(self.labels),
+            "standard_errors": list(self.standard_errors),
+            "correlations": [list(row) for row in self.correlations],
+            "unidentifiable": list(self.unidentifiable),
+            "residual_sigma": self.sigma,
+            "condition": self.condition,
+        }
+
+
+def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
+               scales=None, sigma: float | None = None, rcond: float = RCOND) -> Uncertainty:
+    """Standard errors and correlations from `J` (m, p) and the residuals `r` (m,).
+
+    Arguments:
+        jacobian: derivatives of the residuals with respect to the physical values.
+        residuals: the residuals at the solution.
+        labels: a name for each of the `p` columns.
+        scales: the range of each parameter (default 1): the column test compares
+            `|J_j| * scale_j` across columns.
+        sigma: the noise's standard deviation if known (the Cramer-Rao bound);
+            otherwise estimated as `sqrt(|r|^2 / (m - p))`.
+        rcond: singular values below `rcond` times the largest count as zero.
+    """
+    J = np.asarray(jacobian, dtype=np.float64)
+    r = np.asarray(residuals, dtype=np.float64)
+    m, p = J.shape
+    labels = tuple(labels)
+    if sigma is None:
+        sigma = float(np.sqrt(r @ r / max(m - p, 1)))
+    norms = np.linalg.norm(J, axis=0)
+    scales = np.ones(p) if scales is None else np.asarray(scales, dtype=np.float64)
+    reach = norms * scales
+    bad = set(np.flatnonzero(~(reach > rcond * reach.max())).tolist()) if reach.max() > 0 \
+        else set(range(p))
+    good = [j for j in range(p) if j not in bad]
+    condition = float("inf")
+    if good:
+        Js = J[:, good] / norms[good]
+        _, s, vt = np.linalg.svd(Js, full_matrices=False)
+        condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+        for k in np.flatnonzero(s < rcond * s[0]):
+            weights = np.abs(vt[k])
+            bad.update(good[j] for j in np.flatnonzero(weights > 0.5 * weights.max()))
+    keep = [j for j in range(p) if j not in bad]
+    se: list[float | None] = [None] * p
+    corr: list[list[float | None]] = [[None] * p for _ in range(p)]
+    if keep:
+        Jk = J[:, keep]
+        # Correlations do not depend on sigma: take them from (J^T J)^-1 itself, so
+        # that a noise-free fit (sigma = 0) still reports them.
+        inverse = np.linalg.inv(Jk.T @ Jk)
+        d = np.sqrt(np.diag(inverse))
+        for a, i in enumerate(keep):
+            se[i] = float(sigma * d[a])
+            for b, j in enumerate(keep):
+                corr[i][j] = float(inverse[a, b] / (d[a] * d[b]))
+    return Uncertainty(labels, tuple(se), tuple(tuple(row) for row in corr),
+                       tuple(labels[j] for j in sorted(bad)), float(sigma), condition)

@@ -1,0 +1,77 @@
+"""Uncertainty: standard errors and correlations from the Jacobian at the solution."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import lumo
+from lumo.fitting import Problem
+from lumo.uncertainty import covariance
+
+
+def test_linear_model_matches_ordinary_least_squares():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(200, 3))
+    y = A @ np.array([1.0, -2.0, 0.5]) + rng.normal(0, 0.1, 200)
+    x = np.linalg.lstsq(A, y, rcond=None)[0]
+    r = A @ x - y
+    u = covariance(A, r, ["a", "b", "c"])
+    s2 = r @ r / (200 - 3)
+    expected = np.sqrt(np.diag(s2 * np.linalg.inv(A.T @ A)))
+    np.testing.assert_allclose(u.standard_errors, expected, rtol=1e-10)
+    assert u.unidentifiable == ()
+    np.testing.assert_allclose(np.diag(np.array(u.correlations, dtype=float)), 1.0)
+
+
+def test_zero_and_dependent_columns_are_named_not_numbered():
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(100, 2))
+    J = np.column_stack([A, np.zeros(100), 2 * A[:, 0]])  # c carries nothing, d = 2a
+    u = covariance(J, rng.normal(size=100), ["a", "b", "c", "d"])
+    assert set(u.unidentifiable) == {"a", "c", "d"}
+    assert u.standard_errors[0] is None and u.standard_errors[2] is None
+    assert u.standard_errors[1] is not None and u.standard_errors[1] > 0
+
+
+def test_n_is_unidentifiable_when_ks_is_zero(root):
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    params = tuple(dataclasses.replace(p, truth=0.0) if p.name == "ks" else p
+                   for p in spec.parameters)
+    spec = spec.replace(parameters=params, scene_set={"resolution": 24})
+    result = lumo.fit(spec)
+    assert result.uncertainty["unidentifiable"] == ["n"]
+    assert result.parameters["n"]["standard_error"] is None
+    assert result.parameters["ks"]["value"] < 1e-3
+
+
+@pytest.mark.slow
+def test_predicted_errors_match_the_spread_over_noise_draws(root):
+    """Over 40 draws of Gaussian noise of known sigma: the predicted standard errors
+    match the spread of the estimates within 20%, and the estimates' RMSE is within
+    1.2 times the Cramer-Rao bound."""
+    sigma = 0.02
+    base = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    base = base.replace(scene_set={"resolution": 24})
+    truth = np.array([p.truth for p in base.parameters])
+
+    # The Cramer-Rao bound: the covariance at the truth with the true sigma.
+    problem = Problem(base)
+    jac = problem.jacobian_of_residuals(problem.x_truth)
+    crb = np.array(covariance(jac, np.zeros(len(jac)), problem.labels,
+                              sigma=sigma).standard_errors)
+
+    estimates, predicted = [], []
+    for draw in range(40):
+        targets = tuple(dataclasses.replace(t, noise=sigma, noise_seed=1000 * draw + i)
+                        for i, t in enumerate(base.targets))
+        result = lumo.fit(base.replace(targets=targets))
+        assert result.status == "successful"
+        estimates.append([result.parameters[n]["value"] for n in ("ks", "n")])
+        predicted.append([result.parameters[n]["standard_error"] for n in ("ks", "n")])
+    estimates, predicted = np.array(estimates), np.array(predicted)
+    spread = estimates.std(axis=0, ddof=1)
+    rmse = np.sqrt(np.mean((estimates - truth) ** 2, axis=0))
+    ratio = predicted.mean(axis=0) / spread
+    assert np.all(np.abs(ratio - 1) < 0.2), f"predicted/spread = {ratio}"
+    assert np.all(rmse <= 1.2 * crb), f"rmse {rmse} against the bound {crb}"
