@@ -92,9 +92,10 @@ def _fit(args) -> int:
 
     table = Table(title=f"{result.method}: {result.status} after {result.steps} steps, "
                         f"{result.renders} renders, {result.seconds:.2f} s")
-    for column in ("parameter", "truth", "start", "fitted", "rel. error"):
+    for column in ("parameter", "truth", "start", "fitted", "std. error", "rel. error"):
         table.add_column(column, justify="right" if column != "parameter" else "left")
     errors = result.relative_errors()
+    unidentifiable = set((result.uncertainty or {}).get("unidentifiable", []))
 
     def fmt(v):
         if v is None:
@@ -105,12 +106,28 @@ def _fit(args) -> int:
 
     for name, p in result.parameters.items():
         err = errors[name]
+        se = p.get("standard_error")
+        if any(label == name or label.startswith(f"{name}[") for label in unidentifiable):
+            se = "unidentifiable"
         table.add_row(name, fmt(p["truth"]), fmt(p["init"]), fmt(p["value"]),
+                      se if isinstance(se, str) else fmt(se),
                       "-" if err is None else f"{err:.2e}")
     console.print(table)
+    if unidentifiable:
+        names = ", ".join(sorted(unidentifiable))
+        console.print(f"the targets carry no information about: {names}")
     if args.output:
         written = result.save(args.output)
         console.print(f"wrote {written}")
+    return 0
+
+
+def _report(args) -> int:
+    from lumo.report import report
+
+    written = report(args.results, args.output)
+    for path in written:
+        print(f"wrote {path}")
     return 0
 
 
@@ -145,6 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--quiet", action="store_true", help="no progress display")
     common(fit)
     fit.set_defaults(run=_fit)
+    from lumo.batch import add_parser as add_batch_parser
+    add_batch_parser(commands)
+    report = commands.add_parser("report", help="figures and tables of error against time")
+    report.add_argument("results", nargs="+", help="result.json files or folders of them")
+    report.add_argument("-o", "--output", required=True, help="output folder")
+    report.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    report.set_defaults(run=_report)
     return parser
 
 

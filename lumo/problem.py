@@ -4,8 +4,8 @@ A `Renderer` holds one or more scenes (one per target: the same scene under othe
 lights or views) and a list of `mi.traverse` keys. It maps a flat vector `x` of
 *physical* parameter values (a Color3f key takes three entries) to the stacked images
 `(targets, height, width, channels)`, and in forward mode to their Jacobian
-`(targets, height, width, channels, len(x))`: one primal render, then one
-forward-mode pass per entry of `x` (`ADIntegrator.render_forward`).
+`(targets, height, width, channels, len(x))`: one pass per target that traces the
+radiance once and runs forward mode once per entry of `x` over the kept graph.
 
 Parameter values reach the kernels as opaque variables (`dr.opaque`), never as
 literals, so a new `x` reuses the kernels compiled for the first one: a fit compiles
@@ -78,7 +78,9 @@ class Renderer:
         if len(sizes) != 1:
             raise SceneError(f"the targets' scenes have different film sizes: {sorted(sizes)}",
                              file=source)
-        self.renders = 0  # primal renders and forward-mode passes, counted alike
+        # Passes through the integrator, per target: a primal render, a reverse pass, or
+        # a forward pass that gives the image and every tangent at once.
+        self.renders = 0
         self._cache_x: np.ndarray | None = None
         self._cache_images: np.ndarray | None = None
         self._cache_jacobian: np.ndarray | None = None
@@ -97,14 +99,15 @@ class Renderer:
         return np.array(x)
 
     # ------------------------------------------------------------------ setting values
-    def assign(self, values) -> None:
-        """Write Dr.Jit `mi.Float` values (one per component) into every scene."""
+    def assign(self, values, only: int | None = None) -> None:
+        """Write Dr.Jit `mi.Float` values (one per component) into every scene (or
+        into scene `only`)."""
         if len(values) != self.size:
             raise ValueError(f"expected {self.size} parameter values, got {len(values)}")
         by_key: dict[str, list] = {}
         for comp, v in zip(self.components, values, strict=True):
             by_key.setdefault(comp.key, []).append(v)
-        for params in self.params:
+        for params in self.params if only is None else [self.params[only]]:
             for key, vs in by_key.items():
                 params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
             params.update()
@@ -137,21 +140,73 @@ class Renderer:
         return images
 
     def render_with_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """The images and their Jacobian `(targets, height, width, channels, len(x))`."""
-        images = self.render(x)
-        if self._cache_jacobian is not None:
-            return images, self._cache_jacobian
-        columns = []
-        for i in range(self.size):
-            leaf = self._assign(self._cache_x, grad_index=i)
+        """The images and their Jacobian `(targets, height, width, channels, len(x))`.
+
+        One pass through the integrator per target gives the image and every tangent:
+        the radiance is traced once with all parameters attached, then forward mode
+        runs once per parameter over the kept graph (edges are not cleared), and one
+        `dr.eval` launches the lot (7 kernels for the Phong sphere, against 17 for a
+        primal render and a `render_forward` per parameter; the same values).
+        """
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if (self._cache_x is not None and np.array_equal(x, self._cache_x)
+                and self._cache_jacobian is not None):
+            return self._cache_images, self._cache_jacobian
+        images, jacobians = [], []
+        for i, scene in enumerate(self.scenes):
+            # Fresh leaves per scene: the graph of one scene's pass, whose edges are
+            # kept, must not reach into another's.
+            leaves = [dr.opaque(mi.Float, float(v)) for v in x]
+            for leaf in leaves:
+                dr.enable_grad(leaf)
+            self.assign(leaves, only=i)
+            image, grads = _forward_pass(scene, leaves, self.seed, self.spp)
+            self.assign([dr.opaque(mi.Float, float(v)) for v in x], only=i)
+            del leaves
+            images.append(np.asarray(image, dtype=np.float32))
+            jacobians.append(np.stack([np.asarray(g, dtype=np.float32) for g in grads], -1))
+        self.renders += len(self.scenes)
+        self._cache_x = x.copy()
+        self._cache_images = np.stack(images)
+        self._cache_jacobian = np.stack(jacobians)
+        return self._cache_images, self._cache_jacobian
+
+
+def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int):
+    """The image of `scene` and its forward derivatives with respect to each leaf.
+
+    The steps of Mitsuba's `ADIntegrator.render_forward`, once for all leaves: the
+    rays are generated without gradients, the integrator's `sample` runs with the
+    leaves attached, the samples are splatted and developed, and then one forward
+    traversal per leaf (keeping the graph's edges) gives `d image / d leaf`.
+    """
+    from mitsuba.python.ad.integrators.common import ADIntegrator
+
+    integrator = scene.integrator()
+    if not isinstance(integrator, ADIntegrator):
+        raise SceneError(f"lumo fits need a differentiable integrator (lumo_whitted, prb); "
+                         f"the scene has {type(integrator).__name__}")
+    sensor = scene.sensors()[0]
+    film = sensor.film()
+    with dr.suspend_grad():
+        sampler, spp = integrator.prepare(sensor, seed, spp, integrator.aov_names())
+        ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
+    with dr.resume_grad():
+        L, valid, aovs, _ = integrator.sample(mode=dr.ADMode.Forward, scene=scene,
+                                              sampler=sampler, ray=ray, active=mi.Bool(True))
+        block = film.create_block()
+        block.set_coalesce(block.coalesce() and spp >= 4)
+        ADIntegrator._splat_to_block(block, film, pos, value=L * weight, weight=1.0,
+                                     alpha=dr.select(valid, mi.Float(1), mi.Float(0)),
+                                     aovs=aovs, wavelengths=ray.wavelengths)
+        film.put_block(block)
+        image = film.develop()
+        grads = []
+        keep_edges = dr.ADFlag.ClearInterior | dr.ADFlag.ClearInput
+        for leaf in leaves:
             dr.set_grad(leaf, 1.0)
-            grads = []
-            for scene, params in zip(self.scenes, self.params, strict=True):
-                grad = scene.integrator().render_forward(scene, params, seed=self.seed,
-                                                         spp=self.spp)
-                grads.append(np.asarray(grad, dtype=np.float32))
-            self.renders += len(self.scenes)
-            columns.append(np.stack(grads))
-        self._assign(self._cache_x)  # leave no gradient-enabled value in the scenes
-        self._cache_jacobian = np.stack(columns, axis=-1)
-        return images, self._cache_jacobian
+            dr.forward_to(image, flags=keep_edges)
+            grads.append(dr.grad(image))
+            dr.clear_grad(image)
+    dr.eval(image, grads)
+    return image, grads

@@ -28,6 +28,8 @@ class FitResult:
             equivalents (`seconds / render_seconds`).
         uncertainty: standard errors, correlations and unidentifiable parameters
             from the Jacobian at the solution (`lumo.uncertainty`).
+        settings: `spp`, `resolution` `[w, h]`, `seed` and the number of `targets`.
+        residual_count: the number of residuals (image RMSE = `sqrt(2 loss / count)`).
         images, targets: the final renders and the targets, `(targets, h, w, c)`.
     """
 
@@ -40,6 +42,8 @@ class FitResult:
     method: str
     loss: float
     render_seconds: float | None = None
+    settings: dict[str, Any] | None = None
+    residual_count: int | None = None
     uncertainty: dict[str, Any] | None = None
     images: np.ndarray | None = dataclasses.field(default=None, repr=False)
     targets: np.ndarray | None = dataclasses.field(default=None, repr=False)
@@ -71,6 +75,8 @@ class FitResult:
             "render_equivalents": (None if not self.render_seconds
                                    else self.seconds / self.render_seconds),
             "loss": self.loss,
+            "residual_count": self.residual_count,
+            "settings": self.settings,
             "parameters": self.parameters,
             "relative_errors": self.relative_errors(),
             "uncertainty": self.uncertainty,

@@ -35,14 +35,14 @@ def test_zero_and_dependent_columns_are_named_not_numbered():
 
 
 def test_n_is_unidentifiable_when_ks_is_zero(root):
+    # At ks = 0 the images do not depend on n at all: its Jacobian column is zero.
     spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
-    params = tuple(dataclasses.replace(p, truth=0.0) if p.name == "ks" else p
-                   for p in spec.parameters)
-    spec = spec.replace(parameters=params, scene_set={"resolution": 24})
-    result = lumo.fit(spec)
-    assert result.uncertainty["unidentifiable"] == ["n"]
-    assert result.parameters["n"]["standard_error"] is None
-    assert result.parameters["ks"]["value"] < 1e-3
+    problem = Problem(spec.replace(scene_set={"resolution": 24}))
+    u = problem.uncertainty(np.array([0.0, 40.0]))
+    assert u.unidentifiable == ("n",)
+    assert u.standard_errors[1] is None and u.standard_errors[0] is not None
+    u = problem.uncertainty(np.array([0.4, 40.0]))
+    assert u.unidentifiable == ()
 
 
 @pytest.mark.slow
