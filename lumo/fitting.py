@@ -37,7 +37,7 @@ class Problem:
         scenes = [load_scene(spec.scene, {**spec.scene_set, **t.set}) for t in spec.targets]
         self.renderer = Renderer(scenes, self.packing.keys, spp=spec.render.spp,
                                  seed=spec.render.seed, resolution=spec.render.resolution,
-                                 source=spec.source)
+                                 reseed=spec.render.reseed, source=spec.source)
         if self.renderer.size != sum(self.packing.sizes):
             for p in spec.parameters:
                 width = 3 if any(c.key == p.key and c.channel is not None
@@ -67,7 +67,7 @@ class Problem:
         for i, t in enumerate(spec.targets):
             if t.synthetic:
                 if synthetic is None:
-                    synthetic = self.renderer.render(self.x_truth).copy()
+                    synthetic = self._synthetic()
                 image = synthetic[i]
                 if t.noise > 0:
                     rng = np.random.default_rng(t.noise_seed)
@@ -85,6 +85,19 @@ class Problem:
             else:
                 masks.append(np.ones(shape, dtype=bool))
         return np.stack(images).astype(np.float64), np.stack(masks)
+
+    def _synthetic(self) -> np.ndarray:
+        """The targets rendered at the truth, with `target_spp` and `target_seed`."""
+        r, render = self.renderer, self.spec.render
+        spp, seed, reseed = r.spp, r.seed, r.reseed
+        r.spp = render.target_spp or spp
+        r.seed = seed if render.target_seed is None else render.target_seed
+        r.reseed = False
+        try:
+            self.renderer._assign(self.x_truth)
+            return r._render_all().copy()
+        finally:
+            r.spp, r.seed, r.reseed = spp, seed, reseed
 
     def residual_numpy(self, x) -> np.ndarray:
         images = self.renderer.render(x).astype(np.float64)
@@ -297,9 +310,10 @@ def _adam(problem: Problem, u0, record, on_step):
         components = [dr.gather(mi.Float, u, i) for i in range(renderer.size)]
         renderer.assign(packing.to_physical(components, dr))
         loss = mi.Float(0.0)
+        seed = renderer.next_seed()
         for scene, params, target, weight in zip(renderer.scenes, renderer.params, targets,
                                                  weights, strict=True):
-            image = mi.render(scene, params, spp=renderer.spp, seed=renderer.seed)
+            image = mi.render(scene, params, spp=renderer.spp, seed=seed)
             loss += 0.5 * dr.sum(weight * dr.square(image - target), axis=None)
         dr.backward(loss)
         renderer.renders += 2 * len(renderer.scenes)  # a primal and a reverse pass each

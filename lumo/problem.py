@@ -45,17 +45,21 @@ class Renderer:
         keys: `mi.traverse` keys of Float or Color3f parameters, present in every scene.
         spp: samples per pixel; seed: the sampler's seed (the same every render, so
             that successive renders differ only through the parameters).
+        reseed: draw new samples for every new parameter vector instead (the seed
+            goes up by one each time, as an opaque value, so nothing recompiles).
     """
 
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
                  spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
-                 source=None):
+                 reseed: bool = False, source=None):
         self.scenes = [scenes] if isinstance(scenes, mi.Scene) else list(scenes)
         if not self.scenes:
             raise ValueError("Renderer needs at least one scene")
         self.keys = list(keys)
         self.spp = int(spp)
         self.seed = int(seed)
+        self.reseed = bool(reseed)
+        self._evaluations = 0
         self.params = [mi.traverse(s) for s in self.scenes]
         self.components: list[Component] = []
         for key in self.keys:
@@ -84,6 +88,13 @@ class Renderer:
         self._cache_x: np.ndarray | None = None
         self._cache_images: np.ndarray | None = None
         self._cache_jacobian: np.ndarray | None = None
+
+    def next_seed(self):
+        """The seed of the next evaluation: fixed, or (reseed) a new opaque one."""
+        if not self.reseed:
+            return self.seed
+        self._evaluations += 1
+        return dr.opaque(mi.UInt32, self.seed + self._evaluations)
 
     @property
     def size(self) -> int:
@@ -125,7 +136,8 @@ class Renderer:
 
     # --------------------------------------------------------------------- rendering
     def _render_all(self) -> np.ndarray:
-        images = [mi.render(s, spp=self.spp, seed=self.seed) for s in self.scenes]
+        seed = self.next_seed()
+        images = [mi.render(s, spp=self.spp, seed=seed) for s in self.scenes]
         self.renders += len(self.scenes)
         return np.stack([np.asarray(img, dtype=np.float32) for img in images])
 
@@ -153,6 +165,7 @@ class Renderer:
                 and self._cache_jacobian is not None):
             return self._cache_images, self._cache_jacobian
         images, jacobians = [], []
+        seed = self.next_seed()
         for i, scene in enumerate(self.scenes):
             # Fresh leaves per scene: the graph of one scene's pass, whose edges are
             # kept, must not reach into another's.
@@ -160,7 +173,7 @@ class Renderer:
             for leaf in leaves:
                 dr.enable_grad(leaf)
             self.assign(leaves, only=i)
-            image, grads = _forward_pass(scene, leaves, self.seed, self.spp)
+            image, grads = _forward_pass(scene, leaves, seed, self.spp)
             self.assign([dr.opaque(mi.Float, float(v)) for v in x], only=i)
             del leaves
             images.append(np.asarray(image, dtype=np.float32))

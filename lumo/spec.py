@@ -34,6 +34,9 @@ The format (paths are relative to the fit file):
     spp = 4
     seed = 0
     resolution = [64, 64]                   # optional: overrides the film's size
+    reseed = false                          # optional: new samples at every evaluation
+    target_spp = 256                        # optional: spp and seed of synthetic
+    target_seed = 1                         #   targets (default: the fit's own)
 """
 
 from __future__ import annotations
@@ -86,6 +89,9 @@ class RenderSpec:
     spp: int = 4
     seed: int = 0
     resolution: tuple[int, int] | None = None
+    reseed: bool = False
+    target_spp: int | None = None
+    target_seed: int | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -302,10 +308,18 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
         if not isinstance(resolution, list) or len(resolution) != 2:
             r.fail("render.resolution", f"expected [width, height], got {resolution!r}")
         resolution = tuple(r.integer(v, "render.resolution", 1) for v in resolution)
+    reseed = render_data.get("reseed", False)
+    if not isinstance(reseed, bool):
+        r.fail("render.reseed", f"expected true or false, got {reseed!r}")
     render = RenderSpec(
         spp=r.integer(render_data.get("spp", 4), "render.spp", 1),
         seed=r.integer(render_data.get("seed", 0), "render.seed", 0),
         resolution=resolution,
+        reseed=reseed,
+        target_spp=(None if "target_spp" not in render_data
+                    else r.integer(render_data["target_spp"], "render.target_spp", 1)),
+        target_seed=(None if "target_seed" not in render_data
+                     else r.integer(render_data["target_seed"], "render.target_seed", 0)),
     )
     return FitSpec(
         scene=scene_file,

@@ -43,3 +43,36 @@ def test_later_iterations_compile_nothing(renderer):
     assert launched, "no kernel was launched"
     compiled = [k for k in launched if not k.get("cache_hit", False)]
     assert not compiled, f"{len(compiled)} kernels were compiled after the first step"
+
+
+def test_reseed_draws_new_samples_without_recompiling(phong_scene_path):
+    scene = lumo.load_scene(phong_scene_path, {"resolution": 24})
+    renderer = lumo.Renderer([scene], ["mat.ks", "mat.n"], spp=1, seed=3, reseed=True)
+    a = renderer.render(np.array([0.4, 40.0])).copy()
+    renderer.render_with_jacobian(np.array([0.5, 40.0]))
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()
+        b = renderer.render(np.array([0.4, 40.0001])).copy()
+        renderer.render_with_jacobian(np.array([0.41, 40.0]))
+        history = dr.kernel_history()
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert np.abs(a - b).max() > 1e-3  # other pixel samples, not the tiny change in n
+    compiled = [k for k in history if k.get("type") == dr.KernelType.JIT
+                and not k.get("cache_hit", False)]
+    assert not compiled
+
+
+def test_synthetic_targets_can_use_their_own_spp_and_seed(root):
+    import dataclasses
+
+    from lumo.fitting import Problem
+
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    spec = spec.replace(scene_set={"resolution": 24})
+    same = Problem(spec)
+    assert same.loss(same.x_truth) == 0.0
+    other = Problem(spec.replace(render=dataclasses.replace(spec.render, target_spp=64,
+                                                            target_seed=9)))
+    assert other.loss(other.x_truth) > 0.0
