@@ -122,6 +122,26 @@ def _fit(args) -> int:
     return 0
 
 
+def _inspect(args) -> int:
+    from lumo import backend
+    from lumo.analysis import analyse
+    from lumo.scene import load_scene
+
+    backend.set_variant(args.variant)
+    keys: list[str] = []
+    values = _parse_sets(args.set or [])
+    if args.fit:
+        from lumo.spec import load_spec
+
+        spec = load_spec(args.fit)
+        keys = [p.key for p in spec.parameters]
+        values = {**spec.scene_set, **values}
+    scene = load_scene(args.scene, values)
+    for line in analyse(scene, keys).lines():
+        print(line)
+    return 0
+
+
 def _report(args) -> int:
     from lumo.report import report
 
@@ -164,6 +184,14 @@ def build_parser() -> argparse.ArgumentParser:
     fit.set_defaults(run=_fit)
     from lumo.batch import add_parser as add_batch_parser
     add_batch_parser(commands)
+    inspect = commands.add_parser("inspect", help="what a scene (and a fit) needs")
+    inspect.add_argument("scene", help="Mitsuba XML scene")
+    inspect.add_argument("fit", nargs="?", help="fit file (TOML) whose parameters to show")
+    inspect.add_argument("--set", action="append", metavar="NAME=VALUE",
+                         help="a $name scene parameter")
+    common(inspect)
+    inspect.set_defaults(run=_inspect)
+
     report = commands.add_parser("report", help="figures and tables of error against time")
     report.add_argument("results", nargs="+", help="result.json files or folders of them")
     report.add_argument("-o", "--output", required=True, help="output folder")

@@ -1,0 +1,129 @@
+"""What a scene and a fit need: `lumo inspect SCENE [FIT.toml]`.
+
+For each material: its plugin, the lobes it uses (a lobe whose weight is zero and that
+no fitted parameter touches is not needed), and the fitted parameters that belong to
+it; for the scene: whether reflection or refraction recursion is needed (a delta or
+transmissive BSDF), whether an occluder can exist (shadow rays), and which share of
+the pixels each material covers (traced at the pixel centres).
+
+Importing this module imports no JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+# Which property weights which lobe, per lumo plugin; a lobe is in use when its
+# weight is non-zero or fitted.
+LOBE_WEIGHTS = {
+    "PhongBSDF": {"diffuse": ("kd",), "specular": ("ks",)},
+    "CookTorranceBSDF": {"diffuse": ("kd",), "specular": ("ks",)},
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Material:
+    id: str
+    plugin: str
+    lobes: tuple[str, ...]
+    unused_lobes: tuple[str, ...]
+    fitted: tuple[str, ...]
+    transmissive: bool
+    delta: bool
+    coverage: float  # share of the pixels whose centre ray sees this material first
+
+
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    materials: tuple[Material, ...]
+    recursion: bool
+    shadows: bool
+    emitters: tuple[str, ...]
+    integrator: str
+    resolution: tuple[int, int]
+    fitted_coverage: float  # share of the pixels that some fitted material covers
+
+    def lines(self) -> list[str]:
+        w, h = self.resolution
+        out = [f"integrator {self.integrator}, film {w}x{h}",
+               f"emitters: {', '.join(self.emitters) or 'none'}",
+               "recursion (mirror/refraction rays): "
+               + ("needed" if self.recursion else "not needed"),
+               f"shadow rays: {'needed' if self.shadows else 'not needed (no occluder)'}"]
+        for m in self.materials:
+            unused = f"; not needed: {', '.join(m.unused_lobes)}" if m.unused_lobes else ""
+            fitted = f"; fitted: {', '.join(m.fitted)}" if m.fitted else ""
+            out.append(f"material {m.id} ({m.plugin}): lobes {', '.join(m.lobes) or 'none'}"
+                       f"{unused}{fitted}; covers {100 * m.coverage:.1f}% of the pixels")
+        if any(m.fitted for m in self.materials):
+            out.append(f"pixels covered by fitted materials: {100 * self.fitted_coverage:.1f}%")
+        return out
+
+
+def _coverage(scene: mi.Scene, bsdfs) -> tuple[list[float], tuple[int, int]]:
+    """Per BSDF, the share of the pixel-centre rays whose first hit has it."""
+    sensor = scene.sensors()[0]
+    w, h = (int(v) for v in sensor.film().size())
+    j, i = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    film = mi.Point2f(((i + 0.5) / w).ravel(), ((j + 0.5) / h).ravel())
+    with dr.suspend_grad():
+        ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5))
+        si = scene.ray_intersect(ray)
+        hits = si.bsdf()
+        shares = [float(dr.count(si.is_valid() & (hits == mi.BSDFPtr(b)))[0]) / (w * h)
+                  for b in bsdfs]
+    return shares, (w, h)
+
+
+def _kind(obj) -> str:
+    """A plugin object's class name as Mitsuba prints it (`PointLight`, ...)."""
+    return str(obj).split("[", 1)[0].strip() or type(obj).__name__
+
+
+def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
+    """Analyse `scene`; `fitted_keys` are the `mi.traverse` keys a fit changes."""
+    params = mi.traverse(scene)
+    fitted_keys = tuple(fitted_keys)
+    bsdfs = []
+    for shape in scene.shapes():
+        bsdf = shape.bsdf()
+        if bsdf is not None and all(bsdf is not b for b in bsdfs):
+            bsdfs.append(bsdf)
+    shares, resolution = _coverage(scene, bsdfs)
+    materials = []
+    for bsdf, share in zip(bsdfs, shares, strict=True):
+        shape = next(s for s in scene.shapes() if s.bsdf() is bsdf)
+        name = bsdf.id() or shape.id()
+        plugin = type(bsdf).__name__
+        prefix = f"{name}."
+        fitted = tuple(k[len(prefix):] for k in fitted_keys if k.startswith(prefix))
+        used, unused = [], []
+        for lobe, weights in LOBE_WEIGHTS.get(plugin, {}).items():
+            values = [np.asarray(params[prefix + w]) for w in weights if prefix + w in params]
+            active = any(w in fitted for w in weights) or any(np.any(v != 0) for v in values)
+            (used if active else unused).append(lobe)
+        flags = bsdf.flags()
+        materials.append(Material(
+            id=name, plugin=plugin, lobes=tuple(used), unused_lobes=tuple(unused),
+            fitted=fitted,
+            transmissive=mi.has_flag(flags, mi.BSDFFlags.Transmission),
+            delta=mi.has_flag(flags, mi.BSDFFlags.Delta),
+            coverage=share,
+        ))
+    shapes = scene.shapes()
+    # One convex shape cannot shadow itself beyond the N.L test; anything else can.
+    shadows = len(shapes) > 1 or any(s.is_mesh() for s in shapes)
+    fitted_coverage = sum(m.coverage for m in materials if m.fitted)
+    return Analysis(
+        materials=tuple(materials),
+        recursion=any(m.transmissive or m.delta for m in materials),
+        shadows=shadows,
+        emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),
+        integrator=_kind(scene.integrator()),
+        resolution=resolution,
+        fitted_coverage=fitted_coverage,
+    )
