@@ -113,6 +113,8 @@ def _fit(args) -> int:
                       se if isinstance(se, str) else fmt(se),
                       "-" if err is None else f"{err:.2e}")
     console.print(table)
+    if result.status != "successful":
+        console.print(f"{result.status}: {result.reason}")
     if unidentifiable:
         names = ", ".join(sorted(unidentifiable))
         console.print(f"the targets carry no information about: {names}")

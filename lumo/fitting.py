@@ -175,6 +175,49 @@ class Problem:
         return out
 
 
+ILL_CONDITIONED = 1e7  # condition number of the column-scaled Jacobian
+
+
+def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str]:
+    """The fit's status and a sentence saying why, where the solver's own status
+    would claim more than the targets support.
+
+    A solver can report `successful` on a parameter the targets say nothing about (it
+    stopped moving because nothing moves it): that fit is `unidentifiable`, naming
+    the parameters and, where lumo knows it, the reason ("n unidentifiable: ks is 0").
+    A nearly singular Jacobian makes it `ill_conditioned`.
+    """
+    if uncertainty.unidentifiable:
+        fitted = dict(zip([p.key for p in problem.spec.parameters],
+                          problem.packing.unflatten(x).values(), strict=True))
+        scene = problem.renderer.params[0]
+        reasons = []
+        for name in uncertainty.unidentifiable:
+            p = next(p for p in problem.spec.parameters if name.split("[")[0] == p.name)
+            ks_key = p.key.rsplit(".", 1)[0] + ".ks"
+            ks = fitted.get(ks_key)
+            if ks is None and ks_key in scene.keys():
+                ks = float(np.asarray(scene[ks_key]).reshape(-1)[0])
+            if p.key.endswith(".n") and ks is not None and abs(ks) < 1e-6:
+                reasons.append(f"{name} unidentifiable: ks is 0")
+            elif p.key.endswith(".n"):
+                reasons.append(f"{name} unidentifiable: the highlight covers no pixel, or "
+                               f"the targets do not depend on it")
+            else:
+                reasons.append(f"{name} unidentifiable: the targets do not depend on it")
+        return "unidentifiable", "; ".join(reasons)
+    if uncertainty.condition > ILL_CONDITIONED:
+        return "ill_conditioned", (f"ill-conditioned: the Jacobian's condition number is "
+                                   f"{uncertainty.condition:.2g}")
+    messages = {
+        "successful": "converged within the solver's tolerance",
+        "max_steps_reached": "stopped at max_steps before converging",
+        "nonlinear_divergence": "the solver diverged",
+        "nonfinite": "non-finite values appeared during the solve",
+    }
+    return status, messages.get(status, status)
+
+
 def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
         max_steps: int | None = None, variant: str | None = None,
         on_step: Callable[[dict], None] | None = None) -> FitResult:
@@ -241,8 +284,10 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     # The analysis at the solution costs one Jacobian; it is not part of the solve's
     # seconds and renders.
     uncertainty = problem.uncertainty(x)
+    status, reason = diagnose(outcome.status, problem, x, uncertainty)
     return FitResult(
-        status=outcome.status,
+        status=status,
+        reason=reason,
         steps=outcome.steps,
         renders=renders,
         seconds=seconds,

@@ -215,7 +215,9 @@ def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int):
         film.put_block(block)
         image = film.develop()
         grads = []
-        keep_edges = dr.ADFlag.ClearInterior | dr.ADFlag.ClearInput
+        # Keep the edges for the next leaf; an image that does not depend on a leaf
+        # (ks = 0 makes it independent of n) has a zero derivative, not an error.
+        keep_edges = dr.ADFlag.ClearInterior | dr.ADFlag.ClearInput | dr.ADFlag.AllowNoGrad
         for leaf in leaves:
             dr.set_grad(leaf, 1.0)
             dr.forward_to(image, flags=keep_edges)

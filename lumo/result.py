@@ -16,8 +16,9 @@ class FitResult:
     """The outcome of one fit.
 
     Attributes:
-        status: how the solver ended (`successful`, `max_steps_reached`, or
-            optimistix's message for another outcome); never an exception.
+        status: how the fit ended (`successful`, `max_steps_reached`,
+            `unidentifiable`, `ill_conditioned`, or optimistix's name for another
+            outcome); never an exception. reason: a sentence saying why.
         steps: solver steps taken; renders: primal renders plus forward/reverse passes.
         seconds: wall-clock time of the solve (scene loading and targets excluded).
         parameters: per name, `{"value", "init", "truth"}` in physical units (a float,
@@ -41,6 +42,7 @@ class FitResult:
     history: list[dict[str, Any]]
     method: str
     loss: float
+    reason: str = ""
     render_seconds: float | None = None
     settings: dict[str, Any] | None = None
     residual_count: int | None = None
@@ -67,6 +69,7 @@ class FitResult:
     def to_json(self) -> dict[str, Any]:
         return {
             "status": self.status,
+            "reason": self.reason,
             "method": self.method,
             "steps": self.steps,
             "renders": self.renders,

@@ -75,3 +75,12 @@ def test_predicted_errors_match_the_spread_over_noise_draws(root):
     ratio = predicted.mean(axis=0) / spread
     assert np.all(np.abs(ratio - 1) < 0.2), f"predicted/spread = {ratio}"
     assert np.all(rmse <= 1.2 * crb), f"rmse {rmse} against the bound {crb}"
+
+
+def test_a_fit_of_n_with_ks_zero_says_why(root):
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    n_only = tuple(p for p in spec.parameters if p.name == "n")
+    result = lumo.fit(spec.replace(parameters=n_only, scene_set={"resolution": 24, "ks": 0.0}))
+    assert result.status == "unidentifiable"
+    assert result.reason == "n unidentifiable: ks is 0"
+    assert result.parameters["n"]["standard_error"] is None
