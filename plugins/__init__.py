@@ -13,7 +13,11 @@ import pathlib
 
 import mitsuba as mi
 
-PLUGINS = {"lumo_phong": "phong", "lumo_whitted": "whitted"}
+PLUGINS = {
+    "lumo_phong": "phong",
+    "lumo_whitted": "whitted",
+    "lumo_cooktorrance": "cooktorrance",
+}
 _registered: set[str] = set()
 
 

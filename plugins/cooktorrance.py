@@ -1,0 +1,162 @@
+"""`lumo_cooktorrance`: the Cook-Torrance BSDF of MODELS.md section 2.
+
+A thin class over `lumo.models.cook_torrance`: it holds the parameters, declares its
+lobes and exposes `kd`, `ks`, `roughness` and `eta` to `mi.traverse` as
+differentiable. Properties:
+
+    kd            RGB   diffuse colour K_d, each channel >= 0       (default 0.5)
+    ks            float specular coefficient K_s, >= 0              (default 0.5)
+    roughness     float m, the Beckmann RMS slope (GGX: alpha), > 0 (default 0.2)
+    eta           float relative index of refraction, > 0           (default 1.5)
+    convention    str   cook1982 | modern                           (default cook1982)
+    distribution  str   beckmann | ggx                              (default beckmann)
+    fresnel       str   exact | schlick                             (default exact)
+    masking       str   vcavity | smith                             (default vcavity)
+
+The defaults are the notes' choices. The ambient colour `ka` that `lumo_whitted` asks
+for is `kd`.
+
+Sampling is a mixture of cosine-weighted hemisphere sampling (the diffuse lobe) and
+sampling of the specular lobe by its distribution (`D (N.H)` for the half vector),
+the specular lobe chosen with probability `s / (s + mean(kd))`, where
+`s = ks F(N.V)` estimates the lobe's share of the reflected light.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from lumo.models import cook_torrance as model
+from lumo.models import fresnel as fresnel_model
+from lumo.models import microfacet
+
+_NAME = "lumo_cooktorrance"
+
+
+def _color(props, name, default):
+    if name not in props:
+        return mi.Color3f(default)
+    value = props[name]
+    if isinstance(value, float | int):
+        value = [float(value)] * 3
+    else:
+        value = [float(c) for c in mi.ScalarColor3f(value)]
+    if not all(c >= 0 for c in value):
+        shown = ", ".join(f"{c:g}" for c in value)
+        raise ValueError(f"{_NAME}: property '{name}' must be >= 0 in every channel, got [{shown}]")
+    return mi.Color3f(*value)
+
+
+def _number(props, name, default, *, positive):
+    value = float(props.get(name, default))
+    if positive and not value > 0:
+        raise ValueError(f"{_NAME}: property '{name}' must be > 0, got {value}")
+    if not positive and not value >= 0:
+        raise ValueError(f"{_NAME}: property '{name}' must be >= 0, got {value}")
+    return mi.Float(value)
+
+
+def _choice(props, name, default, choices):
+    value = str(props.get(name, default))
+    if value not in choices:
+        raise ValueError(f"{_NAME}: property '{name}' must be one of {choices}, got {value!r}")
+    return value
+
+
+class CookTorranceBSDF(mi.BSDF):
+    def __init__(self, props: mi.Properties):
+        mi.BSDF.__init__(self, props)
+        self.kd = _color(props, "kd", 0.5)
+        self.ks = _number(props, "ks", 0.5, positive=False)
+        self.roughness = _number(props, "roughness", 0.2, positive=True)
+        self.eta = _number(props, "eta", 1.5, positive=True)
+        self.convention = _choice(props, "convention", "cook1982", model.CONVENTIONS)
+        self.distribution = _choice(props, "distribution", "beckmann", microfacet.DISTRIBUTIONS)
+        self.fresnel = _choice(props, "fresnel", "exact", fresnel_model.FRESNELS)
+        self.masking = _choice(props, "masking", "vcavity", microfacet.MASKINGS)
+        diffuse = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
+        glossy = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
+        self.m_components = [diffuse, glossy]
+        self.m_flags = diffuse | glossy
+
+    # The probability of sampling the specular lobe rather than the diffuse one. It is a
+    # sampling heuristic only: any value in [0, 1] gives an unbiased estimate.
+    def _specular_probability(self, v):
+        weight_s = self.ks * fresnel_model.fresnel(v.z, self.eta, self.fresnel)
+        total = weight_s + dr.mean(self.kd)
+        return dr.select(total > 0, weight_s / dr.select(total > 0, total, 1.0), 0.0)
+
+    def _pdf(self, v, l, p_specular):
+        pdf_diffuse = mi.warp.square_to_cosine_hemisphere_pdf(l)
+        pdf_lobe = model.specular_pdf(v, l, self.roughness, self.distribution)
+        pdf = (1.0 - p_specular) * pdf_diffuse + p_specular * pdf_lobe
+        return dr.select((v.z > 0) & (l.z > 0), pdf, 0.0)
+
+    def _eval(self, v, l):
+        return model.cook_torrance(v, l, self.kd, self.ks, self.roughness, self.eta,
+                                   self.convention, self.distribution, self.fresnel,
+                                   self.masking)
+
+    def sample(self, ctx, si, sample1, sample2, active=True):
+        v = si.wi
+        p_specular = self._specular_probability(v)
+        choose_lobe = sample1 < p_specular
+        l_diffuse = mi.warp.square_to_cosine_hemisphere(sample2)
+        l_lobe = model.sample_specular(v, self.roughness, sample2, self.distribution)
+        l = dr.select(choose_lobe, l_lobe, l_diffuse)
+
+        bs = dr.zeros(mi.BSDFSample3f)
+        bs.wo = l
+        bs.pdf = self._pdf(v, l, p_specular)
+        bs.eta = 1.0
+        bs.sampled_component = dr.select(choose_lobe, mi.UInt32(1), mi.UInt32(0))
+        bs.sampled_type = dr.select(
+            choose_lobe,
+            mi.UInt32(+mi.BSDFFlags.GlossyReflection),
+            mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
+        )
+        valid = active & (v.z > 0) & (l.z > 0) & (bs.pdf > 0)
+        weight = self._eval(v, l) / dr.select(valid, bs.pdf, 1.0)
+        return bs, dr.select(valid, weight, 0.0)
+
+    def eval(self, ctx, si, wo, active=True):
+        return dr.select(active, self._eval(si.wi, wo), 0.0)
+
+    def pdf(self, ctx, si, wo, active=True):
+        v = si.wi
+        return dr.select(active, self._pdf(v, wo, self._specular_probability(v)), 0.0)
+
+    def eval_pdf(self, ctx, si, wo, active=True):
+        return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
+
+    def eval_diffuse_reflectance(self, si, active=True):
+        return self.kd
+
+    def eval_attribute_3(self, name, si, active=True):
+        # `ka`, the ambient colour K_a that `lumo_whitted` multiplies by I_a, is K_d.
+        if name in ("ka", "kd"):
+            return self.kd
+        return mi.Color3f(0.0)
+
+    def has_attribute(self, name, active=True):
+        return name in ("ka", "kd")
+
+    def traverse(self, callback):
+        callback.put("kd", self.kd, mi.ParamFlags.Differentiable)
+        callback.put("ks", self.ks, mi.ParamFlags.Differentiable)
+        callback.put("roughness", self.roughness, mi.ParamFlags.Differentiable)
+        callback.put("eta", self.eta, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys):
+        pass
+
+    def to_string(self):
+        return (
+            f"CookTorranceBSDF[kd={self.kd}, ks={self.ks}, roughness={self.roughness}, "
+            f"eta={self.eta}, convention={self.convention}, distribution={self.distribution}, "
+            f"fresnel={self.fresnel}, masking={self.masking}]"
+        )
+
+
+mi.register_bsdf(_NAME, lambda props: CookTorranceBSDF(props))
