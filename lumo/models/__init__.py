@@ -5,4 +5,8 @@ directions and plain parameters, and knows nothing of Mitsuba's classes: the plu
 in `plugins/` wrap these functions and do nothing else. One module per model:
 
 - `lumo.models.phong`: Phong in the Blinn form and the mirror-lobe variant.
+- `lumo.models.fresnel`: the dielectric Fresnel reflectance, exact and Schlick's.
+- `lumo.models.microfacet`: Beckmann and GGX distributions, V-cavity and Smith masking,
+  half-vector sampling.
+- `lumo.models.cook_torrance`: Cook-Torrance in the `cook1982` and `modern` conventions.
 """
