@@ -94,9 +94,18 @@ def write_json(path, data: Any) -> pathlib.Path:
     return _atomic(pathlib.Path(path), lambda tmp: tmp.write_text(text), suffix=".json")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _atomic(path: pathlib.Path, write, suffix: str) -> pathlib.Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
+    # mkstemp creates the file 0600; results are for everyone the umask lets read them
+    # (a cluster's shared file system), as a plain open() would have made them.
+    os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     tmp = pathlib.Path(name)
     try:

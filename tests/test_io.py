@@ -55,3 +55,12 @@ def test_json_is_written_atomically(tmp_path):
     path = write_json(tmp_path / "r" / "result.json", {"a": 1})
     assert path.read_text() == '{\n  "a": 1\n}\n'
     assert [p.name for p in path.parent.iterdir()] == ["result.json"]
+
+
+def test_results_are_readable_as_a_plain_open_would_make_them(tmp_path):
+    import os
+
+    path = write_json(tmp_path / "result.json", {"a": 1})
+    mask = os.umask(0)
+    os.umask(mask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~mask
