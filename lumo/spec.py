@@ -200,6 +200,8 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
     r = _Reader(file)
     if not isinstance(data, dict):
         r.fail("", f"expected a table at the top, got {data!r}")
+    if "suite" in data:
+        r.fail("suite", "this is a suite of fits, not one fit: run it with `lumo batch`")
     r.keys(data, _TOP, "")
 
     scene = r.table(data, "scene", "scene", required=True)

@@ -42,6 +42,7 @@ def test_defaults_and_transforms():
 
 @pytest.mark.parametrize("path,value,message", [
     (["scenery"], {}, "unknown key 'scenery' (did you mean 'scene'?)"),
+    (["suite"], {}, "run it with `lumo batch`"),
     (["scene", "file"], DELETE, "field 'scene.file': missing"),
     (["targets"], [], "field 'targets': expected one or more"),
     (["targets", 0, "synthetic"], "yes", "field 'targets[0].synthetic': expected true or false"),
