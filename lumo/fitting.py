@@ -25,7 +25,7 @@ from lumo.problem import Renderer
 from lumo.result import FitResult
 from lumo.scene import load_scene
 from lumo.solvers import Outcome
-from lumo.spec import FitSpec, load_spec
+from lumo.spec import FitSpec, load_spec, validate_spec
 
 
 class Problem:
@@ -238,6 +238,8 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     """
     if not isinstance(spec, FitSpec):
         spec = load_spec(spec)
+    else:
+        validate_spec(spec)  # built in Python: the checks a fit file gets
     if method is not None or max_steps is not None:
         solver = spec.solver
         from dataclasses import replace

@@ -334,6 +334,42 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
     )
 
 
+def validate_spec(spec: FitSpec) -> FitSpec:
+    """Check a `FitSpec` built in Python (not read by `parse_spec`) as a file would be.
+
+    Raises:
+        SpecError: the same errors `parse_spec` raises for the same values.
+    """
+    data: dict[str, Any] = {
+        "scene": {"file": str(spec.scene), "set": dict(spec.scene_set)},
+        "targets": [],
+        "parameters": {},
+        "solver": dataclasses.asdict(spec.solver),
+        "render": {k: v for k, v in dataclasses.asdict(spec.render).items() if v is not None},
+    }
+    for t in spec.targets:
+        target = {"synthetic": t.synthetic, "set": dict(t.set), "weight": t.weight,
+                  "noise": t.noise, "noise_seed": t.noise_seed}
+        if t.image is not None:
+            target["image"] = str(t.image)
+            del target["synthetic"]
+        if t.mask is not None:
+            target["mask"] = str(t.mask)
+        data["targets"].append(target)
+    for p in spec.parameters:
+        entry: dict[str, Any] = {"key": p.key, "bounds": list(p.bounds),
+                                 "transform": p.transform}
+        for name in ("init", "truth"):
+            value = getattr(p, name)
+            if value is not None:
+                entry[name] = list(value) if isinstance(value, tuple) else value
+        data["parameters"][p.name] = entry
+    if isinstance(data["render"].get("resolution"), tuple):
+        data["render"]["resolution"] = list(data["render"]["resolution"])
+    parse_spec(data, spec.source)
+    return spec
+
+
 def load_spec(path) -> FitSpec:
     """Read and validate a fit file (TOML).
 

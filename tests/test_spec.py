@@ -87,3 +87,17 @@ def test_paths_are_relative_to_the_fit_file(tmp_path):
     spec = load_spec(path)
     assert spec.scene == path.parent / "../s.xml"
     assert spec.targets[0].image == path.parent / "t.exr"
+
+
+def test_a_spec_built_in_python_is_checked_too(root):
+    import dataclasses
+
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    bad = tuple(dataclasses.replace(p, bounds=(10.0, 1.0)) if p.name == "n" else p
+                for p in spec.parameters)
+    with pytest.raises(lumo.SpecError, match=r"parameters\.n\.bounds': lo must be < hi"):
+        lumo.fit(spec.replace(parameters=bad))
+    bad = tuple(dataclasses.replace(p, init=5000.0) if p.name == "n" else p
+                for p in spec.parameters)
+    with pytest.raises(lumo.SpecError, match=r"parameters\.n\.init': 5000.0 lies outside"):
+        lumo.fit(spec.replace(parameters=bad))

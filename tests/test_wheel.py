@@ -49,7 +49,10 @@ def test_wheel_in_a_clean_venv_registers_the_plugins(tmp_path, root):
     code = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
     purelib = subprocess.run([python, "-c", code], capture_output=True, text=True,
                              check=True).stdout.strip()
-    deps = [p for p in site.getsitepackages() if pathlib.Path(p).is_dir()]
+    # Every site-packages this interpreter sees (its own, and any a .pth file added).
+    deps = list(dict.fromkeys(
+        p for p in [*site.getsitepackages(), *sys.path]
+        if p.endswith("site-packages") and pathlib.Path(p).is_dir()))
     (pathlib.Path(purelib) / "_lumo_test_deps.pth").write_text("\n".join(deps) + "\n")
     install = subprocess.run([python, "-m", "pip", "install", "--no-deps", "--no-index", "--quiet",
                               str(wheel)], capture_output=True, text=True, timeout=600)
