@@ -17,6 +17,8 @@ PLUGINS = {
     "lumo_phong": "phong",
     "lumo_whitted": "whitted",
     "lumo_cooktorrance": "cooktorrance",
+    "lumo_hall": "hall",
+    "lumo_blend": "blend",
 }
 _registered: set[str] = set()
 

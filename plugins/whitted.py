@@ -1,23 +1,50 @@
-"""`lumo_whitted`: deterministic direct illumination in the manner of Whitted (1980).
+"""`lumo_whitted`: deterministic ray tracing in the manner of Whitted (1980) and Hall (1983).
 
-This first part of the integrator (reflection and refraction recursion come with the
-Hall model) computes, at the first surface a camera ray hits,
+At every surface a ray hits, the local terms
 
-    I = I_a K_a + sum_i S_i f_i I_p,i f(V, L_i) (N.L_i)
+    I = I_a K_a + sum_i S_i f_i I_p,i f(V, L_i) |N.L_i|
 
-summing over *every* emitter (no random choice among lights): point, spot and
-directional lights are evaluated exactly with a ray-traced shadow factor `S_i`; area
-lights are sampled once per camera sample (emitter sampling, soft shadows). Emitters
-and the background seen directly are added. Properties:
+sum over *every* emitter (no random choice among lights): point, spot and directional
+lights are evaluated exactly with a ray-traced shadow factor `S_i`; area lights are
+sampled once per camera sample (emitter sampling, soft shadows). `f` is the BSDF's
+smooth part, so a light on the far side of a transmissive surface gives its diffuse
+transmission and transmitted highlight. Emitters and the background seen directly are
+added. Then the recursion, `+ I_s K_s' + I_t K_t'`: at a surface with delta components
+(`lumo_hall`'s mirror ray `S` and refracted ray `T`, `lumo_blend`'s unbent ray, Mitsuba's
+own `dielectric`, `conductor`, ...) the integrator asks the BSDF for each delta
+direction and its weight, and traces both, deterministically, to `max_depth`. Under
+total internal reflection `lumo_hall` gives all to the mirror ray.
 
-    ambient   RGB   the ambient intensity I_a (default 0); K_a comes from the BSDF's
-                    `ka` attribute, or its diffuse reflectance where it has none
-    shadows   bool  trace shadow rays (default true)
-    hide_emitters bool  do not show emitters seen directly (default false)
+The directions stay attached to the parameters they depend on (`eta`), and Dr.Jit
+differentiates `scene.ray_intersect` with respect to the ray: the image is
+differentiable in `eta` through where the refracted rays land, which Mitsuba's own
+integrators, which detach sampled directions, cannot give.
+
+Shadow rays: an opaque blocker blocks; a blocker with a `transmittance` attribute
+(`lumo_hall`: `K_t'`; `lumo_blend`: `t`) filters the light by it without bending it,
+as Hall assumes. Properties:
+
+    ambient       RGB   the ambient intensity I_a (default 0); K_a comes from the BSDF's
+                        `ka` attribute (0 where it has none)
+    shadows       bool  trace shadow rays (default true)
+    hide_emitters bool  do not show emitters seen directly by the camera (default false)
+    max_depth     int   the longest branch of the ray tree, in segments, as in
+                        Mitsuba's integrators (default 6): 1 shows the emitters seen
+                        directly, 2 adds the local terms at the first hit, each more
+                        follows S and T once more; -1 (unbounded) is refused, since
+                        the tree branches
+    max_blockers  int   the transmissive surfaces a shadow ray may cross; one that
+                        meets more counts as blocked (default 4)
+
+Cost: a scene with no delta component anywhere traces no secondary ray and runs the
+single-kernel direct-lighting pass of an opaque scene (decided per render from the
+shapes' BSDF flags, as are filtered shadow rays, which need a transmissive surface).
+Otherwise the tree is traced breadth first, one level at a time: each level's
+surviving rays are compacted (`dr.compress`) before they are traced, so a level costs
+what its live rays cost.
 
 It derives from Mitsuba's `ADIntegrator`, so `mi.render(scene, params)` differentiates
-it in forward and reverse mode: no sampled direction here depends on a material
-parameter, so the radiance needs no special treatment.
+it in forward and reverse mode.
 """
 
 from __future__ import annotations
@@ -25,48 +52,192 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+_DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
+
+
+def _scene_flags(scene):
+    """`(traces, filters)`: whether any shape has a delta component (secondary rays),
+    and whether any transmits (shadow rays that may cross a surface)."""
+    flags = 0
+    for shape in scene.shapes():
+        bsdf = shape.bsdf()
+        if bsdf is not None:
+            flags |= int(bsdf.flags())
+    return bool(flags & int(mi.BSDFFlags.Delta)), bool(flags & int(mi.BSDFFlags.Transmission))
+
+
+def _concat(*arrays):
+    """Dr.Jit arrays of one type end to end (component by component for vectors)."""
+    if dr.depth_v(arrays[0]) > 1:
+        return type(arrays[0])(*[dr.concat([a[i] for a in arrays])
+                                 for i in range(len(arrays[0]))])
+    return dr.concat(list(arrays))
+
 
 class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     def __init__(self, props: mi.Properties):
         super().__init__(props)
+        if self.max_depth == 0xFFFFFFFF:
+            raise ValueError("lumo_whitted: 'max_depth' must be >= 0: the ray tree branches "
+                             "at every transmissive surface, so it cannot be unbounded")
         ambient = props.get("ambient", 0.0)
         if isinstance(ambient, float | int):
             ambient = float(ambient)
         self.ambient = mi.Color3f(ambient)
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
+        self.max_blockers = int(props.get("max_blockers", 4))
+        if self.max_blockers < 0:
+            raise ValueError(f"lumo_whitted: 'max_blockers' must be >= 0, "
+                             f"got {self.max_blockers}")
 
     def sample(self, mode, scene, sampler, ray, active=True, **kwargs):
+        traces, filters = _scene_flags(scene)
+        filters &= self.shadows
         ray = mi.Ray3f(ray)
         si = scene.ray_intersect(ray, active)
         valid = si.is_valid()
         L = mi.Spectrum(0.0)
 
         # ---------------------- Emitters seen directly ----------------------
-        if not self.hide_emitters:
+        if not self.hide_emitters and self.max_depth >= 1:
             L += si.emitter(scene, active).eval(si, active)
 
-        # --------------------------- Ambient term ---------------------------
+        # ------------------- Local terms at the first hit -------------------
         bsdf = si.bsdf(ray)
-        if dr.any(dr.max(self.ambient) > 0):
-            k_a = bsdf.eval_attribute_3("ka", si, active & valid)
-            L += dr.select(valid, self.ambient * k_a, 0.0)
+        if self.max_depth >= 2:
+            L += self._local(scene, si, bsdf, sampler.next_2d, active & valid, filters)
 
-        # ------------------- Direct light, every emitter --------------------
+        # ---------------------------- The ray tree --------------------------
+        if traces and self.max_depth >= 2:
+            # Computed in the first level's launch rather than traced again at the end.
+            dr.schedule(L, valid)
+            L += self._ray_tree(scene, sampler, si, bsdf, active & valid, filters)
+        return L, valid, [], None
+
+    # ------------------------------------------------------------------ local terms
+    def _local(self, scene, si, bsdf, next_2d, active, filters):
+        """Ambient plus every emitter's direct light at `si`; `next_2d(mask)` gives the
+        emitters' samples."""
+        L = mi.Spectrum(0.0)
+        if dr.any(dr.max(self.ambient) > 0):
+            k_a = bsdf.eval_attribute_3("ka", si, active)
+            L += dr.select(active, self.ambient * k_a, 0.0)
+
         ctx = mi.BSDFContext()
-        lit = active & valid & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+        lit = active & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
         for emitter in scene.emitters():
-            ds, radiance = emitter.sample_direction(si, sampler.next_2d(lit), lit)
+            ds, radiance = emitter.sample_direction(si, next_2d(lit), lit)
             ok = lit & (ds.pdf > 0)
-            if self.shadows:
+            if filters:
+                radiance *= self._transmittance(scene, si, ds.p, ok)
+            elif self.shadows:
                 ok &= ~scene.ray_test(si.spawn_ray_to(ds.p), ok)
             f = bsdf.eval(ctx, si, si.to_local(ds.d), ok)
             L += dr.select(ok, f * radiance, 0.0)
+        return L
 
-        return L, valid, [], None
+    def _transmittance(self, scene, si, target, active):
+        """The shadow factor from `si` to the point `target`: 0 behind an opaque
+        blocker, else the product of the `transmittance` of the transmissive surfaces
+        crossed (the ray goes on straight through them); 0 past `max_blockers` of them."""
+        factor = mi.Float(1.0)
+        ray = si.spawn_ray_to(target)
+        for crossing in range(self.max_blockers + 1):
+            hit = scene.ray_intersect(ray, active)
+            blocked = active & hit.is_valid()
+            if crossing == self.max_blockers:
+                return dr.select(blocked, 0.0, factor)
+            passes = hit.bsdf(ray).eval_attribute_1("transmittance", hit, blocked)
+            factor = dr.select(blocked, factor * passes, factor)
+            active = blocked & (passes > 0)
+            ray = hit.spawn_ray_to(target)
+        return factor
+
+    # --------------------------------------------------------------------- the tree
+    def _children(self, si, bsdf, index, active):
+        """The delta rays leaving each hit of a level.
+
+        Returns:
+            `(link, ray, index)`: `link`, one `(weight, keep, position)` per delta
+            component, each an array over the parents: the BSDF's weight of the child,
+            whether it is traced, and its position among the traced children; `ray`
+            the traced children, compacted, and `index` their camera samples.
+        """
+        weights, keeps, origins, directions = [], [], [], []
+        for flag in _DELTA:
+            ctx = mi.BSDFContext(mi.TransportMode.Radiance, +flag)
+            on = active & mi.has_flag(bsdf.flags(), flag)
+            bs, weight = bsdf.sample(ctx, si, mi.Float(0.5), mi.Point2f(0.5), on)
+            keep = on & (bs.pdf > 0)
+            if not dr.grad_enabled(weight):
+                # A child of weight 0 adds nothing; where the weight is attached it
+                # still carries a derivative, and is traced.
+                keep &= dr.any(weight > 0)
+            child = si.spawn_ray(si.to_world(bs.wo))
+            weights.append(weight)
+            keeps.append(keep)
+            origins.append(child.o)
+            directions.append(child.d)
+        count = dr.width(keeps[0])
+        keep = _concat(*keeps)
+        # A traced child's place among the compacted ones: the traced ones before it.
+        position = dr.prefix_sum(dr.select(keep, mi.UInt32(1), mi.UInt32(0)))
+        positions = [dr.gather(mi.UInt32, position, dr.arange(mi.UInt32, count) + k * count)
+                     for k in range(len(_DELTA))]
+        o, d, index = _concat(*origins), _concat(*directions), _concat(index, index)
+        # Scheduled, so that the compaction's launch computes them with this level
+        # instead of a later kernel tracing the level again.
+        dr.schedule(o, d, index, position, weights)
+        selected = dr.compress(keep)
+        ray = mi.Ray3f(dr.gather(mi.Point3f, o, selected), dr.gather(mi.Vector3f, d, selected))
+        link = list(zip(weights, keeps, positions, strict=True))
+        return link, ray, dr.gather(mi.UInt32, index, selected)
+
+    def _ray_tree(self, scene, sampler, si, bsdf, active, filters):
+        """`I_s K_s' + I_t K_t'` for every camera sample: the radiance its delta rays
+        bring, recursively.
+
+        The tree is traced breadth first, level by level, keeping each level's local
+        terms; then summed from the deepest level up, `I = local + sum w I_child`, by
+        gathers alone (the forward-mode derivative of a gather is a gather; a scatter
+        into the radiance would not survive forward mode over the kept graph).
+        """
+        index = dr.arange(mi.UInt32, dr.width(si.p))
+        levels = []  # per level: the links from its parents, and its local terms
+        for depth in range(1, self.max_depth):
+            link, ray, index = self._children(si, bsdf, index, active)
+            if dr.width(index) == 0:
+                break
+            si = scene.ray_intersect(ray)
+            bsdf = si.bsdf(ray)
+            local = si.emitter(scene).eval(si)
+            shade = depth + 1 < self.max_depth
+            if shade:
+                # Emitter samples: the camera sample's own stream, one draw per level.
+                u = sampler.next_2d()
+
+                def next_2d(_mask, u=u, index=index):
+                    return dr.gather(mi.Point2f, u, index)
+
+                local += self._local(scene, si, bsdf, next_2d, si.is_valid(), filters)
+            levels.append((link, local))
+            if not shade:
+                break
+            active = si.is_valid()
+
+        below = None  # the radiance each ray of the level above receives from its children
+        for link, local in reversed(levels):
+            radiance = local if below is None else local + below
+            below = mi.Spectrum(0.0)
+            for weight, keep, position in link:
+                below += dr.select(keep, weight * dr.gather(mi.Spectrum, radiance, position,
+                                                            keep), 0.0)
+        return mi.Spectrum(0.0) if below is None else below
 
     def to_string(self):
-        return f"WhittedIntegrator[ambient={self.ambient}, shadows={self.shadows}]"
+        return (f"WhittedIntegrator[ambient={self.ambient}, shadows={self.shadows}, "
+                f"max_depth={self.max_depth}, max_blockers={self.max_blockers}]")
 
 
 mi.register_integrator("lumo_whitted", lambda props: WhittedIntegrator(props))

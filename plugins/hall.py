@@ -1,0 +1,240 @@
+"""`lumo_hall`: Hall's simple reflection-transmission model (MODELS.md section 3).
+
+A thin class over `lumo.models.hall`. Properties, all differentiable in `mi.traverse`:
+
+    kd          RGB   diffuse reflection K_ds, >= 0                    (default 0)
+    ks          float reflected highlight K_s, >= 0                    (default 0)
+    n           float its exponent n_s, >= 0                           (default 50)
+    kdt         RGB   diffuse transmission K_dt, >= 0                  (default 0)
+    kt          float transmitted highlight K_t, >= 0                  (default 0)
+    nt          float its exponent n_t, >= 0                           (default 50)
+    ks_mirror   float K_s', weight of the mirror ray S, in [0, 1]      (default 0.1)
+    kt_refract  float K_t', weight of the refracted ray T, in [0, 1]   (default 0.9)
+    eta         float the object's index over its surroundings', > 0   (default 1.5)
+    ka          RGB   ambient colour K_a                               (default: kd)
+
+The defaults make clear glass. Six components, all two-sided: diffuse and glossy
+reflection (`K_ds`, `K_s`), diffuse and glossy transmission (`K_dt`, `K_t`, lights
+on the far side), and the delta reflection `S` and delta transmission `T`; under total
+internal reflection `T`'s weight goes to `S`. `eval` and `pdf` cover the smooth
+components; `sample` chooses a component with probability proportional to its weight
+(`mean(kd)`, `ks`, `mean(kdt)`, `kt`, `K_s'`, `K_t'`) among those the context enables,
+and with probability 1 when the context enables one alone (how `lumo_whitted` asks for
+`S` and `T`). The sampled `T` is attached to `eta`.
+
+Attributes for `lumo_whitted`: `ka` (RGB) and `transmittance` (float, `K_t'`: the
+filter of a shadow ray that crosses the surface, which Hall lets pass unbent).
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from lumo.models import hall as model
+from lumo.models.phong import lobe_pdf, sample_lobe
+
+_NAME = "lumo_hall"
+_SIDES = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
+# The components in order; their index is `sampled_component`.
+_LOBES = (
+    mi.BSDFFlags.DiffuseReflection,
+    mi.BSDFFlags.GlossyReflection,
+    mi.BSDFFlags.DiffuseTransmission,
+    mi.BSDFFlags.GlossyTransmission,
+    mi.BSDFFlags.DeltaReflection,
+    mi.BSDFFlags.DeltaTransmission,
+)
+_SMOOTH = 4  # the first four are smooth
+
+
+def _color(props, name, default):
+    if name not in props:
+        return mi.Color3f(default)
+    value = props[name]
+    if isinstance(value, float | int):
+        value = [float(value)] * 3
+    else:
+        value = [float(c) for c in mi.ScalarColor3f(value)]
+    if not all(c >= 0 for c in value):
+        shown = ", ".join(f"{c:g}" for c in value)
+        raise ValueError(f"{_NAME}: property '{name}' must be >= 0 in every channel, got [{shown}]")
+    return mi.Color3f(*value)
+
+
+def _number(props, name, default, *, low=0.0, high=None, open_low=False):
+    value = float(props.get(name, default))
+    ok = (value > low if open_low else value >= low) and (high is None or value <= high)
+    if not ok:
+        bound = f"> {low:g}" if open_low else f">= {low:g}"
+        if high is not None:
+            bound = f"in [{low:g}, {high:g}]"
+        raise ValueError(f"{_NAME}: property '{name}' must be {bound}, got {value}")
+    return mi.Float(value)
+
+
+class HallBSDF(mi.BSDF):
+    def __init__(self, props: mi.Properties):
+        mi.BSDF.__init__(self, props)
+        self.kd = _color(props, "kd", 0.0)
+        self.ks = _number(props, "ks", 0.0)
+        self.n = _number(props, "n", 50.0)
+        self.kdt = _color(props, "kdt", 0.0)
+        self.kt = _number(props, "kt", 0.0)
+        self.nt = _number(props, "nt", 50.0)
+        self.ks_mirror = _number(props, "ks_mirror", 0.1, high=1.0)
+        self.kt_refract = _number(props, "kt_refract", 0.9, high=1.0)
+        self.eta = _number(props, "eta", 1.5, open_low=True)
+        self.ka = _color(props, "ka", 0.0) if "ka" in props else None
+        self.m_components = [lobe | _SIDES for lobe in _LOBES]
+        flags = 0
+        for component in self.m_components:
+            flags |= component
+        self.m_flags = flags
+
+    # ------------------------------------------------------------------ the smooth part
+    def _smooth_terms(self, v, l, enabled):
+        """The enabled smooth lobes' sum, cosine weighted (`model.hall` when all are)."""
+        v_side, l_side, eta_rel = model.viewer_side(v, l, self.eta)
+        value = mi.Color3f(0.0)
+        if enabled[0]:
+            value += model.diffuse_reflection(l_side, self.kd)
+        if enabled[1]:
+            value += model.specular_highlight(v_side, l_side, self.ks, self.n)
+        if enabled[2]:
+            value += model.diffuse_transmission(l_side, self.kdt)
+        if enabled[3]:
+            value += model.transmitted_highlight(v_side, l_side, self.kt, self.nt, eta_rel)
+        return dr.select(v.z != 0.0, value, 0.0)
+
+    def _probabilities(self, v, enabled):
+        """The probability of choosing each lobe, and the delta directions' data."""
+        s, w_s, t, w_t, refracts, eta_rel = model.delta_directions(
+            v, self.ks_mirror, self.kt_refract, self.eta)
+        if sum(enabled) == 1:
+            # One lobe alone: always it (T only where it exists), whatever its weight,
+            # so that a zero weight still carries its derivative.
+            weights = [mi.Float(1.0 if on else 0.0) for on in enabled]
+            weights[5] = dr.select(refracts, weights[5], 0.0)
+        else:
+            weights = [dr.mean(self.kd), self.ks, dr.mean(self.kdt), self.kt, w_s, w_t]
+            weights = [w if on else mi.Float(0.0) for w, on in zip(weights, enabled, strict=True)]
+        total = weights[0] + weights[1] + weights[2] + weights[3] + weights[4] + weights[5]
+        ok = total > 0.0
+        inv_total = dr.select(ok, dr.rcp(dr.select(ok, total, 1.0)), 0.0)
+        return [w * inv_total for w in weights], (s, w_s, t, w_t, eta_rel)
+
+    def _smooth_pdf(self, v, l, p):
+        v_side, l_side, eta_rel = model.viewer_side(v, l, self.eta)
+        above = l_side.z > 0.0
+        l_below = mi.Vector3f(l_side.x, l_side.y, -l_side.z)
+        cosine = mi.warp.square_to_cosine_hemisphere_pdf
+        pdf = dr.select(above, p[0] * cosine(l_side) + p[1] * lobe_pdf(v_side, l_side, self.n),
+                        p[2] * cosine(l_below)
+                        + p[3] * model.transmitted_highlight_pdf(v_side, l_side, self.nt, eta_rel))
+        return dr.select((v.z != 0.0) & (l.z != 0.0), pdf, 0.0)
+
+    def _enabled(self, ctx):
+        return [ctx.is_enabled(lobe, i) for i, lobe in enumerate(_LOBES)]
+
+    # ------------------------------------------------------------------- BSDF interface
+    def sample(self, ctx, si, sample1, sample2, active=True):
+        v = si.wi
+        enabled = self._enabled(ctx)
+        p, (s, w_s, t, w_t, eta_rel) = self._probabilities(v, enabled)
+        # The lobe: the first whose cumulative probability exceeds sample1.
+        lobe = mi.UInt32(0)
+        cumulative = mi.Float(0.0)
+        for i in range(len(_LOBES) - 1):
+            cumulative += p[i]
+            lobe += dr.select(sample1 >= cumulative, 1, 0)
+
+        side = dr.select(v.z < 0.0, -1.0, 1.0)
+        v_side = mi.Vector3f(v.x, v.y, side * v.z)
+        cosine = mi.warp.square_to_cosine_hemisphere(sample2)
+        l_glossy = sample_lobe(v_side, self.n, sample2, "half")
+        l_transmitted, transmits = model.sample_transmitted_highlight(v_side, self.nt,
+                                                                      eta_rel, sample2)
+        l_side = dr.select(lobe == 0, cosine, l_glossy)
+        l_side = dr.select(lobe == 2, mi.Vector3f(cosine.x, cosine.y, -cosine.z), l_side)
+        l_side = dr.select(lobe == 3, l_transmitted, l_side)
+        l_smooth = mi.Vector3f(l_side.x, l_side.y, side * l_side.z)
+        is_delta = lobe >= _SMOOTH
+        wo = dr.select(lobe == 4, s, dr.select(lobe == 5, t, l_smooth))
+
+        p_delta = dr.select(lobe == 4, p[4], p[5])
+        pdf_smooth = self._smooth_pdf(v, wo, p)
+        bs = dr.zeros(mi.BSDFSample3f)
+        bs.wo = wo
+        bs.pdf = dr.select(is_delta, p_delta, pdf_smooth)
+        bs.eta = dr.select(lobe == 5, eta_rel, 1.0)
+        bs.sampled_component = lobe
+        bs.sampled_type = mi.UInt32(+_LOBES[0])
+        for i in range(1, len(_LOBES)):
+            bs.sampled_type = dr.select(lobe == i, mi.UInt32(+_LOBES[i]), bs.sampled_type)
+
+        # The smooth lobes must land where they belong: reflection on the viewer's
+        # side, transmission beyond; T exists only where the ray refracts.
+        lands = dr.select(lobe < 2, l_side.z > 0.0, l_side.z < 0.0)
+        lands &= (lobe != 3) | transmits
+        valid = active & (v.z != 0.0) & (bs.pdf > 0.0) & dr.select(is_delta, True, lands)
+        value = dr.select(is_delta, mi.Color3f(dr.select(lobe == 4, w_s, w_t)),
+                          self._smooth_terms(v, wo, enabled))
+        weight = value / dr.select(valid, bs.pdf, 1.0)
+        bs.pdf = dr.select(valid, bs.pdf, 0.0)
+        return bs, dr.select(valid, weight, 0.0)
+
+    def eval(self, ctx, si, wo, active=True):
+        enabled = self._enabled(ctx)[:_SMOOTH]
+        if not any(enabled):
+            return mi.Color3f(0.0)
+        return dr.select(active, self._smooth_terms(si.wi, wo, enabled), 0.0)
+
+    def pdf(self, ctx, si, wo, active=True):
+        p, _ = self._probabilities(si.wi, self._enabled(ctx))
+        return dr.select(active, self._smooth_pdf(si.wi, wo, p), 0.0)
+
+    def eval_pdf(self, ctx, si, wo, active=True):
+        return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
+
+    def eval_diffuse_reflectance(self, si, active=True):
+        return self.kd
+
+    def eval_attribute_1(self, name, si, active=True):
+        # `transmittance` filters a shadow ray crossing the surface (`lumo_whitted`).
+        if name in ("transmittance", "kt_refract"):
+            return self.kt_refract
+        if name == "ks_mirror":
+            return self.ks_mirror
+        if name == "eta":
+            return self.eta
+        return mi.Float(0.0)
+
+    def eval_attribute_3(self, name, si, active=True):
+        if name == "ka":
+            return self.kd if self.ka is None else self.ka
+        if name == "kd":
+            return self.kd
+        if name == "kdt":
+            return self.kdt
+        return mi.Color3f(0.0)
+
+    def has_attribute(self, name, active=True):
+        return name in ("ka", "kd", "kdt", "transmittance", "kt_refract", "ks_mirror", "eta")
+
+    def traverse(self, callback):
+        for name in ("kd", "ks", "n", "kdt", "kt", "nt", "ks_mirror", "kt_refract", "eta"):
+            callback.put(name, getattr(self, name), mi.ParamFlags.Differentiable)
+        if self.ka is not None:
+            callback.put("ka", self.ka, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys):
+        pass
+
+    def to_string(self):
+        return (f"HallBSDF[kd={self.kd}, ks={self.ks}, n={self.n}, kdt={self.kdt}, "
+                f"kt={self.kt}, nt={self.nt}, ks_mirror={self.ks_mirror}, "
+                f"kt_refract={self.kt_refract}, eta={self.eta}]")
+
+
+mi.register_bsdf("lumo_hall", lambda props: HallBSDF(props))
