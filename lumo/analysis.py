@@ -22,6 +22,9 @@ import numpy as np
 LOBE_WEIGHTS = {
     "PhongBSDF": {"diffuse": ("kd",), "specular": ("ks",)},
     "CookTorranceBSDF": {"diffuse": ("kd",), "specular": ("ks",)},
+    "HallBSDF": {"diffuse": ("kd",), "specular": ("ks",), "diffuse transmission": ("kdt",),
+                 "transmitted highlight": ("kt",), "mirror ray": ("ks_mirror",),
+                 "refracted ray": ("kt_refract",)},
 }
 
 
