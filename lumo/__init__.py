@@ -7,7 +7,8 @@
 Importing lumo activates a Mitsuba variant (`LUMO_VARIANT`, else `llvm_ad_rgb`) unless
 one is already active, after checking that its backend works, and registers lumo's
 plugins (`lumo_phong`, `lumo_cooktorrance`, `lumo_hall`, `lumo_blend`,
-`lumo_whitted`) with it and with any variant set later. JAX is imported only by what needs it (`fit`, `jax_renderer`).
+`lumo_whitted`) with it and with any variant set later. JAX is imported only by what
+needs it (`fit`, `jax_renderer`).
 """
 
 from lumo.backend import set_variant
