@@ -28,6 +28,7 @@ import mitsuba as mi
 
 from lumo.models import blend as model
 from lumo.models import phong
+from lumo.plugins._properties import color, number
 
 _NAME = "lumo_blend"
 _SIDES = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
@@ -35,42 +36,20 @@ _LOBES = (mi.BSDFFlags.DiffuseReflection, mi.BSDFFlags.GlossyReflection,
           mi.BSDFFlags.DeltaTransmission)
 
 
-def _color(props, name, default):
-    if name not in props:
-        return mi.Color3f(default)
-    value = props[name]
-    if isinstance(value, float | int):
-        value = [float(value)] * 3
-    else:
-        value = [float(c) for c in mi.ScalarColor3f(value)]
-    if not all(c >= 0 for c in value):
-        shown = ", ".join(f"{c:g}" for c in value)
-        raise ValueError(f"{_NAME}: property '{name}' must be >= 0 in every channel, got [{shown}]")
-    return mi.Color3f(*value)
-
-
-def _number(props, name, default, high=None):
-    value = float(props.get(name, default))
-    if not (value >= 0 and (high is None or value <= high)):
-        bound = ">= 0" if high is None else f"in [0, {high:g}]"
-        raise ValueError(f"{_NAME}: property '{name}' must be {bound}, got {value}")
-    return mi.Float(value)
-
-
 class BlendBSDF(mi.BSDF):
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
-        self.kd = _color(props, "kd", 0.5)
-        self.ks = _number(props, "ks", 0.0)
-        self.n = _number(props, "n", 20.0)
-        self.ka = _color(props, "ka", 0.0) if "ka" in props else None
+        self.kd = color(props, _NAME, "kd", 0.5)
+        self.ks = number(props, _NAME, "ks", 0.0)
+        self.n = number(props, _NAME, "n", 20.0)
+        self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
         self.blending = str(props.get("blending", "colour"))
         if self.blending not in model.BLENDINGS:
             raise ValueError(f"{_NAME}: property 'blending' must be one of {model.BLENDINGS}, "
                              f"got {self.blending!r}")
-        self.t = _number(props, "t", 0.5, high=1.0)
-        self.t_min = _number(props, "t_min", 0.1, high=1.0)
-        self.t_max = _number(props, "t_max", 0.9, high=1.0)
+        self.t = number(props, _NAME, "t", 0.5, high=1.0)
+        self.t_min = number(props, _NAME, "t_min", 0.1, high=1.0)
+        self.t_max = number(props, _NAME, "t_max", 0.9, high=1.0)
         self.m_components = [lobe | _SIDES for lobe in _LOBES]
         self.m_flags = self.m_components[0] | self.m_components[1] | self.m_components[2]
 

@@ -30,51 +30,23 @@ import mitsuba as mi
 from lumo.models import cook_torrance as model
 from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
+from lumo.plugins._properties import choice, color, number
 
 _NAME = "lumo_cooktorrance"
-
-
-def _color(props, name, default):
-    if name not in props:
-        return mi.Color3f(default)
-    value = props[name]
-    if isinstance(value, float | int):
-        value = [float(value)] * 3
-    else:
-        value = [float(c) for c in mi.ScalarColor3f(value)]
-    if not all(c >= 0 for c in value):
-        shown = ", ".join(f"{c:g}" for c in value)
-        raise ValueError(f"{_NAME}: property '{name}' must be >= 0 in every channel, got [{shown}]")
-    return mi.Color3f(*value)
-
-
-def _number(props, name, default, *, positive):
-    value = float(props.get(name, default))
-    if positive and not value > 0:
-        raise ValueError(f"{_NAME}: property '{name}' must be > 0, got {value}")
-    if not positive and not value >= 0:
-        raise ValueError(f"{_NAME}: property '{name}' must be >= 0, got {value}")
-    return mi.Float(value)
-
-
-def _choice(props, name, default, choices):
-    value = str(props.get(name, default))
-    if value not in choices:
-        raise ValueError(f"{_NAME}: property '{name}' must be one of {choices}, got {value!r}")
-    return value
 
 
 class CookTorranceBSDF(mi.BSDF):
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
-        self.kd = _color(props, "kd", 0.5)
-        self.ks = _number(props, "ks", 0.5, positive=False)
-        self.roughness = _number(props, "roughness", 0.2, positive=True)
-        self.eta = _number(props, "eta", 1.5, positive=True)
-        self.convention = _choice(props, "convention", "cook1982", model.CONVENTIONS)
-        self.distribution = _choice(props, "distribution", "beckmann", microfacet.DISTRIBUTIONS)
-        self.fresnel = _choice(props, "fresnel", "exact", fresnel_model.FRESNELS)
-        self.masking = _choice(props, "masking", "vcavity", microfacet.MASKINGS)
+        self.kd = color(props, _NAME, "kd", 0.5)
+        self.ks = number(props, _NAME, "ks", 0.5)
+        self.roughness = number(props, _NAME, "roughness", 0.2, open_low=True)
+        self.eta = number(props, _NAME, "eta", 1.5, open_low=True)
+        self.convention = choice(props, _NAME, "convention", "cook1982", model.CONVENTIONS)
+        self.distribution = choice(props, _NAME, "distribution", "beckmann",
+                                   microfacet.DISTRIBUTIONS)
+        self.fresnel = choice(props, _NAME, "fresnel", "exact", fresnel_model.FRESNELS)
+        self.masking = choice(props, _NAME, "masking", "vcavity", microfacet.MASKINGS)
         diffuse = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
         glossy = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
         self.m_components = [diffuse, glossy]

@@ -33,6 +33,7 @@ import mitsuba as mi
 
 from lumo.models import hall as model
 from lumo.models.phong import lobe_pdf, sample_lobe
+from lumo.plugins._properties import color, number
 
 _NAME = "lumo_hall"
 _SIDES = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
@@ -48,44 +49,19 @@ _LOBES = (
 _SMOOTH = 4  # the first four are smooth
 
 
-def _color(props, name, default):
-    if name not in props:
-        return mi.Color3f(default)
-    value = props[name]
-    if isinstance(value, float | int):
-        value = [float(value)] * 3
-    else:
-        value = [float(c) for c in mi.ScalarColor3f(value)]
-    if not all(c >= 0 for c in value):
-        shown = ", ".join(f"{c:g}" for c in value)
-        raise ValueError(f"{_NAME}: property '{name}' must be >= 0 in every channel, got [{shown}]")
-    return mi.Color3f(*value)
-
-
-def _number(props, name, default, *, low=0.0, high=None, open_low=False):
-    value = float(props.get(name, default))
-    ok = (value > low if open_low else value >= low) and (high is None or value <= high)
-    if not ok:
-        bound = f"> {low:g}" if open_low else f">= {low:g}"
-        if high is not None:
-            bound = f"in [{low:g}, {high:g}]"
-        raise ValueError(f"{_NAME}: property '{name}' must be {bound}, got {value}")
-    return mi.Float(value)
-
-
 class HallBSDF(mi.BSDF):
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
-        self.kd = _color(props, "kd", 0.0)
-        self.ks = _number(props, "ks", 0.0)
-        self.n = _number(props, "n", 50.0)
-        self.kdt = _color(props, "kdt", 0.0)
-        self.kt = _number(props, "kt", 0.0)
-        self.nt = _number(props, "nt", 50.0)
-        self.ks_mirror = _number(props, "ks_mirror", 0.1, high=1.0)
-        self.kt_refract = _number(props, "kt_refract", 0.9, high=1.0)
-        self.eta = _number(props, "eta", 1.5, open_low=True)
-        self.ka = _color(props, "ka", 0.0) if "ka" in props else None
+        self.kd = color(props, _NAME, "kd", 0.0)
+        self.ks = number(props, _NAME, "ks", 0.0)
+        self.n = number(props, _NAME, "n", 50.0)
+        self.kdt = color(props, _NAME, "kdt", 0.0)
+        self.kt = number(props, _NAME, "kt", 0.0)
+        self.nt = number(props, _NAME, "nt", 50.0)
+        self.ks_mirror = number(props, _NAME, "ks_mirror", 0.1, high=1.0)
+        self.kt_refract = number(props, _NAME, "kt_refract", 0.9, high=1.0)
+        self.eta = number(props, _NAME, "eta", 1.5, open_low=True)
+        self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
         self.m_components = [lobe | _SIDES for lobe in _LOBES]
         flags = 0
         for component in self.m_components:

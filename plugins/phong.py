@@ -20,40 +20,21 @@ import drjit as dr
 import mitsuba as mi
 
 from lumo.models import phong as model
+from lumo.plugins._properties import choice, color, number
 
-
-def _color(props, name, default):
-    if name not in props:
-        return mi.Color3f(default)
-    value = props[name]
-    if isinstance(value, float | int):
-        return mi.Color3f(float(value))
-    return mi.Color3f(value)
-
-
-def _nonnegative(props, name, default):
-    value = float(props.get(name, default))
-    if not value >= 0:
-        raise ValueError(f"lumo_phong: property '{name}' must be >= 0, got {value}")
-    return mi.Float(value)
-
-
-def _choice(props, name, default, choices):
-    value = str(props.get(name, default))
-    if value not in choices:
-        raise ValueError(f"lumo_phong: property '{name}' must be one of {choices}, got {value!r}")
-    return value
+_NAME = "lumo_phong"
 
 
 class PhongBSDF(mi.BSDF):
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
-        self.kd = _color(props, "kd", 0.5)
-        self.ka = _color(props, "ka", 0.0) if "ka" in props else None
-        self.ks = _nonnegative(props, "ks", 0.2)
-        self.n = _nonnegative(props, "n", 20.0)
-        self.lobe = _choice(props, "lobe", "half", model.LOBES)
-        self.normalization = _choice(props, "normalization", "lecture", model.NORMALIZATIONS)
+        self.kd = color(props, _NAME, "kd", 0.5)
+        self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
+        self.ks = number(props, _NAME, "ks", 0.2)
+        self.n = number(props, _NAME, "n", 20.0)
+        self.lobe = choice(props, _NAME, "lobe", "half", model.LOBES)
+        self.normalization = choice(props, _NAME, "normalization", "lecture",
+                                    model.NORMALIZATIONS)
         diffuse = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
         glossy = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
         self.m_components = [diffuse, glossy]

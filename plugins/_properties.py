@@ -1,0 +1,49 @@
+"""Reading and checking plugin properties, shared by lumo's BSDFs.
+
+Each function reads one property of a `mi.Properties` and raises a `ValueError` naming
+the plugin, the property and the bad value; Mitsuba's loader then reports it with the
+scene file, and `lumo.load_scene` turns it into a `SceneError`. The classes come from
+the active variant at call time (`mi.Color3f` differs between variants).
+"""
+
+from __future__ import annotations
+
+import mitsuba as mi
+
+
+def color(props, plugin: str, name: str, default):
+    """An RGB property (a number means grey), every channel >= 0."""
+    if name not in props:
+        return mi.Color3f(default)
+    value = props[name]
+    if isinstance(value, float | int):
+        value = [float(value)] * 3
+    else:
+        value = [float(c) for c in mi.ScalarColor3f(value)]
+    if not all(c >= 0 for c in value):
+        shown = ", ".join(f"{c:g}" for c in value)
+        raise ValueError(f"{plugin}: property '{name}' must be >= 0 in every channel, "
+                         f"got [{shown}]")
+    return mi.Color3f(*value)
+
+
+def number(props, plugin: str, name: str, default, *, low: float = 0.0,
+           high: float | None = None, open_low: bool = False):
+    """A float property within `[low, high]` (`(low, high]` with `open_low`)."""
+    value = float(props.get(name, default))
+    ok = (value > low if open_low else value >= low) and (high is None or value <= high)
+    if not ok:
+        bound = f"> {low:g}" if open_low else f">= {low:g}"
+        if high is not None:
+            bound = f"in [{low:g}, {high:g}]"
+        raise ValueError(f"{plugin}: property '{name}' must be {bound}, got {value}")
+    return mi.Float(value)
+
+
+def choice(props, plugin: str, name: str, default: str, choices) -> str:
+    """A string property, one of `choices`."""
+    value = str(props.get(name, default))
+    if value not in choices:
+        raise ValueError(f"{plugin}: property '{name}' must be one of {tuple(choices)}, "
+                         f"got {value!r}")
+    return value
