@@ -59,7 +59,7 @@ from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
 from lumo.errors import LumoError
-from lumo.io import write_json
+from lumo.io import write_json, write_text
 from lumo.result import FitResult
 from lumo.suite import Case, collect_cases
 
@@ -289,7 +289,7 @@ def _write(folder: pathlib.Path, case: Case, outcome: Outcome) -> dict[str, Any]
     write_json(folder / "fit.json", {"fit": case.name, "source": _text(case.spec.source),
                                      "definition": _jsonable(case.definition)})
     if outcome.log.strip():
-        _write_text(folder / "log.txt", outcome.log)
+        write_text(folder / "log.txt", outcome.log)
     if outcome.result is not None:
         outcome.result.save(folder)
         data = outcome.result.to_json()
@@ -297,16 +297,6 @@ def _write(folder: pathlib.Path, case: Case, outcome: Outcome) -> dict[str, Any]
         data = _failure_json(case, outcome)
         write_json(folder / "result.json", data)
     return _row(case.name, data)
-
-
-def _write_text(path: pathlib.Path, text: str) -> None:
-    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(name, path)
-    finally:
-        pathlib.Path(name).unlink(missing_ok=True)
 
 
 def _text(value: Any) -> str | None:
@@ -397,7 +387,7 @@ class _Summary:
         for cells in table:
             writer.writerow(["" if c is None else json.dumps(c) if isinstance(c, list) else c
                              for c in cells])
-        _write_text(self.output / "summary.csv", text.getvalue())
+        write_text(self.output / "summary.csv", text.getvalue())
 
     def _markdown(self, header, table) -> None:
         def cell(c) -> str:
@@ -414,7 +404,7 @@ class _Summary:
                  "|" + "|".join("---" if i < 3 else "---:" for i in range(len(header) - 1))
                  + "|---|"]
         lines += ["| " + " | ".join(cell(c) for c in cells) + " |" for cells in table]
-        _write_text(self.output / "summary.md", "\n".join(lines) + "\n")
+        write_text(self.output / "summary.md", "\n".join(lines) + "\n")
 
 
 # --------------------------------------------------------------------------------------

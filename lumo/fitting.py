@@ -62,7 +62,9 @@ class Problem:
     def _targets(self):
         spec = self.spec
         synthetic = None
-        shape = self.renderer.render(self.x_truth).shape[1:]
+        # The render at the start gives the shape, and is the one that
+        # `plain_render_seconds` (and the solver's first step) would make anyway.
+        shape = self.renderer.render(self.x_init).shape[1:]
         images, masks = [], []
         for i, t in enumerate(spec.targets):
             if t.synthetic:
@@ -133,7 +135,7 @@ class Problem:
         """The time of one plain render of every target at the initial values (the
         unit of render equivalents); measured here, not counted as the fit's."""
         renders = self.renderer.renders
-        self.renderer.render(self.x_init)
+        self.renderer.render(self.x_init)  # compiled already by `_targets`: a cache hit
         times = []
         for _ in range(repeats):
             t = time.perf_counter()

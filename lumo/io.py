@@ -90,8 +90,13 @@ def write_exr(path, image: np.ndarray) -> pathlib.Path:
 
 def write_json(path, data: Any) -> pathlib.Path:
     """Write `data` as indented JSON, atomically (a temporary file, then a rename)."""
-    text = json.dumps(data, indent=2, allow_nan=True) + "\n"
-    return _atomic(pathlib.Path(path), lambda tmp: tmp.write_text(text), suffix=".json")
+    return write_text(path, json.dumps(data, indent=2, allow_nan=True) + "\n")
+
+
+def write_text(path, text: str) -> pathlib.Path:
+    """Write `text` to `path`, atomically (a temporary file, then a rename)."""
+    path = pathlib.Path(path)
+    return _atomic(path, lambda tmp: tmp.write_text(text), suffix=path.suffix)
 
 
 def _umask() -> int:

@@ -24,6 +24,7 @@ import pathlib
 from typing import Any
 
 from lumo.errors import SpecError
+from lumo.io import write_text
 
 METHOD_COLOURS = {"lm": "C0", "gn": "C1", "dogleg": "C2", "bfgs": "C3", "adam": "C4"}
 
@@ -105,8 +106,6 @@ def _fmt(v) -> str:
 
 
 def write_tables(rows, directory: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
-    from lumo.io import _atomic
-
     columns: list[str] = []
     for row in rows:
         columns += [c for c in row if c not in columns]
@@ -120,8 +119,8 @@ def write_tables(rows, directory: pathlib.Path) -> tuple[pathlib.Path, pathlib.P
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(_fmt(row.get(c)) for c in columns) + " |" for row in rows]
     text_md = "\n".join(lines) + "\n"
-    csv_path = _atomic(directory / "summary.csv", lambda t: t.write_text(text_csv), ".csv")
-    md_path = _atomic(directory / "summary.md", lambda t: t.write_text(text_md), ".md")
+    csv_path = write_text(directory / "summary.csv", text_csv)
+    md_path = write_text(directory / "summary.md", text_md)
     return csv_path, md_path
 
 
@@ -209,7 +208,5 @@ def report(paths, output) -> list[pathlib.Path]:
             "<h2>Error against time</h2><img src='error_vs_time.svg'>"
             "<h2>Final error against time</h2><img src='final_vs_time.svg'>"
             f"<h2>Summary</h2><pre>{html.escape(table)}</pre>")
-    from lumo.io import _atomic
-
-    written.append(_atomic(directory / "index.html", lambda t: t.write_text(page), ".html"))
+    written.append(write_text(directory / "index.html", page))
     return written

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import time
 from collections.abc import Callable
 
 import numpy as np
@@ -170,7 +169,3 @@ def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_ra
     history.append(record(previous, None))
     history[-1]["step"] = steps
     return Outcome(previous, status, steps, history)
-
-
-def now() -> float:
-    return time.perf_counter()
