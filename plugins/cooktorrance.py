@@ -30,14 +30,15 @@ import mitsuba as mi
 from lumo.models import cook_torrance as model
 from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
+from lumo.plugins._mixture import base
 from lumo.plugins._properties import choice, color, number
 
 _NAME = "lumo_cooktorrance"
 
 
-class CookTorranceBSDF(mi.BSDF):
+class CookTorranceBSDF(base()):
     def __init__(self, props: mi.Properties):
-        mi.BSDF.__init__(self, props)
+        super().__init__(props)
         self.kd = color(props, _NAME, "kd", 0.5)
         self.ks = number(props, _NAME, "ks", 0.5)
         self.roughness = number(props, _NAME, "roughness", 0.2, open_low=True)
@@ -47,10 +48,6 @@ class CookTorranceBSDF(mi.BSDF):
                                    microfacet.DISTRIBUTIONS)
         self.fresnel = choice(props, _NAME, "fresnel", "exact", fresnel_model.FRESNELS)
         self.masking = choice(props, _NAME, "masking", "vcavity", microfacet.MASKINGS)
-        diffuse = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide
-        glossy = mi.BSDFFlags.GlossyReflection | mi.BSDFFlags.FrontSide
-        self.m_components = [diffuse, glossy]
-        self.m_flags = diffuse | glossy
 
     # The probability of sampling the specular lobe rather than the diffuse one. It is a
     # sampling heuristic only: any value in [0, 1] gives an unbiased estimate.
@@ -59,69 +56,22 @@ class CookTorranceBSDF(mi.BSDF):
         total = weight_s + dr.mean(self.kd)
         return dr.select(total > 0, weight_s / dr.select(total > 0, total, 1.0), 0.0)
 
-    def _pdf(self, v, l, p_specular):
-        pdf_diffuse = mi.warp.square_to_cosine_hemisphere_pdf(l)
-        pdf_lobe = model.specular_pdf(v, l, self.roughness, self.distribution)
-        pdf = (1.0 - p_specular) * pdf_diffuse + p_specular * pdf_lobe
-        return dr.select((v.z > 0) & (l.z > 0), pdf, 0.0)
-
     def _eval(self, v, l):
         return model.cook_torrance(v, l, self.kd, self.ks, self.roughness, self.eta,
                                    self.convention, self.distribution, self.fresnel,
                                    self.masking)
 
-    def sample(self, ctx, si, sample1, sample2, active=True):
-        v = si.wi
-        p_specular = self._specular_probability(v)
-        choose_lobe = sample1 < p_specular
-        l_diffuse = mi.warp.square_to_cosine_hemisphere(sample2)
-        l_lobe = model.sample_specular(v, self.roughness, sample2, self.distribution)
-        l = dr.select(choose_lobe, l_lobe, l_diffuse)
+    def _sample_lobe(self, v, sample):
+        return model.sample_specular(v, self.roughness, sample, self.distribution)
 
-        bs = dr.zeros(mi.BSDFSample3f)
-        bs.wo = l
-        bs.pdf = self._pdf(v, l, p_specular)
-        bs.eta = 1.0
-        bs.sampled_component = dr.select(choose_lobe, mi.UInt32(1), mi.UInt32(0))
-        bs.sampled_type = dr.select(
-            choose_lobe,
-            mi.UInt32(+mi.BSDFFlags.GlossyReflection),
-            mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
-        )
-        valid = active & (v.z > 0) & (l.z > 0) & (bs.pdf > 0)
-        weight = self._eval(v, l) / dr.select(valid, bs.pdf, 1.0)
-        return bs, dr.select(valid, weight, 0.0)
-
-    def eval(self, ctx, si, wo, active=True):
-        return dr.select(active, self._eval(si.wi, wo), 0.0)
-
-    def pdf(self, ctx, si, wo, active=True):
-        v = si.wi
-        return dr.select(active, self._pdf(v, wo, self._specular_probability(v)), 0.0)
-
-    def eval_pdf(self, ctx, si, wo, active=True):
-        return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
-
-    def eval_diffuse_reflectance(self, si, active=True):
-        return self.kd
-
-    def eval_attribute_3(self, name, si, active=True):
-        # `ka`, the ambient colour K_a that `lumo_whitted` multiplies by I_a, is K_d.
-        if name in ("ka", "kd"):
-            return self.kd
-        return mi.Color3f(0.0)
-
-    def has_attribute(self, name, active=True):
-        return name in ("ka", "kd")
+    def _lobe_pdf(self, v, l):
+        return model.specular_pdf(v, l, self.roughness, self.distribution)
 
     def traverse(self, callback):
         callback.put("kd", self.kd, mi.ParamFlags.Differentiable)
         callback.put("ks", self.ks, mi.ParamFlags.Differentiable)
         callback.put("roughness", self.roughness, mi.ParamFlags.Differentiable)
         callback.put("eta", self.eta, mi.ParamFlags.Differentiable)
-
-    def parameters_changed(self, keys):
-        pass
 
     def to_string(self):
         return (
