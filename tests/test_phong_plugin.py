@@ -14,6 +14,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
+from bsdf_helpers import directions as _directions
+from bsdf_helpers import interaction as _interaction
+from bsdf_helpers import vec as _vec
 from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
 
 import lumo  # noqa: F401  (activates the variant and registers lumo's plugins)
@@ -27,23 +30,10 @@ def _bsdf(**props):
     return mi.load_dict({"type": "lumo_phong", **props})
 
 
-def _directions(rng, count, upper=False):
-    """`count` uniformly distributed unit vectors (upper hemisphere only if `upper`)."""
-    d = rng.normal(size=(3, count))
-    d /= np.linalg.norm(d, axis=0)
-    if upper:
-        d[2] = np.abs(d[2])
-    return d
 
 
-def _interaction(wi):
-    si = dr.zeros(mi.SurfaceInteraction3f, dr.width(wi))
-    si.wi = wi
-    return si
 
 
-def _vec(d):
-    return mi.Vector3f(d[0], d[1], d[2])
 
 
 # ---------------------------------------------------------------------------
