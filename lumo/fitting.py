@@ -188,8 +188,14 @@ class Problem:
         for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
             lo, hi = p.bounds
             scales += [hi - lo if np.isfinite(hi - lo) else 1.0] * size
+        # Residuals against photographs or another model's renders are misfit more than
+        # noise, correlated within each image: the covariance is clustered by target.
+        clusters = None
+        if not any(t.synthetic for t in self.spec.targets):
+            index = np.arange(len(self.spec.targets))[:, None, None, None]
+            clusters = np.broadcast_to(index, self.masks.shape)[self.masks]
         return covariance(self.jacobian_of_residuals(x), self.residual_numpy(x), self.labels,
-                          scales=scales)
+                          scales=scales, clusters=clusters)
 
     def parameters_json(self, x, uncertainty=None) -> dict:
         values = self.packing.unflatten(x)
@@ -253,6 +259,35 @@ def _through_zero(problem: Problem, x) -> dict[str, str]:
                 ks = fitted_keys[key]
                 out[ks] = (f"{ks} unidentifiable: it fits 0, but eta = 1 (no Fresnel "
                            f"reflection) gives the same image")
+    return out
+
+
+# A fitted coefficient within this many standard errors of 0 is consistent with 0 (at
+# about 95%): the targets do not show its lobe, so what acts through it is not identified.
+ZERO_WITHIN = 2.0
+
+
+def _consistent_with_zero(problem: Problem, x, uncertainty) -> dict[str, str]:
+    """The fitted parameters whose fitted coefficient (`ks` for `n`) is within
+    `ZERO_WITHIN` standard errors of 0 (but not 0 itself: `_through_zero`), with a
+    reason. The standard errors are the uncertainty's: clustered by target for
+    photographs, where the residuals are misfit more than noise."""
+    errors = dict(zip(uncertainty.labels, uncertainty.standard_errors, strict=True))
+    names = {p.key: p.name for p in problem.spec.parameters}
+    values = problem.packing.unflatten(x)
+    how = (f"clustered over {uncertainty.clusters} targets" if uncertainty.method == "clustered"
+           else "from the residuals' variance")
+    out = {}
+    for p in problem.spec.parameters:
+        bsdf, _, leaf = p.key.rpartition(".")
+        coefficient = names.get(f"{bsdf}.{_ACTS_THROUGH.get(leaf)}")
+        error = errors.get(coefficient)
+        if error is None or np.ndim(values[coefficient]) != 0:
+            continue
+        value = float(values[coefficient])
+        if abs(value) < ZERO_WITHIN * error:
+            out[p.name] = (f"{p.name} unidentifiable: {coefficient} = {value:.3g} ± {error:.2g} "
+                           f"is within {ZERO_WITHIN:g} standard errors of 0 ({how})")
     return out
 
 
@@ -350,7 +385,9 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     A solver can report `successful` on a parameter the targets say nothing about (it
     stopped moving because nothing moves it): that fit is `unidentifiable`, naming
     the parameters and, where lumo knows it, the reason ("n unidentifiable: ks is 0",
-    also when `ks` ends at 0 and the Jacobian still has a sliver of `n`; "the highlight
+    also when `ks` ends at 0 and the Jacobian still has a sliver of `n`, or when `ks`
+    is within `ZERO_WITHIN` standard errors of 0, which for photographs are clustered
+    by target (`lumo.uncertainty`); "the highlight
     covers no pixel" where a parameter's column of the Jacobian spans under
     `MIN_PIXELS` pixels, a highlight smaller than a pixel). A nearly
     singular Jacobian makes it `ill_conditioned`. A target image that the model cannot
@@ -361,8 +398,9 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     """
     through_zero = _through_zero(problem, x)
     unresolved = _unresolved(problem, x)
+    near_zero = _consistent_with_zero(problem, x, uncertainty)
     names = list(uncertainty.unidentifiable)
-    names += [name for name in [*through_zero, *unresolved] if name not in names]
+    names += [name for name in [*through_zero, *unresolved, *near_zero] if name not in names]
     reasons = []
     for name in names:
         p = next(p for p in problem.spec.parameters if name.split("[")[0] == p.name)
@@ -370,6 +408,8 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
         eta = _scene_value(problem, x, f"{bsdf}.eta")
         if p.name in through_zero:
             reasons.append(through_zero[p.name])
+        elif p.name in near_zero:
+            reasons.append(near_zero[p.name])
         elif name in unresolved:
             reasons.append(f"{name} unidentifiable: the targets see it in about "
                            f"{unresolved[name]:.1f} pixels (the highlight covers no pixel); "

@@ -25,6 +25,9 @@ Traps this module handles:
   The UW set gives no intensities: 1.
 - The overall scale of the normalised images (camera gain, exposure time) is unknown:
   the scenes carry it as the light's irradiance `exposure`, a fitted parameter.
+- Uncalibrated light directions: the UW set's `lights.txt` disagrees with its own mirror
+  ball by 1.3 to 8.5 degrees (all tilted about 0.05 toward -x). `mirror_ball_lights`
+  calibrates them from the ball's photographs, the traditional way.
 """
 
 from __future__ import annotations
@@ -291,3 +294,40 @@ def lambert_albedo(data: PhotometricSet, lights, normals: np.ndarray,
         num += (image[use] * shade[use, None]).sum(axis=0)
         den += float((shade[use] ** 2).sum())
     return num / den
+
+
+def mirror_ball_lights(data: PhotometricSet, level: float = 0.98) -> np.ndarray:
+    """The light directions that a mirror ball's photographs show: the traditional
+    calibration of a photometric-stereo set (the UW set's `chrome/` under the same 12
+    lights as `gray/`).
+
+    In each photograph the light's reflection is the highlight: the pixels in the mask
+    with a channel mean at or above `level` of the depth's maximum (it is clipped), whose
+    value-weighted centroid is the highlight's centre. The ball (`sphere_from_mask`) has
+    normal `N` there, and a mirror with normal `N` reflects the camera's direction
+    `V = (0, 0, 1)` (orthographic) into the light's, `L = 2 (N.V) N - V`.
+
+    Returns:
+        (lights, 3) unit vectors toward each light (x right, y up, z toward the camera).
+
+    Raises:
+        ImageError: a photograph with no highlight inside the mask.
+    """
+    mask = data.object_mask()
+    ball = sphere_from_mask(mask)
+    lights = []
+    for path in data.images:
+        raw = read_png_raw(path)
+        value = raw.astype(np.float64).mean(axis=-1) / np.iinfo(raw.dtype).max
+        weight = np.where(mask & (value >= level), value, 0.0)
+        if not weight.any():
+            raise ImageError(f"no highlight in the mask (no pixel at {level:g} of the "
+                             f"maximum): not a mirror ball's photograph", file=path)
+        rows, cols = np.nonzero(weight)
+        w = weight[rows, cols] / weight.sum()
+        nx = ((cols + 0.5) @ w - ball.x) / ball.radius
+        ny = (ball.y - (rows + 0.5) @ w) / ball.radius
+        normal = np.array([nx, ny, np.sqrt(max(1.0 - nx * nx - ny * ny, 0.0))])
+        light = 2.0 * normal[2] * normal - np.array([0.0, 0.0, 1.0])
+        lights.append(light / np.linalg.norm(light))
+    return np.array(lights)

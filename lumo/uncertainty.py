@@ -14,6 +14,20 @@ looks at the singular values: each direction whose singular value is below `rcon
 times the largest names the parameters that dominate it. Flagged parameters are
 unidentifiable and get no number; the covariance of the others is computed without
 them.
+
+The formula above trusts the residuals to be independent noise of one variance. Fitted
+to photographs (or to another model's renders), they are not: what the model misses
+(a surface flatter than Lambert, a light a degree off) is a smooth pattern over each
+image, correlated across its pixels, and `|r|^2 / (m - p)` treats the 40,000 pixels of
+one pattern as 40,000 independent draws. Given `clusters` (a label per residual: the
+target it belongs to), lumo uses instead the cluster-robust ("sandwich") covariance
+
+    B M B,   B = (J^T J)^-1,   M = G / (G - 1) sum_g J_g^T r_g r_g^T J_g,
+
+over the `G` clusters (the rows `g` of `J` and `r`): each target counts as one draw of
+the misfit, and the spread of their pulls on the parameters is the uncertainty. It
+needs more clusters than parameters (else `M` is singular) and is a rough estimate with
+few; with fewer, lumo keeps the formula above and says so (`covariance` in the JSON).
 """
 
 from __future__ import annotations
@@ -27,7 +41,10 @@ RCOND = 1e-6
 
 @dataclasses.dataclass(frozen=True)
 class Uncertainty:
-    """Standard errors (None for unidentifiable components), correlations, and `s`."""
+    """Standard errors (None for unidentifiable components), correlations, and `s`.
+
+    `method` is `iid` (`s^2 (J^T J)^-1`) or `clustered` (the sandwich over `clusters`
+    clusters); `clusters` is 0 where none were given."""
 
     labels: tuple[str, ...]
     standard_errors: tuple[float | None, ...]
@@ -35,6 +52,8 @@ class Uncertainty:
     unidentifiable: tuple[str, ...]
     sigma: float
     condition: float
+    method: str = "iid"
+    clusters: int = 0
 
     def to_json(self) -> dict:
         return {
@@ -44,11 +63,14 @@ class Uncertainty:
             "unidentifiable": list(self.unidentifiable),
             "residual_sigma": self.sigma,
             "condition": self.condition,
+            "covariance": self.method,
+            "clusters": self.clusters,
         }
 
 
 def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
-               scales=None, sigma: float | None = None, rcond: float = RCOND) -> Uncertainty:
+               scales=None, sigma: float | None = None, rcond: float = RCOND,
+               clusters=None) -> Uncertainty:
     """Standard errors and correlations from `J` (m, p) and the residuals `r` (m,).
 
     Arguments:
@@ -60,11 +82,15 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         sigma: the noise's standard deviation if known (the Cramer-Rao bound);
             otherwise estimated as `sqrt(|r|^2 / (m - p))`.
         rcond: singular values below `rcond` times the largest count as zero.
+        clusters: (m,) a label per residual (the target it belongs to): the
+            cluster-robust covariance over them, where there are more clusters than
+            identifiable parameters and `sigma` is not given.
     """
     J = np.asarray(jacobian, dtype=np.float64)
     r = np.asarray(residuals, dtype=np.float64)
     m, p = J.shape
     labels = tuple(labels)
+    sigma_given = sigma is not None
     if sigma is None:
         sigma = float(np.sqrt(r @ r / max(m - p, 1)))
     norms = np.linalg.norm(J, axis=0)
@@ -84,15 +110,34 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     keep = [j for j in range(p) if j not in bad]
     se: list[float | None] = [None] * p
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
+    groups = 0 if clusters is None else len(np.unique(clusters))
+    method = "iid"
     if keep:
         Jk = J[:, keep]
-        # Correlations do not depend on sigma: take them from (J^T J)^-1 itself, so
-        # that a noise-free fit (sigma = 0) still reports them.
         inverse = np.linalg.inv(Jk.T @ Jk)
-        d = np.sqrt(np.diag(inverse))
+        # The iid covariance is sigma^2 times this; correlations do not depend on sigma,
+        # so that a noise-free fit (sigma = 0) still reports them.
+        cov = inverse * sigma * sigma
+        shape = inverse
+        if clusters is not None and not sigma_given and groups > len(keep):
+            sandwich = inverse @ _meat(Jk, r, np.asarray(clusters)) @ inverse
+            if np.all(np.diag(sandwich) > 0):
+                cov, shape, method = sandwich, sandwich, "clustered"
+        d = np.sqrt(np.diag(shape))
         for a, i in enumerate(keep):
-            se[i] = float(sigma * d[a])
+            se[i] = float(np.sqrt(cov[a, a]))
             for b, j in enumerate(keep):
-                corr[i][j] = float(inverse[a, b] / (d[a] * d[b]))
+                corr[i][j] = float(shape[a, b] / (d[a] * d[b]))
     return Uncertainty(labels, tuple(se), tuple(tuple(row) for row in corr),
-                       tuple(labels[j] for j in sorted(bad)), float(sigma), condition)
+                       tuple(labels[j] for j in sorted(bad)), float(sigma), condition,
+                       method, groups)
+
+
+def _meat(J: np.ndarray, r: np.ndarray, clusters: np.ndarray) -> np.ndarray:
+    """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the clusters `g` (the CR1
+    small-sample factor)."""
+    labels, index = np.unique(clusters, return_inverse=True)
+    # Each cluster's pull on the parameters, `J_g^T r_g`, summed row by row.
+    pulls = np.zeros((len(labels), J.shape[1]))
+    np.add.at(pulls, index, J * r[:, None])
+    return len(labels) / (len(labels) - 1) * pulls.T @ pulls

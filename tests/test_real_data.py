@@ -171,7 +171,10 @@ def test_a_lambertian_exposure_from_four_lights_predicts_four_others(ball_cases,
     result = lumo.fit(spec)
     assert result.status == "successful", result.reason
     exposure = result.parameters["exposure"]
-    assert exposure["standard_error"] < 1e-3 * exposure["value"]
+    # Clustered over the four photographs (lumo.uncertainty): measured 0.6% of the value,
+    # where the residual variance alone claimed 0.01%.
+    assert result.uncertainty["covariance"] == "clustered"
+    assert exposure["standard_error"] < 0.02 * exposure["value"]
     held = image_error(_on_lights(spec, ball, [15, 45, 75, 95]),
                        {"exposure": exposure["value"]})
     fitted = image_error(spec, {"exposure": exposure["value"]})
@@ -231,7 +234,10 @@ def test_paper_white_is_fitted_to_a_few_percent(measured_cases):
     from lumo.real import image_error
 
     result = lumo.fit(measured_cases["paper_white_phong"])
-    assert result.status in ("successful", "max_steps_reached"), result.reason
+    # Measured: n at its lower bound 1 and ks = 0.29 +- 0.5 (clustered over the six
+    # renders): a broad second cosine the six views do not agree on, so n is named.
+    assert result.status in ("successful", "max_steps_reached", "unidentifiable"), \
+        result.reason
     error = image_error(measured_cases["paper_white_phong"], result.values)
     # Measured: relative RMSE 0.076 (n at its lower bound 1: the paper is flatter than
     # Lambert); a grey Lambertian sphere of about the same albedo gives 0.17.
@@ -327,13 +333,45 @@ bounds = [0.0, 1.0]
     assert case.spec.targets[0].reference == tmp_path / "sub" / "reference.xml"
 
 
-def test_the_gray_sphere_says_little_about_its_exponent(data):
+def test_the_mirror_ball_calibrates_the_uw_lights(data):
+    gray = ph.load_set(data / "uw_spheres" / "gray")
+    lights = ph.mirror_ball_lights(ph.load_set(data / "uw_spheres" / "chrome"))
+    np.testing.assert_allclose(np.linalg.norm(lights, axis=1), 1.0)
+    angles = ph.angle_between(lights, gray.directions)
+    # Measured: 1.2 to 8.5 degrees from lights.txt (lights 1 and 2 the farthest), all
+    # tilted toward +x.
+    assert 1.0 < angles.min() and angles.max() < 9.0, angles
+    assert np.all(lights[:, 0] > gray.directions[:, 0] - 0.01)
+    # The gray sphere's own shading sides with the ball: Lambert's sum of squares (one
+    # exposure) falls by a quarter (measured: 661 to 503).
+    mask = gray.object_mask()
+    normals = ph.sphere_from_mask(mask).normals(*mask.shape)
+    use = mask & (normals[..., 2] > 0)
+
+    def squares(directions):
+        pixels = [(gray.image(i)[0][use & gray.image(i)[1]].mean(axis=-1),
+                   np.clip(normals[use & gray.image(i)[1]] @ d, 0, None))
+                  for i, d in enumerate(directions)]
+        v, s = (np.concatenate(p) for p in zip(*pixels, strict=True))
+        r = v - (v @ s) / (s @ s) * s
+        return float(r @ r)
+
+    assert squares(lights) < 0.8 * squares(gray.directions)
+
+
+def test_the_gray_sphere_has_a_weak_lobe_that_predicts_held_out_lights(data):
     from lumo.real import gray_profile
 
-    rows = gray_profile(data)
-    gains = [1 - r["loss_over_lambert"] for r in rows]
-    # Measured: a lobe lowers Lambert's sum of squares by at most 0.68% (n = 100,
-    # ks = 0.046), over n from 1 to 1e4; the best ks is at most 0.069 of kd anywhere.
-    assert 0 <= min(gains) and max(gains) < 0.02, gains
-    assert all(r["ks"] < 0.1 for r in rows), rows
-    assert rows[0]["ks"] == 0.0  # a lobe as broad as the diffuse term: Lambert is best
+    rows = {round(r["n"]): r for r in gray_profile(data, [1, 10, 50, 100, 200, 1000, 1e4])}
+    # Measured (the mirror ball's lights): a lobe lowers Lambert's sum of squares by at
+    # most 2.6% (n = 1, ks = 0.07: a second broad cosine, not a highlight); as a
+    # highlight by 1.1% (n = 100, ks = 0.05); the best ks is at most 0.077 of kd.
+    assert all(0.97 < r["loss_over_lambert"] <= 1.0 for r in rows.values()), rows
+    assert all(r["ks"] < 0.1 for r in rows.values()), rows
+    assert rows[10]["ks"] == 0.0  # as broad as the diffuse term but narrower: no gain
+    # Fitted on 11 lights and predicting the 12th, the highlight at n = 100 lowers the
+    # held-out sum of squares too (by 0.9%): weak, but on lights it was not fitted to,
+    # which is why the fit does not call ks 0 (README, Real data).
+    assert 0.98 < rows[100]["heldout_over_lambert"] < 1.0, rows[100]
+    assert rows[100]["heldout_over_lambert"] < rows[10]["heldout_over_lambert"]
+    assert rows[100]["heldout_over_lambert"] < rows[10000]["heldout_over_lambert"]

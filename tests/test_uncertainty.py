@@ -98,3 +98,62 @@ def test_a_parameter_the_diagnosis_disclaims_gets_no_standard_error():
     assert d.correlations[0][0] == u.correlations[0][0]
     assert all(c is None for c in d.correlations[3]) and d.correlations[0][1] is None
     assert disclaim(u, []) is u
+
+
+def _clustered_draws(rng, shared: float, draws: int = 400):
+    """A linear model fitted to 12 clusters of 300 rows whose errors share a smooth
+    pattern within each cluster (amplitude `shared`) on top of pixel noise."""
+    A = np.column_stack([np.ones(3600), np.tile(np.linspace(-1, 1, 300), 12)])
+    clusters = np.repeat(np.arange(12), 300)
+    estimates, iid, clustered = [], [], []
+    for _ in range(draws):
+        pattern = rng.normal(size=(12, 2)) @ np.stack([np.ones(300), np.linspace(-1, 1, 300)])
+        e = shared * pattern.reshape(-1) + rng.normal(0, 0.1, 3600)
+        x = np.linalg.lstsq(A, e, rcond=None)[0]
+        r = A @ x - e
+        estimates.append(x)
+        iid.append(covariance(A, r, ["a", "b"]).standard_errors)
+        clustered.append(covariance(A, r, ["a", "b"], clusters=clusters).standard_errors)
+    return np.std(estimates, axis=0), np.mean(iid, axis=0), np.mean(clustered, axis=0)
+
+
+def test_clustered_errors_follow_misfit_shared_within_a_target():
+    rng = np.random.default_rng(3)
+    spread, iid, clustered = _clustered_draws(rng, shared=0.05)
+    # The iid formula counts 3600 independent rows and is far too small; the sandwich
+    # over the 12 clusters is within 20% of the estimates' spread.
+    assert np.all(iid < 0.3 * spread), (iid, spread)
+    assert np.all(np.abs(clustered / spread - 1) < 0.2), (clustered, spread)
+    # Without the shared pattern the two agree (the sandwich a little noisier).
+    spread, iid, clustered = _clustered_draws(rng, shared=0.0)
+    assert np.all(np.abs(clustered / iid - 1) < 0.2) and np.all(np.abs(iid / spread - 1) < 0.2)
+
+
+def test_clustered_errors_need_more_clusters_than_parameters():
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(60, 3))
+    r = rng.normal(size=60)
+    u = covariance(A, r, ["a", "b", "c"], clusters=np.repeat([0, 1, 2], 20))
+    assert u.method == "iid" and u.clusters == 3
+    assert u.standard_errors == covariance(A, r, ["a", "b", "c"]).standard_errors
+    u = covariance(A, r, ["a", "b", "c"], clusters=np.repeat(np.arange(6), 10))
+    assert u.method == "clustered" and u.to_json()["covariance"] == "clustered"
+    # A known sigma (the Cramer-Rao bound) is the iid formula whatever the clusters.
+    assert covariance(A, r, ["a", "b", "c"], sigma=0.1,
+                      clusters=np.repeat(np.arange(6), 10)).method == "iid"
+
+
+def test_n_is_unidentifiable_when_ks_is_consistent_with_zero(root):
+    from lumo.fitting import _consistent_with_zero
+    from lumo.uncertainty import Uncertainty
+
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    problem = Problem(spec.replace(scene_set={"resolution": 24}))
+    x = np.array([0.04, 40.0])
+    corr = ((1.0, 0.5), (0.5, 1.0))
+    near = Uncertainty(("ks", "n"), (0.03, 5.0), corr, (), 0.1, 10.0, "clustered", 12)
+    assert _consistent_with_zero(problem, x, near) == {
+        "n": "n unidentifiable: ks = 0.04 ± 0.03 is within 2 standard errors of 0 "
+             "(clustered over 12 targets)"}
+    far = dataclasses.replace(near, standard_errors=(0.01, 5.0))
+    assert _consistent_with_zero(problem, x, far) == {}
