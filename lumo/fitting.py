@@ -386,8 +386,8 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     stopped moving because nothing moves it): that fit is `unidentifiable`, naming
     the parameters and, where lumo knows it, the reason ("n unidentifiable: ks is 0",
     also when `ks` ends at 0 and the Jacobian still has a sliver of `n`, or when `ks`
-    is within `ZERO_WITHIN` standard errors of 0, which for photographs are clustered
-    by target (`lumo.uncertainty`); "the highlight
+    is within `ZERO_WITHIN` standard errors of 0 in a converged fit, which for
+    photographs are clustered by target (`lumo.uncertainty`); "the highlight
     covers no pixel" where a parameter's column of the Jacobian spans under
     `MIN_PIXELS` pixels, a highlight smaller than a pixel). A nearly
     singular Jacobian makes it `ill_conditioned`. A target image that the model cannot
@@ -398,7 +398,10 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     """
     through_zero = _through_zero(problem, x)
     unresolved = _unresolved(problem, x)
-    near_zero = _consistent_with_zero(problem, x, uncertainty)
+    # The covariance describes the estimate at a minimum only: a fit stopped short
+    # has residuals, and standard errors, that say where it stopped.
+    near_zero = _consistent_with_zero(problem, x, uncertainty) \
+        if status == "successful" else {}
     names = list(uncertainty.unidentifiable)
     names += [name for name in [*through_zero, *unresolved, *near_zero] if name not in names]
     reasons = []

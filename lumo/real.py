@@ -25,9 +25,12 @@ The three suites:
   angle to tell `eta` from `ks`; tests/test_cooktorrance_recovery.py shows the same
   trade-off with a front light), and Cook-Torrance with `eta` fitted too, which shows
   that trade-off on the photographs.
-- **gray** (`../shared/data/uw_spheres/gray`, 12 lights, 8-bit, no intensities): Blinn-
-  Phong on all 12 lights. The sphere is nearly matte; the report adds the loss profile
-  over `n` (`gray_profile`), which shows how little the photographs say about it.
+- **gray** (`../shared/data/uw_spheres/gray`, 12 lights, 8-bit, no intensities):
+  Lambert and Blinn-Phong on all 12 lights, whose directions come from the mirror ball
+  photographed under the same lights (`lumo.photometric.mirror_ball_lights`; the set's
+  `lights.txt` is 1.2 to 8.5 degrees off). The sphere is nearly matte; the report adds
+  the loss profile over `n` (`gray_profile`), fitted and predicting each light from
+  the other 11, which shows how much the photographs say about the lobe.
 - **measured** (`../shared/data/rgl_measured`, 7 materials): a sphere of each material
   rendered by Mitsuba's `measured` plugin (values below 0 clamped to 0) under six
   light and view directions, fitted by Blinn-Phong (energy normalisation) and
@@ -565,8 +568,11 @@ def report_text(rows, batch, data_root) -> str:
              "Errors: RMSE over the fitted pixels (inside the mask, clipped pixels left "
              "out) in the images' units (normalised by light intensity, 1 = the depth's "
              "maximum), and the relative RMSE (RMSE over the targets' RMS value). "
-             "Values are ± one standard error (residual variance times (J^T J)^-1 at "
-             "the solution).\n"]
+             "Values are ± one standard error, clustered by target (the sandwich "
+             "covariance over the fit's photographs or renders, `lumo.uncertainty`): the "
+             "residuals are what the model misses, correlated across each image, not "
+             "independent pixel noise, and the residual variance times (J^T J)^-1 would "
+             "count every pixel as an independent draw.\n"]
     if rows["ball"]:
         fit, held = ball_lights()
         parts += [f"\n## The DiLiGenT ball\n\nFitted on {len(fit)} lights (every "
@@ -592,17 +598,24 @@ def report_text(rows, batch, data_root) -> str:
                   _fmt(r["fit_relative"]), _with_se(r, "exposure"), _with_se(r, "ks"),
                   _with_se(r, "n")] for r in rows["gray"]]
         parts.append(_markdown(header, lines))
+        parts.append(_gray_verdict(rows["gray"]))
         profile = gray_profile(data_root)
         best = min(profile, key=lambda r: r["loss_over_lambert"])
+        held = min(profile, key=lambda r: r["heldout_over_lambert"])
+        better = sum(r["heldout_over_lambert"] < 1 for r in profile)
         parts += ["\nThe loss profile over `n` (best `exposure` and `ks >= 0` at each `n`, "
                   "by linear least squares on the ideal sphere; `lumo.real.gray_profile`): "
                   f"the lobe lowers the sum of squares by at most "
                   f"{100 * (1 - best['loss_over_lambert']):.2g}% of Lambert's (at n = "
-                  f"{best['n']:.3g}, ks = {best['ks']:.2g}), and by less than that "
-                  "anywhere else, over four decades of `n`.\n\n",
-                  _markdown(["n", "ks", "loss / Lambert's"],
+                  f"{best['n']:.3g}, ks = {best['ks']:.2g}). Fitted to 11 lights and "
+                  "predicting the 12th, in turn: the held-out sum of squares falls by "
+                  f"at most {100 * (1 - held['heldout_over_lambert']):.2g}% of Lambert's "
+                  f"(n = {held['n']:.3g}), and falls at {better} of the {len(profile)} "
+                  "exponents.\n\n",
+                  _markdown(["n", "ks", "loss / Lambert's", "held-out loss / Lambert's"],
                             [[f"{r['n']:.3g}", f"{r['ks']:.3g}",
-                              f"{r['loss_over_lambert']:.4f}"] for r in profile])]
+                              f"{r['loss_over_lambert']:.4f}",
+                              f"{r['heldout_over_lambert']:.4f}"] for r in profile])]
     if rows["measured"]:
         parts.append("\n## Measured materials (RGL-EPFL)\n\nRelative RMSE of each model's "
                      f"fit to a sphere of the material under {len(MEASURED_SETUPS)} light "
@@ -630,6 +643,27 @@ def report_text(rows, batch, data_root) -> str:
     if batch.failed:
         parts.append(f"\nFits that failed (see `batch/`): {', '.join(batch.failed)}\n")
     return "".join(parts)
+
+
+def _gray_verdict(rows) -> str:
+    """What the gray sphere's Blinn-Phong fit says about its lobe, from its diagnosis
+    (`lumo.fitting.diagnose`: `n` is named unidentifiable where `ks` is 0 or within
+    `ZERO_WITHIN` clustered standard errors of it)."""
+    from lumo.fitting import ZERO_WITHIN
+
+    phong = next((r for r in rows if r.get("ks") is not None and "n" in r), None)
+    if phong is None:
+        return ""
+    ks, se = phong["ks"], phong.get("ks_se")
+    if "n" in phong.get("unidentifiable", "").split():
+        return (f"\nThe lobe: {phong['reason']}. The photographs do not show it, and its "
+                "exponent is not reported.\n")
+    if se is None:
+        return ""
+    return (f"\nThe lobe: ks = {ks:.3g} ± {se:.2g}, {ks / se:.1f} standard errors (clustered "
+            f"over the lights) from 0, beyond the {ZERO_WITHIN:g} that would make `n` "
+            f"unidentifiable: the photographs show a weak lobe, and its exponent is "
+            f"{_with_se(phong, 'n')}.\n")
 
 
 def _tone(image):

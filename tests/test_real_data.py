@@ -307,6 +307,13 @@ def test_the_report_tables(tmp_path):
     assert "1769 ± 3.2" in text and "0.3 (unidentifiable)" in text
     assert "| paper_white | 0.08 | 0.07 | successful | successful |" in text
     assert "Fits that failed (see `batch/`): real_gray/x" in text
+    from lumo.real import _gray_verdict
+
+    gray = {"model": "phong_half_lecture", "status": "successful", "reason": "converged",
+            "ks": 0.0473, "ks_se": 0.0038, "n": 87.1, "n_se": 40.0, "unidentifiable": ""}
+    assert "12.4 standard errors" in _gray_verdict([gray]) and "87.1 ± 40" in _gray_verdict([gray])
+    named = dict(gray, ks=0.005, unidentifiable="n", reason="n unidentifiable: ks = 0.005 ± 0.004")
+    assert "not reported" in _gray_verdict([named])
     path = write_table(measured, tmp_path / "measured.csv")
     header, first, _ = path.read_text().splitlines()
     assert header.startswith("material,model,status") and "[0.5, 0.5, 0.6]" in first
