@@ -281,6 +281,8 @@ def _consistent_with_zero(problem: Problem, x, uncertainty) -> dict[str, str]:
     for p in problem.spec.parameters:
         bsdf, _, leaf = p.key.rpartition(".")
         coefficient = names.get(f"{bsdf}.{_ACTS_THROUGH.get(leaf)}")
+        if f"{bsdf}.eta" in names:
+            continue  # the lobe's weight is ks F(eta): ks's error is the trade-off's
         error = errors.get(coefficient)
         if error is None or np.ndim(values[coefficient]) != 0:
             continue
