@@ -5,20 +5,23 @@ whole fits in render equivalents.
         [--part 1|2|3] [--fits FIT.toml ...]
 
 Part 1, one Jacobian step (every target's image and Jacobian), for each case with
-`specialise` off (general: `lumo_whitted.sample` traces every ray each step) and on
-(the trace cached, only the BSDFs evaluated): the JIT kernels launched and the sum of
-their operation counts (Dr.Jit's kernel history), and the median time, with the
-ratios general / specialised measured in the same run. Also the one-time trace and a
-plain render (`mi.render`), the unit of render equivalents.
+`specialise` off (general: `lumo_whitted.sample` traces every ray each step), on with
+`freeze` off (traced: the trace cached, only the BSDFs evaluated, their Python traced
+each step) and on (frozen: the traced pass's kernels recorded once and replayed): the
+JIT kernels launched and the sum of their operation counts (Dr.Jit's kernel history),
+and the median time, with the ratios general / specialised measured in the same run.
+Also the one-time trace and a plain render (`mi.render`), the unit of render
+equivalents.
 
 Part 2, whole fits, each run once untimed first (no compilation in the timed runs),
-then `--repeats` times with `specialise` off and on: steps, seconds, render
-equivalents (the fit's seconds over one plain render of all its targets, measured by
-the fit itself; the trace counts as the fit's), and how many of those render
-equivalents the renderer spent (renders, Jacobians and the trace) rather than the
-solver. The fits: the default Phong fit, the Phong sphere with ks, n and kd, the
-Cook-Torrance sphere without and with kd; or `--fits` (then `--resolution` and `--spp`
-apply only where given, else each file's own).
+then `--repeats` times with `specialise` off and on (on: traced once, and the Jacobian
+pass frozen): steps, seconds, render equivalents (the fit's seconds over one plain
+render of all its targets, measured by the fit itself; the trace counts as the fit's),
+and how many of those were spent in the solver's callbacks (the Jacobians and their
+reduction to the solver's residuals) and by the renderer (the Jacobians and the trace)
+rather than by the solver. The fits: the default Phong fit, the Phong sphere with ks,
+n and kd, the Cook-Torrance sphere without and with kd; or `--fits` (then
+`--resolution` and `--spp` apply only where given, else each file's own).
 
 Part 3, the solver alone: optimistix's LM for 21 steps on the default fit's problem,
 with a renderer that returns one fixed image and Jacobian (no rendering), so what is
@@ -66,8 +69,9 @@ def cases(resolution):
 
 def step(renderer, x, repeats):
     """Median seconds, kernels and operations of one uncached Jacobian step."""
-    renderer._cache_x = None
-    renderer.render_with_jacobian(x)  # compiles, and traces once where it may
+    for k in range(2):  # compiles, traces once where it may, and records a frozen pass
+        renderer._cache_x = None
+        renderer.render_with_jacobian(x * (1 - 0.01 * k))
     times, kernels, ops = [], [], []
     for k in range(repeats):
         renderer._cache_x = None
@@ -96,50 +100,68 @@ def plain_render(renderer, repeats):
 def part1(args):
     resolution, spp = args.resolution or 64, args.spp or 4
     print(f"## One Jacobian step, {resolution}x{resolution}, {spp} spp\n")
-    print("| case | kernels gen / spec | operations gen / spec (ratio) | step ms gen / spec "
-          "(ratio) | trace ms (compiled) | plain render ms | step, render equivalents gen / spec |")
+    print("General: every ray traced each step; traced: the trace cached, the shading "
+          "traced in Python each step; frozen: its recorded kernels replayed.\n")
+    print("| case | kernels gen / traced / frozen | operations gen / traced (ratio) | "
+          "step ms gen / traced / frozen (gen / frozen) | trace ms (compiled) | "
+          "plain render ms | step, render equivalents gen / traced / frozen |")
     print("|---|---|---|---|---|---|---|")
     for name, (file, sets, keys) in cases(resolution).items():
         def scenes(file=file, sets=sets):
             return [lumo.load_scene(ROOT / "scenes" / f"{file}.xml", s) for s in sets]
 
         general = Renderer(scenes(), keys, spp=spp, specialise=False)
-        special = Renderer(scenes(), keys, spp=spp)
-        assert all(special.traceable), name
+        traced = Renderer(scenes(), keys, spp=spp, freeze=False)
+        frozen = Renderer(scenes(), keys, spp=spp)
+        assert all(traced.traceable), name
         x = general.current_values()
         t_g, k_g, o_g = step(general, x, args.repeats)
-        t_s, k_s, o_s = step(special, x, args.repeats)
-        special._traced.clear()  # trace again, compiled: what a later fit's trace costs
-        special.trace_seconds = 0.0
-        special.render_with_jacobian(x * 0.9)
+        t_t, k_t, o_t = step(traced, x, args.repeats)
+        t_f, k_f, _ = step(frozen, x, args.repeats)
+        traced._traced.clear()  # trace again, compiled: what a later fit's trace costs
+        traced.trace_seconds = 0.0
+        traced.render_with_jacobian(x * 0.9)
         render = plain_render(general, args.repeats)
-        print(f"| {name} | {k_g:.0f} / {k_s:.0f} | {o_g:.0f} / {o_s:.0f} ({o_g / o_s:.1f}x) | "
-              f"{1e3 * t_g:.2f} / {1e3 * t_s:.2f} ({t_g / t_s:.1f}x) | "
-              f"{1e3 * special.trace_seconds:.2f} | {1e3 * render:.2f} | "
-              f"{t_g / render:.2f} / {t_s / render:.2f} |")
+        print(f"| {name} | {k_g:.0f} / {k_t:.0f} / {k_f:.0f} | {o_g:.0f} / {o_t:.0f} "
+              f"({o_g / o_t:.1f}x) | {1e3 * t_g:.2f} / {1e3 * t_t:.2f} / {1e3 * t_f:.2f} "
+              f"({t_g / t_f:.1f}x) | {1e3 * traced.trace_seconds:.2f} | {1e3 * render:.2f} | "
+              f"{t_g / render:.2f} / {t_t / render:.2f} / {t_f / render:.2f} |")
 
 
 class Clock:
-    """Wall time the renderer spends for a fit's solve: the solver's callbacks (renders
-    and Jacobians) and `Renderer.coverage` (the trace done once). Installed before the
-    first fit, so that the compiled solve calls the timed callbacks."""
+    """Wall time of a fit's solve spent outside the solver: in the solver's callbacks
+    (the renderer's Jacobians, and their reduction to the solver's residuals), and of
+    that the renderer's (`render_with_jacobian` within the callbacks, and `coverage`:
+    the trace done once). Installed before the first fit, so that the compiled solve
+    calls the timed callbacks."""
 
     def __init__(self):
         from lumo import bridge
 
-        self.seconds = 0.0
-        for owner, name in ((bridge, "_host_images"), (bridge, "_host_images_and_jacobian"),
-                            (Renderer, "coverage")):
-            original = getattr(owner, name)
+        self.callbacks = self.renderer = 0.0
+        self._inside = False
+        self._timed(bridge, "_host_reduced", "callbacks", always=True)
+        self._timed(Renderer, "coverage", "renderer", always=True)
+        self._timed(Renderer, "render_with_jacobian", "renderer", always=False)
 
-            def timed(*args, original=original):
-                t = time.perf_counter()
-                try:
-                    return original(*args)
-                finally:
-                    self.seconds += time.perf_counter() - t
+    def reset(self):
+        self.callbacks = self.renderer = 0.0
 
-            setattr(owner, name, timed)
+    def _timed(self, owner, name, total, always):
+        original = getattr(owner, name)
+
+        def timed(*args):
+            counts = always or self._inside
+            inside, self._inside = self._inside, True
+            t = time.perf_counter()
+            try:
+                return original(*args)
+            finally:
+                self._inside = inside
+                if counts:
+                    setattr(self, total, getattr(self, total) + time.perf_counter() - t)
+
+        setattr(owner, name, timed)
 
 
 def fits(args):
@@ -166,9 +188,12 @@ def part2(args):
     own = "each file's own"
     print(f"\n## Whole fits (LM), medians of {args.repeats}, resolution "
           f"{args.resolution or own}, spp {args.spp or own}\n")
-    print("| fit | specialise | steps | seconds | render equivalents | of which the "
-          "renderer's | residuals |")
-    print("|---|---|---|---|---|---|---|")
+    print("Render equivalents: all of the fit's, of which in the solver's callbacks, of "
+          "which the renderer's (its Jacobians and the trace); the solver's own is the "
+          "rest.\n")
+    print("| fit | specialise | steps | seconds | render equivalents: fit / callbacks / "
+          "renderer | residuals |")
+    print("|---|---|---|---|---|---|")
     clock = Clock()
     for name, spec in fits(args).items():
         for on in (False, True):
@@ -177,16 +202,17 @@ def part2(args):
             lumo.fit(s)  # compiles
             rows = []
             for _ in range(args.repeats):
-                clock.seconds = 0.0
+                clock.reset()
                 result = lumo.fit(s)
-                rows.append((result.seconds, result.seconds / result.render_seconds,
-                             clock.seconds / result.render_seconds, result.steps,
-                             result.residual_count, result.status))
-            seconds, re, renderer_re, steps, residuals, status = (
-                statistics.median(r[i] for r in rows) if i < 5 else rows[-1][i]
-                for i in range(6))
+                unit = result.render_seconds
+                rows.append((result.seconds, result.seconds / unit, clock.callbacks / unit,
+                             clock.renderer / unit, result.steps, result.residual_count,
+                             result.status))
+            *medians, status = (statistics.median(r[i] for r in rows) if i < 6 else rows[-1][i]
+                                for i in range(7))
+            seconds, re, callbacks, renderer, steps, residuals = medians
             print(f"| {name} | {'on' if on else 'off'} | {steps:.0f} | {seconds:.3f} | "
-                  f"{re:.1f} | {renderer_re:.1f} | {residuals:.0f} | ({status})")
+                  f"{re:.1f} / {callbacks:.1f} / {renderer:.1f} | {residuals:.0f} | ({status})")
 
 
 def part3(args):
@@ -210,17 +236,16 @@ def part3(args):
         def render_with_jacobian(self, x):
             return self.render(x), jacobian
 
-    rid = bridge.register(Fixed())
+    rid = bridge.register(bridge.Residuals(Fixed(), problem.targets, problem.sqrt_w,
+                                           problem.masks))
     kinds, lo, hi = problem.packing.arrays()
-    solver_args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(problem.targets),
-                   jnp.asarray(problem.sqrt_w[:, None, None, None]),
-                   jnp.asarray(np.flatnonzero(problem.masks.reshape(-1))),
-                   jnp.asarray(kinds), jnp.asarray(lo), jnp.asarray(hi))
+    solver_args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(kinds), jnp.asarray(lo),
+                   jnp.asarray(hi))
     u0 = problem.packing.to_unconstrained(x0)
 
     def solve():
-        return solve_optimistix(u0, solver_args, problem.targets.shape, method="lm",
-                                max_steps=21, rtol=0.0, atol=0.0)
+        return solve_optimistix(u0, solver_args, method="lm", max_steps=21, rtol=0.0,
+                                atol=0.0)
 
     solve()  # compiles
     times = []

@@ -14,7 +14,11 @@ other direction itself. If this looks like word soup, here is what is going on:
   (of size 1 for unbatched arguments) and renders each row.
 - Renderers are looked up by an integer id that travels as an ordinary (traced)
   argument, and the image shape is static: so one compiled JAX function serves every
-  renderer of the same shape, and a second fit of the same shape compiles nothing.
+  renderer of the same shape.
+- A fit hands the solver its residuals reduced to `P + 1` numbers (`Residuals`), with
+  the full problem's loss, gradient and Gauss-Newton matrix: the solver's work and the
+  data that cross the callback per step do not grow with the pixels, and a second fit
+  with as many parameters compiles nothing, whatever its images.
 
 The renderer caches the last point, so repeated requests for the same Jacobian cost
 nothing. Importing this module enables float64 in JAX (`jax_enable_x64`): the
@@ -37,16 +41,14 @@ import numpy as np  # noqa: E402
 
 from lumo.problem import Renderer  # noqa: E402
 
-# id -> (renderer, hook called with (x, images) after each Jacobian)
-_REGISTRY: dict[int, tuple[Renderer, Callable | None]] = {}
+_REGISTRY: dict[int, object] = {}  # id -> a Renderer, or the Residuals of a fit
 _ids = itertools.count()
 
 
-def register(renderer: Renderer, hook: Callable | None = None) -> int:
-    """Make `renderer` callable from JAX by id; `hook(x, images)` runs after each
-    Jacobian (lumo's fits record their per-step history with it)."""
+def register(renderer) -> int:
+    """Make a `Renderer` (or `Residuals`) callable from JAX by id."""
     rid = next(_ids)
-    _REGISTRY[rid] = (renderer, hook)
+    _REGISTRY[rid] = renderer
     return rid
 
 
@@ -62,7 +64,7 @@ def _rows(x: np.ndarray, rid: np.ndarray):
 
 def _host_images(x, rid):
     batch, rows, ids = _rows(x, rid)
-    out = [_REGISTRY[int(i)][0].render(row) for row, i in zip(rows, ids, strict=True)]
+    out = [_REGISTRY[int(i)].render(row) for row, i in zip(rows, ids, strict=True)]
     return np.stack(out).reshape(batch + out[0].shape).astype(x.dtype)
 
 
@@ -70,10 +72,7 @@ def _host_images_and_jacobian(x, rid):
     batch, rows, ids = _rows(x, rid)
     images, jacobians = [], []
     for row, i in zip(rows, ids, strict=True):
-        renderer, hook = _REGISTRY[int(i)]
-        image, jac = renderer.render_with_jacobian(row)
-        if hook is not None:
-            hook(row, image)
+        image, jac = _REGISTRY[int(i)].render_with_jacobian(row)
         images.append(image)
         jacobians.append(jac)
     return (np.stack(images).reshape(batch + images[0].shape).astype(x.dtype),
@@ -96,6 +95,97 @@ def _render_by_id_jvp(shape, primals, tangents):
     images, jac = jax.pure_callback(_host_images_and_jacobian, out, x, rid,
                                     vmap_method="expand_dims")
     return images, jnp.tensordot(jac, t, axes=1)
+
+
+class Residuals:
+    """A fit's weighted residuals `sqrt(w) (render(x) - targets)` at the masked pixels,
+    handed to the solver reduced to `P + 1` numbers.
+
+    At each `x` the residual `r` (m entries) and its Jacobian `J` (m x P) become the
+    `P + 1` numbers `(0, ..., 0, |r|)` and a `(P + 1) x P` matrix `[M; g^T / |r|]`, with
+    `g = J^T r` and `M` the symmetric square root of `J^T J - g g^T / |r|^2` (positive
+    semi-definite: `g^T (J^T J)^+ g` is the part of `|r|^2` in the columns of `J`). The
+    loss `|r|^2`, the gradient `g` and the Gauss-Newton matrix `J^T J` are the full
+    problem's, so a solver that uses only these (Gauss-Newton, Levenberg-Marquardt,
+    dogleg, BFGS on the loss) takes the same steps, while its linear algebra and the
+    data it moves no longer grow with the pixel count. The reduction is unique and
+    moves continuously with `x`, and its residual changes between two points only by
+    the change in `|r|`: the solver's test on successive residuals (`atol + rtol |r|`)
+    is a test on the residual's norm, which float32 rounding of the renders cannot
+    keep from passing at the solution, as it can for the test on every pixel.
+
+    Arguments:
+        renderer: gives `render_with_jacobian(x)`.
+        targets: `(targets, height, width, channels)`; weights: `sqrt(w)` per target;
+        mask: the residual's pixels, the targets' shape.
+        hook: `hook(x, loss)` after each evaluation (the fit's history).
+    """
+
+    def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
+        self.renderer = renderer
+        self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
+        scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
+                                np.shape(targets))
+        self.scale = scale.reshape(-1)[self.index]
+        self.targets = self.scale * np.asarray(targets, dtype=np.float64).reshape(-1)[self.index]
+        self.hook = hook
+
+    def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
+        images, jac = self.renderer.render_with_jacobian(x)
+        p = jac.shape[-1]
+        r = self.scale * images.reshape(-1).take(self.index) - self.targets
+        J = jac.reshape(-1, p).take(self.index, axis=0).astype(np.float64)
+        J *= self.scale[:, None]
+        # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
+        # and a fit must land on the same bits wherever it runs; and in the solver's
+        # callback thread `np.dot(r, r)` cost milliseconds (7 to 10 ms a step).
+        squares = float(np.sum(r * r))
+        g = np.einsum("ij,i->j", J, r)
+        reduced = np.zeros(p + 1)
+        reduced_jac = np.zeros((p + 1, p))
+        gram = np.einsum("ij,ik->jk", J, J)
+        if squares > 0:
+            norm = np.sqrt(squares)
+            reduced[p] = norm
+            reduced_jac[p] = g / norm
+            gram -= np.outer(g, g) / squares
+        lam, V = np.linalg.eigh(gram)
+        # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
+        reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)
+        if self.hook is not None:
+            self.hook(x, 0.5 * squares)
+        return reduced, reduced_jac
+
+
+def _host_reduced(x, rid):
+    batch, rows, ids = _rows(x, rid)
+    out = [_REGISTRY[int(i)].reduced(row) for row, i in zip(rows, ids, strict=True)]
+    p = x.shape[-1]
+    return (np.stack([r for r, _ in out]).reshape(batch + (p + 1,)).astype(x.dtype),
+            np.stack([j for _, j in out]).reshape(batch + (p + 1, p)).astype(x.dtype))
+
+
+def _reduced_call(x, rid):
+    p = x.shape[-1]
+    out = (jax.ShapeDtypeStruct((p + 1,), x.dtype), jax.ShapeDtypeStruct((p + 1, p), x.dtype))
+    return jax.pure_callback(_host_reduced, out, x, rid, vmap_method="expand_dims")
+
+
+@jax.custom_jvp
+def reduced_residuals_by_id(x, rid):
+    """The reduced residual (`Residuals.reduced`) of the registered `Residuals` `rid` at
+    physical values `x`. The value alone costs a Jacobian too: the rotation is the
+    Jacobian's, so that value and derivative always agree."""
+    return _reduced_call(x, rid)[0]
+
+
+@reduced_residuals_by_id.defjvp
+def _reduced_jvp(primals, tangents):
+    x, rid = primals
+    t, _ = tangents
+    r, jac = _reduced_call(x, rid)
+    return r, jac @ t
 
 
 def jax_renderer(renderer: Renderer):

@@ -137,12 +137,7 @@ class Problem:
         return r[self.masks]
 
     def loss(self, x) -> float:
-        return self.loss_of_images(self.renderer.render(x))
-
-    def loss_of_images(self, images) -> float:
-        r = (self.sqrt_w[:, None, None, None] * (images - self.targets))[self.masks]
-        # Not `np.dot`: in the solver's callback thread a threaded BLAS call costs
-        # milliseconds (measured: 7 to 10 ms a step against 0.2 ms for this).
+        r = self.residual_numpy(x)
         return float(0.5 * np.sum(r * r))
 
     @property
@@ -253,12 +248,25 @@ def _through_zero(problem: Problem, x) -> dict[str, str]:
         key = f"{bsdf}.{coefficient}"
         value = None if coefficient is None else _scene_value(problem, x, key)
         zero = 1e-4 * ranges[key] if key in ranges else 1e-6
-        if value is not None and abs(value) < zero:
+        if value is None:
+            continue
+        if abs(value) < zero:
             out[p.name] = f"{p.name} unidentifiable: {coefficient} is 0"
             if fresnel and key in fitted_keys:
                 ks = fitted_keys[key]
                 out[ks] = (f"{ks} unidentifiable: it fits 0, but eta = 1 (no Fresnel "
                            f"reflection) gives the same image")
+        elif fresnel and key in fitted_keys:
+            # With both fitted, the lobe is weighted by ks F(eta), F(eta) from
+            # ((eta - 1) / (eta + 1))^2 at normal incidence: that weight at 0 (a fit
+            # on its way along ks F(eta) = 0 towards eta = 1) is ks at 0.
+            eta = _scene_value(problem, x, p.key)
+            weight = abs(value) * ((eta - 1.0) / (eta + 1.0)) ** 2
+            if weight < zero:
+                ks = fitted_keys[key]
+                out[p.name] = out[ks] = (
+                    f"{p.name} and {ks} unidentifiable: the lobe's weight ks F(eta) is "
+                    f"{weight:.2g} at normal incidence, as if ks were 0 or eta 1")
     return out
 
 
@@ -427,6 +435,7 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
             reasons.append(f"{name} unidentifiable: eta is 1, so Fresnel reflects nothing")
         else:
             reasons.append(f"{name} unidentifiable: the targets do not depend on it")
+    reasons = list(dict.fromkeys(reasons))  # one sentence may name two parameters
     trouble = _target_trouble(problem)
     if trouble is not None:
         return trouble[0], "; ".join([trouble[1]] + reasons), names
@@ -550,24 +559,22 @@ def _optimistix(problem: Problem, u0, record, on_step):
 
     history: list[dict] = []
 
-    def hook(x, images):
+    def hook(x, loss):
         # Once per Jacobian, i.e. once per solver step, at the point it evaluates.
-        entry = record(None, problem.loss_of_images(images), x=x)
+        entry = record(None, loss, x=x)
         entry["step"] = len(history)
         history.append(entry)
         if on_step:
             on_step(entry)
 
     kinds, lo, hi = problem.packing.arrays()
-    renderer = problem.renderer
-    rid = bridge.register(renderer, hook)
+    rid = bridge.register(bridge.Residuals(problem.renderer, problem.targets, problem.sqrt_w,
+                                           problem.masks, hook))
     try:
-        args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(problem.targets),
-                jnp.asarray(problem.sqrt_w[:, None, None, None]),
-                jnp.asarray(np.flatnonzero(problem.masks.reshape(-1))),
-                jnp.asarray(kinds), jnp.asarray(lo), jnp.asarray(hi))
+        args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(kinds), jnp.asarray(lo),
+                jnp.asarray(hi))
         spec = problem.spec.solver
-        u, status, steps = solve_optimistix(u0, args, problem.targets.shape, method=spec.method,
+        u, status, steps = solve_optimistix(u0, args, method=spec.method,
                                             max_steps=spec.max_steps, rtol=spec.rtol,
                                             atol=spec.atol)
     finally:

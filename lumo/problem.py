@@ -23,6 +23,7 @@ pixels depend on their first hits alone; the others are constant in every parame
 from __future__ import annotations
 
 import dataclasses
+import gc
 import time
 from collections.abc import Sequence
 
@@ -58,11 +59,16 @@ class Renderer:
             goes up by one each time, as an opaque value, so nothing recompiles).
         specialise: trace what no fitted parameter moves once and reuse it (see the
             module's docstring; a scene that does not allow it is rendered in full).
+        freeze: record a traced-once scene's Jacobian pass (`dr.freeze`) and replay
+            its kernels at every later parameter vector, without tracing its Python or
+            traversing its derivative graph again (not for a scene with mirror or
+            refracted rays, whose ray tree changes size with `eta`).
     """
 
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
                  spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
-                 reseed: bool = False, specialise: bool = True, source=None):
+                 reseed: bool = False, specialise: bool = True, freeze: bool = True,
+                 source=None):
         self.scenes = [scenes] if isinstance(scenes, mi.Scene) else list(scenes)
         if not self.scenes:
             raise ValueError("Renderer needs at least one scene")
@@ -100,6 +106,8 @@ class Renderer:
                              file=source)
         self.traceable = [specialise and not self.reseed and self._traceable(s, p)
                           for s, p in zip(self.scenes, self.params, strict=True)]
+        self.freeze = bool(freeze)
+        self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
         self._traced: dict[tuple[int, int, int], object] = {}  # (scene, seed, spp) ->
         self.trace_seconds = 0.0  # spent tracing once
         # Passes through the integrator, per target: a primal render, a reverse pass, or
@@ -227,10 +235,11 @@ class Renderer:
         """The images and their Jacobian `(targets, height, width, channels, len(x))`.
 
         One pass through the integrator per target gives the image and every tangent:
-        the radiance is traced once with all parameters attached, then forward mode
-        runs once per parameter over the kept graph (edges are not cleared), and one
-        `dr.eval` launches the lot (7 kernels for the Phong sphere, against 17 for a
-        primal render and a `render_forward` per parameter; the same values).
+        the radiance is traced once with all parameters attached, forward mode runs
+        once per parameter over the kept graph (edges are not cleared), the radiance
+        and its tangents are splatted together as the channels of one film, and one
+        `dr.eval` launches the lot. A traced-once scene's pass is frozen (`freeze`):
+        from the second step on, its recorded kernels are replayed.
         """
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if (self._cache_x is not None and np.array_equal(x, self._cache_x)
@@ -239,25 +248,64 @@ class Renderer:
         images, jacobians = [], []
         seed = self.next_seed()
         for i, scene in enumerate(self.scenes):
-            # Fresh leaves per scene: the graph of one scene's pass, whose edges are
-            # kept, must not reach into another's.
-            leaves = [dr.opaque(mi.Float, float(v)) for v in x]
-            for leaf in leaves:
-                dr.enable_grad(leaf)
-            self.assign(leaves, only=i)
-            if self.traceable[i]:
-                image, grads = _shade_forward(scene, self.traced(i), leaves)
+            values = [dr.opaque(mi.Float, float(v)) for v in x]
+            traced = self.traced(i) if self.traceable[i] else None
+            if traced is not None and self.freeze and traced.sampler is None:
+                developed = self._replay(i, values, traced)
             else:
-                image, grads = _forward_pass(scene, leaves, seed, self.spp)
-            self.assign([dr.opaque(mi.Float, float(v)) for v in x], only=i)
-            del leaves
-            images.append(np.asarray(image, dtype=np.float32))
-            jacobians.append(np.stack([np.asarray(g, dtype=np.float32) for g in grads], -1))
+                # Fresh leaves per scene: the graph of one scene's pass, whose edges
+                # are kept, must not reach into another's.
+                leaves = [mi.Float(v) for v in values]
+                for leaf in leaves:
+                    dr.enable_grad(leaf)
+                self.assign(leaves, only=i)
+                if traced is not None:
+                    developed = _shade_forward(scene, traced, leaves)
+                else:
+                    developed = _forward_pass(scene, leaves, seed, self.spp)
+                del leaves
+            # The scene keeps plain values (a frozen pass left those of its recording).
+            self.assign(values, only=i)
+            image, jacobian = _split(developed, self.size)
+            images.append(image)
+            jacobians.append(jacobian)
         self.renders += len(self.scenes)
         self._cache_x = x.copy()
         self._cache_images = np.stack(images)
         self._cache_jacobian = np.stack(jacobians)
         return self._cache_images, self._cache_jacobian
+
+
+    def _replay(self, i: int, values, traced):
+        """Scene `i`'s frozen pass at `values` (recorded on the first calls)."""
+        # While a pass records, nothing made before it may be freed: Dr.Jit cannot
+        # record the deferred release of its memory and aborts the process. So the
+        # values the pass replaces stay referenced, and the garbage collector waits.
+        replaced = [self.params[i][key] for key in self.keys]
+        collecting = gc.isenabled()
+        gc.disable()
+        try:
+            return self._frozen_pass(i)(values, tuple(traced), self.scenes[i])
+        finally:
+            if collecting:
+                gc.enable()
+            del replaced
+
+    def _frozen_pass(self, i: int):
+        """Scene `i`'s Jacobian pass from its cached trace, frozen: `(values, traced
+        fields, scene) -> (image, tangents)`. The scene is an input, so that the BSDFs'
+        other parameters are read, not baked in; the leaves are made inside, so that
+        the fitted ones are derived from the values."""
+        if i not in self._frozen:
+            def jacobian(values, fields, scene):
+                leaves = [mi.Float(v) for v in values]
+                for leaf in leaves:
+                    dr.enable_grad(leaf)
+                self.assign(leaves, only=i)
+                return _shade_forward(scene, type(self.traced(i))(*fields), leaves)
+
+            self._frozen[i] = dr.freeze(jacobian)
+        return self._frozen[i]
 
 
 def _develop(scene: mi.Scene, L, traced):
@@ -281,42 +329,68 @@ def _splat(film, L, valid, aovs, weight, pos, wavelengths, spp):
     return film.develop()
 
 
-def _tangents(image, leaves):
-    """`d image / d leaf` for each leaf, by forward mode over the kept graph; then one
-    `dr.eval` launches the image and every tangent."""
+def _tangents(L, leaves):
+    """`d L / d leaf` of the samples' radiance for each leaf, by forward mode over the
+    kept graph (no film in it)."""
     grads = []
-    # Keep the edges for the next leaf, and free the graph after the last one (the
-    # film holds the image until the next render); an image that does not depend on a
-    # leaf (ks = 0 makes it independent of n) has a zero derivative, not an error.
+    # Keep the edges for the next leaf, and free the graph after the last one; a
+    # radiance that does not depend on a leaf (ks = 0 makes it independent of n) has a
+    # zero derivative, not an error.
     keep_edges = dr.ADFlag.ClearInterior | dr.ADFlag.ClearInput | dr.ADFlag.AllowNoGrad
     for k, leaf in enumerate(leaves):
         dr.set_grad(leaf, 1.0)
         last = k == len(leaves) - 1
-        dr.forward_to(image, flags=keep_edges | (dr.ADFlag.ClearEdges if last else 0))
-        grads.append(dr.grad(image))
-        dr.clear_grad(image)
-    # A leaf the image does not depend on keeps the gradient it was given: no later
+        dr.forward_to(L, flags=keep_edges | (dr.ADFlag.ClearEdges if last else 0))
+        grads.append(dr.grad(L))
+        dr.clear_grad(L)
+    # A leaf the radiance does not depend on keeps the gradient it was given: no later
     # traversal may find it pending.
     for leaf in leaves:
         dr.clear_grad(leaf)
-    dr.eval(image, grads)
-    return image, grads
+    return grads
+
+
+def _develop_with_tangents(film, L, leaves, valid, weight, pos, wavelengths, spp):
+    """The developed image of the samples' radiance `L` with its tangents as extra
+    channels `(height, width, 3 + 3 len(leaves))` (`_split` parts them): the tangents
+    per sample (`_tangents`), then one splat that carries them (the film's map from
+    samples to pixels is linear and no parameter moves it), and one `dr.eval` that
+    launches the lot."""
+    tangents = _tangents(L, leaves)
+    film.prepare([f"d{k}.{c}" for k in range(len(leaves)) for c in "RGB"])
+    with dr.suspend_grad():
+        # The sensor's weight scales the radiance before the splat; the channels get it
+        # here.
+        channels = [c for t in tangents for c in dr.detach(t * weight)]
+        image = _splat(film, dr.detach(L), valid, channels, weight, pos, wavelengths, spp)
+    dr.eval(image)
+    return image
+
+
+def _split(developed, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """The image `(height, width, 3)` and Jacobian `(height, width, 3, size)` of a
+    `_develop_with_tangents` tensor."""
+    a = np.asarray(developed, dtype=np.float32)
+    tangents = a[..., 3:3 + 3 * size].reshape(a.shape[:2] + (size, 3))
+    return a[..., :3], np.moveaxis(tangents, -2, -1)
 
 
 def _shade_forward(scene: mi.Scene, traced, leaves):
-    """The image and its tangents from the cached trace: the BSDFs alone, attached."""
+    """`_develop_with_tangents` from the cached trace: the BSDFs alone, attached."""
     with dr.resume_grad():
-        image = _develop(scene, scene.integrator().shade(scene, traced), traced)
-        return _tangents(image, leaves)
+        L = scene.integrator().shade(scene, traced)
+        return _develop_with_tangents(scene.sensors()[0].film(), L, leaves, traced.valid,
+                                      traced.weight, traced.pos, traced.wavelengths,
+                                      traced.spp)
 
 
 def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int):
-    """The image of `scene` and its forward derivatives with respect to each leaf.
+    """`_develop_with_tangents` of a full render of `scene`.
 
     The steps of Mitsuba's `ADIntegrator.render_forward`, once for all leaves: the
     rays are generated without gradients, the integrator's `sample` runs with the
-    leaves attached, the samples are splatted and developed, and then one forward
-    traversal per leaf (keeping the graph's edges) gives `d image / d leaf`.
+    leaves attached, one forward traversal per leaf (keeping the graph's edges) gives
+    the samples' `d L / d leaf`, and one splat develops the radiance and the tangents.
     """
     from mitsuba.python.ad.integrators.common import ADIntegrator
 
@@ -329,7 +403,7 @@ def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int):
         sampler, spp = integrator.prepare(sensor, seed, spp, integrator.aov_names())
         ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
     with dr.resume_grad():
-        L, valid, aovs, _ = integrator.sample(mode=dr.ADMode.Forward, scene=scene,
-                                              sampler=sampler, ray=ray, active=mi.Bool(True))
-        image = _splat(sensor.film(), L, valid, aovs, weight, pos, ray.wavelengths, spp)
-        return _tangents(image, leaves)
+        L, valid, _, _ = integrator.sample(mode=dr.ADMode.Forward, scene=scene,
+                                           sampler=sampler, ray=ray, active=mi.Bool(True))
+        return _develop_with_tangents(sensor.film(), L, leaves, valid, weight, pos,
+                                      ray.wavelengths, spp)

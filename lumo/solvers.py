@@ -30,13 +30,22 @@ METHODS = LEAST_SQUARES_METHODS + MINIMISER_METHODS + ("adam",)
 
 
 def _optimistix_solver(method: str, rtol: float, atol: float):
+    import equinox as eqx
     import optimistix as optx
 
     solvers = {"lm": optx.LevenbergMarquardt, "gn": optx.GaussNewton,
                "dogleg": optx.Dogleg, "bfgs": optx.BFGS}
     if method not in solvers:
         raise ValueError(f"unknown optimistix method {method!r}; expected one of {tuple(solvers)}")
-    return solvers[method](rtol=rtol, atol=atol)
+    solver = solvers[method](rtol=rtol, atol=atol)
+    if method in ("lm", "dogleg"):
+        # A trust-region step is taken when it does not raise the loss (a ratio of
+        # actual to predicted reduction >= 0, as in Madsen, Nielsen and Tingleff's
+        # LM), not only above 0.01. At the solution the predicted reduction falls
+        # below the float32 rounding of the renders, a step no longer changes the
+        # image, and only a taken step can end the fit.
+        solver = eqx.tree_at(lambda s: s.search.low_cutoff, solver, 0.0)
+    return solver
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,29 +82,29 @@ def physical(u, kinds, lo, hi):
                      jnp.where(kinds == 1, logarithmic, jnp.where(kinds == 3, folded, u)))
 
 
-def residuals(u, args, shape):
-    """`sqrt(w) * (render(x(u)) - targets)` at the masked pixels, flattened."""
-    from lumo.bridge import render_by_id
+def residuals(u, args):
+    """The fit's residuals at `x(u)`, reduced (`lumo.bridge.Residuals`): `P + 1` numbers
+    with the loss, gradient and Gauss-Newton matrix of the full ones."""
+    from lumo.bridge import reduced_residuals_by_id
 
-    rid, targets, weights, index, kinds, lo, hi = args
-    images = render_by_id(physical(u, kinds, lo, hi), rid, shape)
-    return (weights * (images - targets)).reshape(-1)[index]
+    rid, kinds, lo, hi = args
+    return reduced_residuals_by_id(physical(u, kinds, lo, hi), rid)
 
 
-def _solve(u0, args, method, rtol, atol, max_steps, shape):
+def _solve(u0, args, method, rtol, atol, max_steps):
     import jax.numpy as jnp
     import optimistix as optx
 
     solver = _optimistix_solver(method, rtol, atol)
     if method in MINIMISER_METHODS:
         def loss(y, a):
-            r = residuals(y, a, shape)
+            r = residuals(y, a)
             return 0.5 * jnp.sum(r * r)
 
         sol = optx.minimise(loss, solver, u0, args, max_steps=max_steps, throw=False)
     else:
-        sol = optx.least_squares(lambda y, a: residuals(y, a, shape), solver, u0, args,
-                                 max_steps=max_steps, throw=False)
+        sol = optx.least_squares(residuals, solver, u0, args, max_steps=max_steps,
+                                 throw=False)
     return sol.value, sol.result, sol.stats["num_steps"]
 
 
@@ -103,20 +112,20 @@ def _solve(u0, args, method, rtol, atol, max_steps, shape):
 def _compiled_solve():
     import jax
 
-    # Module-level and keyed only by the static configuration and the shapes, so a
-    # second fit of the same shape reuses the compiled solver.
-    return jax.jit(_solve, static_argnums=(2, 3, 4, 5, 6))
+    # Module-level and keyed only by the static configuration and the number of
+    # parameters, so a second fit with as many reuses the compiled solver.
+    return jax.jit(_solve, static_argnums=(2, 3, 4, 5))
 
 
-def solve_optimistix(u0: np.ndarray, args: tuple, shape: tuple[int, ...], *, method: str,
-                     max_steps: int, rtol: float, atol: float) -> tuple[np.ndarray, str, int]:
+def solve_optimistix(u0: np.ndarray, args: tuple, *, method: str, max_steps: int,
+                     rtol: float, atol: float) -> tuple[np.ndarray, str, int]:
     """Minimise `0.5 |residuals(u)|^2` with an optimistix solver (`lm`, `gn`, `dogleg`,
     `bfgs`), the whole loop compiled by JAX.
 
     Arguments:
         u0: the start, unconstrained.
-        args: `(renderer id, targets, weights, index, kinds, lo, hi)` as JAX arrays.
-        shape: the images' shape `(targets, height, width, channels)`.
+        args: `(id, kinds, lo, hi)` as JAX arrays: the id of the fit's registered
+            `lumo.bridge.Residuals`, and the packing's transforms.
 
     Returns:
         The last accepted `u`, the status name, and the number of steps.
@@ -126,7 +135,7 @@ def solve_optimistix(u0: np.ndarray, args: tuple, shape: tuple[int, ...], *, met
     if method not in LEAST_SQUARES_METHODS + MINIMISER_METHODS:
         raise ValueError(f"unknown optimistix method {method!r}")
     u, result, steps = _compiled_solve()(jnp.asarray(u0, dtype=jnp.float64), args, method,
-                                         float(rtol), float(atol), int(max_steps), shape)
+                                         float(rtol), float(atol), int(max_steps))
     status = _status_name(result)
     if status == "nonlinear_max_steps_reached":
         status = "max_steps_reached"

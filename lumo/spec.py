@@ -29,8 +29,8 @@ The format (paths are relative to the fit file):
     [solver]
     method = "lm"                           # lm | gn | dogleg | bfgs | adam
     max_steps = 50
-    rtol = 1e-8                             # optional
-    atol = 1e-8                             # optional
+    rtol = 1e-8                             # optional: stop when, between steps,
+    atol = 1e-8                             #   u and |residual| change < atol + rtol|.|
     learning_rate = 0.05                    # optional, adam only
     adam_integrator = "prb"                 # optional, adam only: render with this
                                             #   Mitsuba integrator (default the scene's)

@@ -9,8 +9,8 @@ gives a `mi.BSDF` subclass that does the rest from those four methods: the mixtu
 once per variant, because `mi.BSDF` is a different class in each.
 
 A lobe whose weight is zero and carries no derivative is left out of the traced
-kernels (`diffuse_on`, `specular_on`, decided whenever the parameters change, not
-while a kernel is traced): its value there is zero anyway, and a fit that fits the
+kernels (`diffuse_on`, `specular_on`, decided whenever the weight changes, not while
+a kernel is traced): its value there is zero anyway, and a fit that fits the
 weight attaches a derivative to it, which keeps the lobe in.
 """
 
@@ -107,6 +107,12 @@ def _base(variant: str):
             return name in ("ka", "kd")
 
         def parameters_changed(self, keys):
-            self.diffuse_on, self.specular_on = in_use(self.kd), in_use(self.ks)
+            # Only for the weights that changed (all at load, where `keys` is empty):
+            # a fit's frozen Jacobian (`lumo.Renderer`) changes only the fitted ones,
+            # which carry derivatives there, so no value is read while it records.
+            if not keys or "kd" in keys:
+                self.diffuse_on = in_use(self.kd)
+            if not keys or "ks" in keys:
+                self.specular_on = in_use(self.ks)
 
     return DiffuseSpecularMixture

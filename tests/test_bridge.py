@@ -71,3 +71,65 @@ def test_vmap_renders_each_row(setup):
     jac = np.asarray(jax.vmap(jax.jacfwd(render))(jnp.asarray(xs)))
     assert jac.shape == (3,) + renderer.render(X).shape + (2,)
     np.testing.assert_allclose(jac[1], renderer.render_with_jacobian(xs[1])[1], rtol=1e-6)
+
+
+class _Linear:
+    """A renderer whose image is `image + J (x - x0)` (one target, 4 x 5 pixels)."""
+
+    def __init__(self, jac, image):
+        self.jac, self.image = jac, image
+
+    def render_with_jacobian(self, x):
+        return self.image + self.jac @ np.asarray(x), self.jac
+
+
+@pytest.mark.parametrize("case", ["full rank", "a zero column", "zero residual"])
+def test_reduced_residuals_keep_the_loss_gradient_and_gauss_newton_matrix(case):
+    from lumo.bridge import Residuals
+
+    rng = np.random.default_rng(3)
+    jac = rng.normal(size=(1, 4, 5, 3, 3)).astype(np.float32)
+    if case == "a zero column":
+        jac[..., 1] = 0.0
+    targets = rng.normal(size=(1, 4, 5, 3)).astype(np.float32)
+    image = targets.copy() if case == "zero residual" else np.zeros_like(targets)
+    mask = rng.random(targets.shape) > 0.3
+    weight = np.array([0.7])
+    x = np.zeros(3)
+    r_red, j_red = Residuals(_Linear(jac, image), targets, weight, mask).reduced(x)
+    # The full problem in float64: the masked, weighted residual and Jacobian.
+    r = (weight[0] * (image.astype(np.float64) - targets))[mask]
+    J = weight[0] * jac.astype(np.float64)[mask]
+    assert r_red.shape == (4,) and j_red.shape == (4, 3)
+    np.testing.assert_allclose(r_red @ r_red, r @ r, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(j_red.T @ r_red, J.T @ r, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(j_red.T @ j_red, J.T @ J, rtol=1e-10, atol=1e-10)
+    # All of the residual is in its last entry, so successive residuals differ by |r|.
+    np.testing.assert_array_equal(r_red[:3], 0.0)
+
+
+def test_a_fit_through_reduced_residuals_lands_where_the_full_ones_do(root):
+    """optimistix's LM on the full residuals (through `lumo.jax_renderer`) and `lumo.fit`
+    (reduced residuals) recover the same values of the default fit."""
+    import optimistix as optx
+
+    from lumo.fitting import Problem
+    from lumo.solvers import _optimistix_solver, physical
+
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    result = lumo.fit(spec)
+    problem = Problem(spec)
+    render = lumo.jax_renderer(problem.renderer)
+    kinds, lo, hi = (jnp.asarray(a) for a in problem.packing.arrays())
+    targets, mask = jnp.asarray(problem.targets), jnp.asarray(problem.masks)
+
+    def residuals(u, _):
+        return jnp.where(mask, render(physical(u, kinds, lo, hi)) - targets, 0.0).reshape(-1)
+
+    u0 = jnp.asarray(problem.packing.to_unconstrained(problem.x_init))
+    solver = _optimistix_solver("lm", spec.solver.rtol, spec.solver.atol)
+    sol = optx.least_squares(residuals, solver, u0, max_steps=spec.solver.max_steps)
+    x = np.asarray(physical(sol.value, kinds, lo, hi))
+    fitted = np.array([result.parameters[p.name]["value"] for p in spec.parameters])
+    np.testing.assert_allclose(fitted, x, rtol=1e-6)
+    np.testing.assert_allclose(fitted, problem.x_truth, rtol=1e-6)

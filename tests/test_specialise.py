@@ -2,6 +2,7 @@
 images, Jacobians and fitted values, and does only what the scene needs."""
 
 import dataclasses
+import gc
 
 import drjit as dr
 import mitsuba as mi
@@ -128,6 +129,8 @@ def test_traced_once_per_fit(phong_scene_path, monkeypatch):
 
 
 def _kernel_ops(renderer, x):
+    # A BSDF call traces every live BSDF: the scenes of earlier tests must be gone.
+    gc.collect()
     renderer.render_with_jacobian(x)  # compiles
     dr.set_flag(dr.JitFlag.KernelHistory, True)
     try:
@@ -229,3 +232,47 @@ def test_refraction_traces_the_first_hits_once(root, name, keys):
     is_, js = special.render_with_jacobian(x)
     assert _close(ig, is_) and _close(jg, js)
     assert np.abs(jg).max() > 0
+
+
+@pytest.mark.parametrize("case", ["phong", "cook-torrance"])
+def test_a_frozen_pass_replays_the_same_jacobians(root, case):
+    """From the third step on, the traced-once Jacobian pass replays recorded kernels
+    (`dr.freeze`); it gives the images and Jacobians of the pass traced anew."""
+    name, sets, keys, values = CASES[case]
+    scenes = _scenes(root, name, sets, **values)
+    traced = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
+    frozen = Renderer([s() for s in scenes], keys, spp=2, seed=3)
+    x0 = traced.current_values()
+    for k in range(5):
+        x = x0 * (1 + 0.1 * k)
+        it, jt = traced.render_with_jacobian(x)
+        if_, jf = frozen.render_with_jacobian(x)
+        assert _close(it, if_) and _close(jt, jf)
+        # The scene holds the values of this step, not those of a recording.
+        np.testing.assert_allclose(frozen.current_values(), x, rtol=1e-6)
+    recordings = [f.n_recordings for f in frozen._frozen.values()]
+    assert len(recordings) == len(sets) and max(recordings) <= 2
+
+
+def test_a_frozen_pass_reads_the_parameters_not_fitted(phong_scene_path):
+    """A parameter that is not fitted is an input of the frozen pass, not baked into
+    it: a kd set as an evaluated value, then changed, reaches the replayed kernels."""
+    def scene(kd):
+        s = lumo.load_scene(phong_scene_path, {"resolution": 16})
+        params = mi.traverse(s)
+        params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, kd), 0.2, 0.1)
+        params.update()
+        return s
+
+    frozen = Renderer([scene(0.3)], ["mat.ks", "mat.n"], spp=1)
+    x = frozen.current_values()
+    for k in range(3):
+        frozen.render_with_jacobian(x * (1 + 0.1 * k))
+    params = mi.traverse(frozen.scenes[0])
+    params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, 0.6), 0.2, 0.1)
+    params.update()
+    traced = Renderer([scene(0.6)], ["mat.ks", "mat.n"], spp=1, freeze=False)
+    frozen._cache_x = None
+    image, jac = frozen.render_with_jacobian(x * 1.3)
+    expected_image, expected_jac = traced.render_with_jacobian(x * 1.3)
+    assert _close(image, expected_image) and _close(jac, expected_jac)
