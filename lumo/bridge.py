@@ -135,16 +135,17 @@ class Residuals:
         images, jac = self.renderer.render_with_jacobian(x)
         p = jac.shape[-1]
         r = self.scale * images.reshape(-1).take(self.index) - self.targets
-        J = jac.reshape(-1, p).take(self.index, axis=0).astype(np.float64)
-        J *= self.scale[:, None]
+        # One row per parameter (the sums below run along rows: twice as fast).
+        J = jac.reshape(-1, p).take(self.index, axis=0).T.astype(np.float64, order="C")
+        J *= self.scale
         # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
         # and a fit must land on the same bits wherever it runs; and in the solver's
         # callback thread `np.dot(r, r)` cost milliseconds (7 to 10 ms a step).
         squares = float(np.sum(r * r))
-        g = np.einsum("ij,i->j", J, r)
+        g = np.einsum("ji,i->j", J, r)
         reduced = np.zeros(p + 1)
         reduced_jac = np.zeros((p + 1, p))
-        gram = np.einsum("ij,ik->jk", J, J)
+        gram = np.einsum("ji,ki->jk", J, J)
         if squares > 0:
             norm = np.sqrt(squares)
             reduced[p] = norm
