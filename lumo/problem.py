@@ -18,6 +18,9 @@ per seed, and every later render or Jacobian evaluates the BSDFs there (and trac
 anew only the mirror and refracted rays, which `eta` moves): the same images, from
 the same sampler draws. `coverage()` gives the pixels a fitted material reaches where
 pixels depend on their first hits alone; the others are constant in every parameter.
+Without mirror or refracted rays, the pass that shades the trace and gives the
+Jacobian is frozen (`dr.freeze`, `freeze`): recorded on its first calls, then replayed
+without tracing its Python or traversing its derivative graph.
 """
 
 from __future__ import annotations
