@@ -111,8 +111,8 @@ class Residuals:
     data it moves no longer grow with the pixel count. The reduction is unique and
     moves continuously with `x`, and its residual changes between two points only by
     the change in `|r|`: the solver's test on successive residuals (`atol + rtol |r|`)
-    is a test on the residual's norm, which float32 rounding of the renders cannot
-    keep from passing at the solution, as it can for the test on every pixel.
+    is a test on the residual's norm, not on every pixel, where the float32 rounding
+    of one bright pixel alone can exceed `atol`.
 
     Arguments:
         renderer: gives `render_with_jacobian(x)`.

@@ -278,12 +278,12 @@ class Renderer:
         self._cache_jacobian = np.stack(jacobians)
         return self._cache_images, self._cache_jacobian
 
-
     def _replay(self, i: int, values, traced):
         """Scene `i`'s frozen pass at `values` (recorded on the first calls)."""
         # While a pass records, nothing made before it may be freed: Dr.Jit cannot
-        # record the deferred release of its memory and aborts the process. So the
-        # values the pass replaces stay referenced, and the garbage collector waits.
+        # record the release of that memory and aborts the process (`lumo stress
+        # --full` did, in `enqueue_host_func`). So the values the pass replaces stay
+        # referenced, and the garbage collector waits.
         replaced = [self.params[i][key] for key in self.keys]
         collecting = gc.isenabled()
         gc.disable()
@@ -296,9 +296,9 @@ class Renderer:
 
     def _frozen_pass(self, i: int):
         """Scene `i`'s Jacobian pass from its cached trace, frozen: `(values, traced
-        fields, scene) -> (image, tangents)`. The scene is an input, so that the BSDFs'
-        other parameters are read, not baked in; the leaves are made inside, so that
-        the fitted ones are derived from the values."""
+        fields, scene) -> developed` (`_develop_with_tangents`). The scene is an input,
+        so that the BSDFs' other parameters are read, not baked in; the leaves are made
+        inside, so that the fitted ones are derived from the values."""
         if i not in self._frozen:
             def jacobian(values, fields, scene):
                 leaves = [mi.Float(v) for v in values]
