@@ -49,12 +49,14 @@ class Analysis:
     integrator: str
     resolution: tuple[int, int]
     fitted_coverage: float  # share of the pixels that some fitted material covers
-    depth: int  # the ray depth the scene needs: 1 without secondary rays
+    depth: int | None  # the ray depth the scene needs: 1 without secondary rays; None
+    # where the integrator's is unbounded or unknown
     trace_once: str | None  # why a fit cannot trace once and reuse it; None if it can
 
     def lines(self) -> list[str]:
         w, h = self.resolution
         depth = ("1 (camera rays and their direct light)" if self.depth == 1
+                 else "unbounded or unknown (the integrator's)" if self.depth is None
                  else f"up to {self.depth} (the integrator's max_depth, {self.depth + 1})")
         out = [f"integrator {self.integrator}, film {w}x{h}",
                f"emitters: {', '.join(self.emitters) or 'none'}",
@@ -175,12 +177,15 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         ))
     shadows = occluders(scene)
     fitted_coverage = sum(m.coverage for m in materials if m.fitted)
-    recursion = any(m.transmissive or m.delta for m in materials)
-    max_depth = getattr(scene.integrator(), "max_depth", 1)
+    recursion = not local_only(scene)
+    # Mitsuba stores an unbounded max_depth (-1) as 0xFFFFFFFF; a C++ integrator has none.
+    max_depth = getattr(scene.integrator(), "max_depth", None)
+    depth = 1 if not recursion else (
+        None if max_depth is None or int(max_depth) >= 0xFFFFFFFF else int(max_depth) - 1)
     return Analysis(
         materials=tuple(materials),
         recursion=recursion,
-        depth=int(max_depth) - 1 if recursion else 1,
+        depth=depth,
         trace_once=trace_once(scene, fitted_keys, params),
         shadows=shadows,
         emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),

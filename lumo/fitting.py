@@ -100,18 +100,18 @@ class Problem:
                 images.append(image)
             else:
                 images.append(read_exr(t.image, shape=shape, field=f"targets[{i}].image"))
-            if t.mask is not None and t.mask.suffix.lower() == ".png":
-                from lumo.photometric import read_mask
-
-                mask = read_mask(t.mask)[..., None].astype(np.float32)
-            elif t.mask is not None:
-                mask = read_exr(t.mask, field=f"targets[{i}].mask")
             if t.mask is not None:
-                if mask.shape[:2] != shape[:2]:
+                if t.mask.suffix.lower() == ".png":
+                    from lumo.photometric import read_mask
+
+                    mask = read_mask(t.mask)
+                else:
+                    mask = read_exr(t.mask, field=f"targets[{i}].mask")[..., 0] > 0
+                if mask.shape != shape[:2]:
                     raise SpecError(f"mask is {mask.shape[1]}x{mask.shape[0]}, the sensor "
                                     f"{shape[1]}x{shape[0]}", file=t.mask,
                                     field=f"targets[{i}].mask")
-                masks.append(np.broadcast_to(mask[..., :1] > 0, shape))
+                masks.append(np.broadcast_to(mask[..., None], shape))
             else:
                 masks.append(np.ones(shape, dtype=bool))
             if unclipped is not None:

@@ -107,9 +107,16 @@ def load_set(folder) -> PhotometricSet:
     return _load_set(pathlib.Path(folder).resolve())
 
 
+def _is_set(folder: pathlib.Path) -> bool:
+    """Whether `folder` is laid out as one of `load_set`'s photometric-stereo sets."""
+    return (folder / "light_directions.txt").is_file() or (folder.parent / "lights.txt").is_file()
+
+
 @functools.cache
 def _load_set(folder: pathlib.Path) -> PhotometricSet:
     if (folder / "light_directions.txt").is_file():
+        if not (folder / "filenames.txt").is_file():
+            raise ImageError("a DiLiGenT folder needs filenames.txt", file=folder)
         names = (folder / "filenames.txt").read_text().split()
         images = tuple(folder / n for n in names)
         directions = _rows(folder / "light_directions.txt", 3)
@@ -186,13 +193,8 @@ def read_png_raw(path) -> np.ndarray:
 
 
 def read_mask(path) -> np.ndarray:
-    """A mask (PNG or EXR) as (height, width) bool: any channel above 0."""
-    path = pathlib.Path(path)
-    if path.suffix.lower() == ".png":
-        return np.any(read_png_raw(path) > 0, axis=-1)
-    from lumo.io import read_exr
-
-    return np.any(read_exr(path) > 0, axis=-1)
+    """A PNG mask as (height, width) bool: any channel above 0."""
+    return np.any(read_png_raw(pathlib.Path(path)) > 0, axis=-1)
 
 
 def read_target(path, *, shape=None, field=None) -> tuple[np.ndarray, np.ndarray]:
@@ -205,11 +207,9 @@ def read_target(path, *, shape=None, field=None) -> tuple[np.ndarray, np.ndarray
     """
     path = pathlib.Path(path)
     image, clipped = read_png(path)
-    try:
+    # A set's files that disagree are an error, not a photograph left unnormalised.
+    if _is_set(path.parent.resolve()):
         data = load_set(path.parent)
-    except ImageError:
-        data = None
-    if data is not None:
         image = image / data.intensities[data.index(path)]
     if shape is not None and image.shape != tuple(shape):
         raise ImageError(f"image is {image.shape[1]}x{image.shape[0]} with {image.shape[2]} "

@@ -96,13 +96,7 @@ class Renderer:
                     f"{dr.width(value)}; lumo fits Float and Color3f values", file=source)
         if resolution is not None:
             for params in self.params:
-                # The film's key carries the sensor's id (`object_<address>` without one).
-                sizes = [k for k in params.keys() if k.endswith("film.size")]
-                if len(sizes) != 1:
-                    raise SceneError(f"cannot set the resolution: the scene has "
-                                     f"{len(sizes)} films", file=source)
-                params[sizes[0]] = mi.ScalarVector2u(*resolution)
-                params.update()
+                set_resolution(params, resolution, source)
         sizes = {tuple(s.sensors()[0].film().size()) for s in self.scenes}
         if len(sizes) != 1:
             raise SceneError(f"the targets' scenes have different film sizes: {sorted(sizes)}",
@@ -309,6 +303,17 @@ class Renderer:
 
             self._frozen[i] = dr.freeze(jacobian)
         return self._frozen[i]
+
+
+def set_resolution(params: mi.SceneParameters, resolution, source=None) -> None:
+    """Give the scene's one film the size `resolution` (width, height)."""
+    # The film's key carries the sensor's id (`object_<address>` without one).
+    sizes = [k for k in params.keys() if k.endswith("film.size")]
+    if len(sizes) != 1:
+        raise SceneError(f"cannot set the resolution: the scene has {len(sizes)} films",
+                         file=source)
+    params[sizes[0]] = mi.ScalarVector2u(*resolution)
+    params.update()
 
 
 def _develop(scene: mi.Scene, L, traced):

@@ -389,7 +389,7 @@ def run(output, *, data_root=DEFAULT_DATA, workers: int = 1, force: bool = False
     Returns:
         The files written.
     """
-    from lumo.batch import run_batch
+    from lumo.batch import FAILED, run_batch
     from lumo.suite import collect_cases
 
     check_data(data_root)
@@ -406,7 +406,7 @@ def run(output, *, data_root=DEFAULT_DATA, workers: int = 1, force: bool = False
     per_light: dict[str, tuple[list[int], tuple[float, ...]]] = {}
     for name, case in cases.items():
         result = results.get(name)
-        if result is None or result["status"] in ("error", "crashed", "timeout"):
+        if result is None or result["status"] in FAILED:
             continue
         suite, label = name.split("/", 1)
         values = {k: p["value"] for k, p in result["parameters"].items()}

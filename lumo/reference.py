@@ -49,9 +49,9 @@ def render_reference(spec, target, shape, *, field: str | None = None) -> np.nda
     scene = load_scene(path, {**values, **target.reference_set})
     render = spec.render
     if render.resolution is not None:
-        params = mi.traverse(scene)
-        params["sensor.film.size"] = mi.ScalarVector2u(*render.resolution)
-        params.update()
+        from lumo.problem import set_resolution
+
+        set_resolution(mi.traverse(scene), render.resolution, path)
     seed = render.seed if render.target_seed is None else render.target_seed
     image = mi.render(scene, spp=render.target_spp or render.spp, seed=seed)
     dr.eval(image)

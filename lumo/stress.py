@@ -337,9 +337,8 @@ def run_case(case: Case, directory: pathlib.Path | None = None) -> Outcome:
                        time.perf_counter() - start, False, case.note)
     seconds = time.perf_counter() - start
     errors = _errors(result, truths)
+    # What the diagnosis names has no standard error (`lumo.fitting.disclaim`).
     disclaimed = set((result.uncertainty or {}).get("unidentifiable", []))
-    disclaimed |= {part.split(" unidentifiable")[0].strip()
-                   for part in result.reason.split(";") if " unidentifiable" in part}
     kept = {k: v for k, v in errors.items()
             if k not in disclaimed and not any(d.startswith(f"{k}[") for d in disclaimed)}
     if result.status in TARGET_STATUSES + ("local_minimum",):

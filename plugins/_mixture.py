@@ -31,6 +31,22 @@ def in_use(weight) -> bool:
     return any(dr.width(c) != 1 or c[0] != 0 for c in channels)
 
 
+# A total weight below this counts as none: 1 / total and the derivatives of w / total
+# (up to w / total^2) overflow float32 for a subnormal total.
+MIN_TOTAL = 1e-15
+
+
+def shares(weights):
+    """Each weight over their sum: the probabilities of choosing each lobe (all 0 where
+    the sum is below `MIN_TOTAL`)."""
+    total = weights[0]
+    for w in weights[1:]:
+        total = total + w
+    ok = total > MIN_TOTAL
+    safe_total = dr.select(ok, total, 1.0)
+    return [dr.select(ok, w / safe_total, 0.0) for w in weights]
+
+
 def base():
     """The mixture base class for the active variant."""
     return _base(mi.variant())

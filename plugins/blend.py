@@ -28,6 +28,7 @@ import mitsuba as mi
 
 from lumo.models import blend as model
 from lumo.models import phong
+from lumo.plugins._mixture import shares
 from lumo.plugins._properties import color, number
 
 _NAME = "lumo_blend"
@@ -73,12 +74,7 @@ class BlendBSDF(mi.BSDF):
         if sum(enabled) == 1:
             weights = [mi.Float(1.0 if on else 0.0) for on in enabled]
         weights = [w if on else mi.Float(0.0) for w, on in zip(weights, enabled, strict=True)]
-        total = weights[0] + weights[1] + weights[2]
-        # A total below 1e-15 counts as none: 1 / total and the derivatives of w / total
-        # (up to w / total^2) overflow float32 for a subnormal total.
-        ok = total > 1e-15
-        safe_total = dr.select(ok, total, 1.0)
-        return [dr.select(ok, w / safe_total, 0.0) for w in weights]
+        return shares(weights)
 
     def _smooth_pdf(self, v, l, p):
         side = dr.select(v.z < 0.0, -1.0, 1.0)

@@ -30,7 +30,7 @@ import mitsuba as mi
 from lumo.models import cook_torrance as model
 from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
-from lumo.plugins._mixture import base
+from lumo.plugins._mixture import base, shares
 from lumo.plugins._properties import choice, color, number
 
 _NAME = "lumo_cooktorrance"
@@ -54,11 +54,7 @@ class CookTorranceBSDF(base()):
     # sampling heuristic only: any value in [0, 1] gives an unbiased estimate.
     def _specular_probability(self, v):
         weight_s = self.ks * fresnel_model.fresnel(v.z, self.eta, self.fresnel)
-        total = weight_s + dr.mean(self.kd)
-        # A total below 1e-15 counts as none: the derivatives of w / total (up to
-        # w / total^2) overflow float32 for a tiny total.
-        ok = total > 1e-15
-        return dr.select(ok, weight_s / dr.select(ok, total, 1.0), 0.0)
+        return shares([weight_s, dr.mean(self.kd)])[0]
 
     def _eval(self, v, l):
         return model.cook_torrance(v, l, self.kd if self.diffuse_on else None,

@@ -33,6 +33,7 @@ import mitsuba as mi
 
 from lumo.models import hall as model
 from lumo.models.phong import lobe_pdf, sample_lobe
+from lumo.plugins._mixture import shares
 from lumo.plugins._properties import color, number
 
 _NAME = "lumo_hall"
@@ -95,13 +96,7 @@ class HallBSDF(mi.BSDF):
         else:
             weights = [dr.mean(self.kd), self.ks, dr.mean(self.kdt), self.kt, w_s, w_t]
             weights = [w if on else mi.Float(0.0) for w, on in zip(weights, enabled, strict=True)]
-        total = weights[0] + weights[1] + weights[2] + weights[3] + weights[4] + weights[5]
-        # A total below 1e-15 counts as none: 1 / total and the derivatives of w / total
-        # (up to w / total^2) overflow float32 for a subnormal total.
-        ok = total > 1e-15
-        safe_total = dr.select(ok, total, 1.0)
-        return ([dr.select(ok, w / safe_total, 0.0) for w in weights],
-                (s, w_s, t, w_t, eta_rel))
+        return shares(weights), (s, w_s, t, w_t, eta_rel)
 
     def _smooth_pdf(self, v, l, p):
         v_side, l_side, eta_rel = model.viewer_side(v, l, self.eta)

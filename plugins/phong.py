@@ -20,7 +20,7 @@ import drjit as dr
 import mitsuba as mi
 
 from lumo.models import phong as model
-from lumo.plugins._mixture import base
+from lumo.plugins._mixture import base, shares
 from lumo.plugins._properties import choice, color, number
 
 _NAME = "lumo_phong"
@@ -40,12 +40,7 @@ class PhongBSDF(base()):
 
     # The probability of sampling the specular lobe rather than the diffuse one.
     def _specular_probability(self, v):
-        weight_d = dr.mean(self.kd)
-        total = self.ks + weight_d
-        # A total below 1e-15 counts as none: the derivatives of w / total (up to
-        # w / total^2) overflow float32 for a tiny total.
-        ok = total > 1e-15
-        return dr.select(ok, self.ks / dr.select(ok, total, 1.0), 0.0)
+        return shares([self.ks, dr.mean(self.kd)])[0]
 
     def _eval(self, v, l):
         return model.phong(v, l, self.kd if self.diffuse_on else None,

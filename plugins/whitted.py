@@ -92,16 +92,16 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             raise ValueError(f"lumo_whitted: 'max_blockers' must be >= 0, "
                              f"got {self.max_blockers}")
 
-    def _shadows(self, scene):
-        """`(filters, tests)`: whether shadow rays are filtered through transmissive
-        surfaces, and whether they are traced at all (only where an occluder can be)."""
+    def _rays(self, scene):
+        """`(traces, (filtered, tested))`: whether the scene needs mirror or refracted
+        rays, whether shadow rays are filtered through transmissive surfaces, and
+        whether they are traced at all (only where an occluder can be)."""
         traces, transmits = scene_flags(scene)
-        filters = self.shadows and transmits
-        return filters, self.shadows and not filters and occluders(scene)
+        filtered = self.shadows and transmits
+        return traces, (filtered, self.shadows and not filtered and occluders(scene))
 
     def sample(self, mode, scene, sampler, ray, active=True, **kwargs):
-        traces, _ = scene_flags(scene)
-        filters = self._shadows(scene)
+        traces, filters = self._rays(scene)
         ray = mi.Ray3f(ray)
         si = scene.ray_intersect(ray, active)
         valid = si.is_valid()
@@ -135,7 +135,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         radiance, crossings)`, the direction to it in the local frame, whether it is
         lit (and not blocked by an opaque surface), its radiance, and the transmissive
         surfaces the shadow ray crosses (`_crossings`; None without filtered shadows).
-        `filters` is `(filtered, tested)` from `_shadows`. None of it depends on a BSDF
+        `filters` is `(filtered, tested)` from `_rays`. None of it depends on a BSDF
         parameter: the shadow factor through the crossings is `_factor`'s."""
         filtered, tested = filters
         lit = active & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
@@ -183,13 +183,13 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             if not self.hide_emitters and self.max_depth >= 1:
                 emitted = si.emitter(scene).eval(si)
             bsdf = si.bsdf(ray)
-            filters = self._shadows(scene)
+            traces, filters = self._rays(scene)
             lights = []
             if self.max_depth >= 2:
                 lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
             # A light that reaches no sample is left out of the shading.
             lights = [light for light in lights if dr.any(light[1])]
-            tree = scene_flags(scene)[0] and self.max_depth >= 2
+            tree = traces and self.max_depth >= 2
             traced = Traced(si=si, bsdf=bsdf, valid=valid, emitted=emitted, lights=lights,
                             weight=weight, pos=pos, wavelengths=ray.wavelengths, spp=spp,
                             sampler=sampler.clone() if tree else None, filters=filters)
@@ -200,7 +200,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         """The radiance of each camera sample of `traced` at the BSDFs' current
         parameters (attached to them): the BSDFs at the cached first hits, and the
         tree of mirror and refracted rays traced anew where there is one."""
-        L = traced.emitted + self._shade(traced.si, traced.bsdf, traced.lights, traced.valid)
+        L = traced.emitted
+        if self.max_depth >= 2:  # the local terms, as in `sample`
+            L = L + self._shade(traced.si, traced.bsdf, traced.lights, traced.valid)
         if traced.sampler is not None:
             dr.schedule(L)
             L += self._ray_tree(scene, traced.sampler.clone(), traced.si,
@@ -333,7 +335,7 @@ class Traced(NamedTuple):
     wavelengths: object
     spp: int
     sampler: object  # the sampler after the first hits' draws, for the tree; or None
-    filters: tuple  # `_shadows`: (filtered, tested)
+    filters: tuple  # `_rays`: (filtered, tested)
 
 
 mi.register_integrator("lumo_whitted", lambda props: WhittedIntegrator(props))

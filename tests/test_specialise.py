@@ -59,13 +59,14 @@ def test_same_images_and_jacobians(root, case):
     assert np.abs(jg).max() > 0
 
 
-def test_same_images_with_ambient_area_light_and_shadows():
+@pytest.mark.parametrize("max_depth", [6, 1])
+def test_same_images_with_ambient_area_light_and_shadows(max_depth):
     """A mesh that shadows itself, an area light (sampled, so the sampler's draws must
-    match) and the ambient term."""
+    match) and the ambient term; at max_depth 1, the emitters seen directly alone."""
     def scene():
         return mi.load_dict({
             "type": "scene",
-            "integrator": {"type": "lumo_whitted", "ambient": 0.3},
+            "integrator": {"type": "lumo_whitted", "ambient": 0.3, "max_depth": max_depth},
             "sensor": {"type": "perspective", "fov": 40,
                        "to_world": mi.ScalarTransform4f().look_at([0, 1, 4], [0, 0, 0],
                                                                   [0, 1, 0]),
@@ -87,6 +88,8 @@ def test_same_images_with_ambient_area_light_and_shadows():
     ig, jg = general.render_with_jacobian(x)
     is_, js = special.render_with_jacobian(x)
     assert _close(ig, is_) and _close(jg, js)
+    # At max_depth 1 no local term is added, ambient included: the lamp faces away.
+    assert (np.abs(ig).max() > 0) == (max_depth > 1)
 
 
 def test_teapot_with_self_shadowing(root):

@@ -37,7 +37,6 @@ from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
 
 CONVENTIONS = ("cook1982", "modern")
-_MIN_COSINE = 1e-10
 
 
 def half_vector(v, l):
@@ -63,7 +62,7 @@ def microfacet_term(v, l, m, convention: str = "cook1982", distribution: str = "
     # A direction within 1e-10 rad of the horizon counts as on it: R_s grows as
     # 1/(N.V), and beyond that the value (1e20 and more), its derivatives and the
     # sampling weight's quotients overflow float32 (0 * inf is NaN even where ks = 0).
-    above = ok & (v.z > _MIN_COSINE) & (l.z > _MIN_COSINE)
+    above = ok & (v.z > fresnel_model.MIN_COSINE) & (l.z > fresnel_model.MIN_COSINE)
     if convention == "cook1982":
         d = microfacet.distribution_d(h, m, distribution, normalized=False)
         scale = dr.pi
@@ -132,7 +131,7 @@ def specular_pdf(v, l, m, distribution: str = "beckmann"):
     h, ok = half_vector(v, l)
     cos_vh = dr.dot(v, h)
     # As in `microfacet_term`: within 1e-10 of grazing the density overflows float32.
-    ok &= (cos_vh > _MIN_COSINE) & (v.z > _MIN_COSINE)
+    ok &= (cos_vh > fresnel_model.MIN_COSINE) & (v.z > fresnel_model.MIN_COSINE)
     density = microfacet.half_vector_pdf(h, m, distribution) / (
         4.0 * dr.select(ok, cos_vh, 1.0)
     )

@@ -18,7 +18,9 @@ from __future__ import annotations
 import drjit as dr
 
 FRESNELS = ("exact", "schlick")
-_MIN_COSINE = 1e-10
+# A cosine within this of 0 counts as grazing: the models' floors (Fresnel's, and the
+# microfacet and Phong lobes' densities, which overflow float32 nearer the horizon).
+MIN_COSINE = 1e-10
 
 
 def _clamp_cosine(cos_theta):
@@ -48,7 +50,7 @@ def fresnel_dielectric(cos_theta, eta):
     # A floor of 1e-10 on the cosine (a facet within 1e-10 rad of grazing counts as that
     # close): below it the squares of g + c underflow float32 and the derivatives become
     # 0/0, while F there differs from its grazing limit by less than a float32 step.
-    c = dr.maximum(_clamp_cosine(cos_theta), _MIN_COSINE)
+    c = dr.maximum(_clamp_cosine(cos_theta), MIN_COSINE)
     # (eta - 1)(eta + 1) rather than eta^2 - 1: no cancellation for eta near 1.
     g2 = (eta - 1.0) * (eta + 1.0) + c * c
     refracts = g2 > 0

@@ -29,6 +29,8 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from lumo.models.fresnel import MIN_COSINE
+
 LOBES = ("half", "mirror")
 NORMALIZATIONS = ("lecture", "energy")
 
@@ -168,7 +170,7 @@ def lobe_pdf(v, l, n, lobe: str = "half"):
         cos_vh = dr.dot(v, h)
         # Within 1e-10 of grazing on the facet the density (and its derivatives, over
         # cos_vh^2) would overflow float32: none arises there.
-        ok &= cos_vh > 1e-10
+        ok &= cos_vh > MIN_COSINE
         density = norm * safe_pow(h.z, n) / (4.0 * dr.select(ok, cos_vh, 1.0))
         return dr.select(ok, density, 0.0)
     return norm * safe_pow(dr.dot(reflect(v), l), n)
