@@ -10,8 +10,9 @@ Part 1, one Jacobian step (every target's image and Jacobian), for each case wit
 each step) and on (frozen: the traced pass's kernels recorded once and replayed): the
 JIT kernels launched and the sum of their operation counts (Dr.Jit's kernel history),
 and the median time, with the ratios general / specialised measured in the same run.
-Also the one-time trace and a plain render (`mi.render`), the unit of render
-equivalents.
+Also a fresh frozen renderer's first two steps (its recordings; a renderer before it
+compiled their kernels), the
+one-time trace and a plain render (`mi.render`), the unit of render equivalents.
 
 Part 2, whole fits, each run once untimed first (no compilation in the timed runs),
 then `--repeats` times with `specialise` off and on (on: traced once, and the Jacobian
@@ -32,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import pathlib
 import statistics
 import time
@@ -87,6 +89,20 @@ def step(renderer, x, repeats):
     return statistics.median(times), statistics.median(kernels), statistics.median(ops)
 
 
+def recordings(renderer, x):
+    """Seconds of a frozen renderer's first two Jacobian steps (its recordings), traced
+    once beforehand."""
+    for i in range(len(renderer.scenes)):
+        renderer.traced(i)
+    seconds = []
+    for k in range(2):
+        renderer._cache_x = None
+        t = time.perf_counter()
+        renderer.render_with_jacobian(x * (1 + 0.01 * k))
+        seconds.append(time.perf_counter() - t)
+    return seconds
+
+
 def plain_render(renderer, repeats):
     renderer._render_all()
     times = []
@@ -103,9 +119,10 @@ def part1(args):
     print("General: every ray traced each step; traced: the trace cached, the shading "
           "traced in Python each step; frozen: its recorded kernels replayed.\n")
     print("| case | kernels gen / traced / frozen | operations gen / traced (ratio) | "
-          "step ms gen / traced / frozen (gen / frozen) | trace ms (compiled) | "
-          "plain render ms | step, render equivalents gen / traced / frozen |")
-    print("|---|---|---|---|---|---|---|")
+          "step ms gen / traced / frozen (gen / frozen) | frozen's first two steps ms "
+          "(recording) | trace ms (compiled) | plain render ms | step, render equivalents "
+          "gen / traced / frozen |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, (file, sets, keys) in cases(resolution).items():
         def scenes(file=file, sets=sets):
             return [lumo.load_scene(ROOT / "scenes" / f"{file}.xml", s) for s in sets]
@@ -122,9 +139,18 @@ def part1(args):
         traced.trace_seconds = 0.0
         traced.render_with_jacobian(x * 0.9)
         render = plain_render(general, args.repeats)
+        trace_seconds = traced.trace_seconds
+        # A BSDF call traces every live BSDF: the recordings are timed with only their
+        # own scenes alive, after a renderer before them compiled their kernels.
+        del general, traced, frozen
+        gc.collect()
+        recordings(Renderer(scenes(), keys, spp=spp), x)
+        gc.collect()
+        first, second = recordings(Renderer(scenes(), keys, spp=spp), x)
         print(f"| {name} | {k_g:.0f} / {k_t:.0f} / {k_f:.0f} | {o_g:.0f} / {o_t:.0f} "
               f"({o_g / o_t:.1f}x) | {1e3 * t_g:.2f} / {1e3 * t_t:.2f} / {1e3 * t_f:.2f} "
-              f"({t_g / t_f:.1f}x) | {1e3 * traced.trace_seconds:.2f} | {1e3 * render:.2f} | "
+              f"({t_g / t_f:.1f}x) | {1e3 * first:.2f} / {1e3 * second:.2f} | "
+              f"{1e3 * trace_seconds:.2f} | {1e3 * render:.2f} | "
               f"{t_g / render:.2f} / {t_t / render:.2f} / {t_f / render:.2f} |")
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import time
+import weakref
 from collections.abc import Sequence
 
 import drjit as dr
@@ -294,12 +295,16 @@ class Renderer:
         so that the BSDFs' other parameters are read, not baked in; the leaves are made
         inside, so that the fitted ones are derived from the values."""
         if i not in self._frozen:
+            # Held weakly: a cycle renderer -> frozen function -> renderer would keep the
+            # scenes alive past the fit, and a BSDF call traces every live BSDF.
+            renderer, traced = weakref.ref(self), type(self.traced(i))
+
             def jacobian(values, fields, scene):
                 leaves = [mi.Float(v) for v in values]
                 for leaf in leaves:
                     dr.enable_grad(leaf)
-                self.assign(leaves, only=i)
-                return _shade_forward(scene, type(self.traced(i))(*fields), leaves)
+                renderer().assign(leaves, only=i)
+                return _shade_forward(scene, traced(*fields), leaves)
 
             self._frozen[i] = dr.freeze(jacobian)
         return self._frozen[i]
