@@ -11,12 +11,15 @@ each step) and on (frozen: the traced pass's kernels recorded once and replayed)
 JIT kernels launched and the sum of their operation counts (Dr.Jit's kernel history),
 and the median time, with the ratios general / specialised measured in the same run.
 Also a fresh frozen renderer's first two steps (its recordings; a renderer before it
-compiled their kernels), the
-one-time trace and a plain render (`mi.render`), the unit of render equivalents.
+compiled their kernels), the one-time trace, a plain render (`mi.render`, the unit of
+render equivalents), and what a fit's step costs where its sums stay in Dr.Jit
+(`lumo.problem.ResidualSums`: `|r|^2`, `J^T r` and `J^T J`, no image or Jacobian on
+the host): its first call (the recording) and the median step.
 
 Part 2, whole fits, each run once untimed first (no compilation in the timed runs),
 then `--repeats` times with `specialise` off and on (on: traced once, and the Jacobian
-pass frozen): steps, seconds, render equivalents (the fit's seconds over one plain
+pass frozen, and the sums in Dr.Jit where the scenes allow): steps, seconds, render
+equivalents (the fit's seconds over one plain
 render of all its targets, measured by the fit itself; the trace counts as the fit's),
 and how many of those were spent in the solver's callbacks (the Jacobians and their
 reduction to the solver's residuals) and by the renderer (the Jacobians and the trace)
@@ -43,7 +46,7 @@ import mitsuba as mi
 import numpy as np
 
 import lumo
-from lumo.problem import Renderer
+from lumo.problem import Renderer, ResidualSums
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TEAPOT = ROOT.parent / "shared" / "data" / "meshes" / "teapot.ply"
@@ -103,6 +106,22 @@ def recordings(renderer, x):
     return seconds
 
 
+def sums_step(renderer, x, repeats):
+    """A fit's sums in Dr.Jit (`ResidualSums`) against targets at 1.05 x: the seconds
+    of its first call (its recording) and the median of the later ones."""
+    targets = renderer.render(x * 1.05).astype(np.float64)
+    sums = renderer.residual_sums(targets, np.ones_like(targets))
+    t = time.perf_counter()
+    sums(x)
+    first = time.perf_counter() - t
+    times = []
+    for k in range(repeats + 1):
+        t = time.perf_counter()
+        sums(x * (1 + 0.01 * (k + 1)))
+        times.append(time.perf_counter() - t)
+    return first, statistics.median(times[1:])
+
+
 def plain_render(renderer, repeats):
     renderer._render_all()
     times = []
@@ -121,8 +140,8 @@ def part1(args):
     print("| case | kernels gen / traced / frozen | operations gen / traced (ratio) | "
           "step ms gen / traced / frozen (gen / frozen) | frozen's first two steps ms "
           "(recording) | trace ms (compiled) | plain render ms | step, render equivalents "
-          "gen / traced / frozen |")
-    print("|---|---|---|---|---|---|---|---|")
+          "gen / traced / frozen | the fit's sums: first call / step ms (RE) |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, (file, sets, keys) in cases(resolution).items():
         def scenes(file=file, sets=sets):
             return [lumo.load_scene(ROOT / "scenes" / f"{file}.xml", s) for s in sets]
@@ -147,19 +166,22 @@ def part1(args):
         recordings(Renderer(scenes(), keys, spp=spp), x)
         gc.collect()
         first, second = recordings(Renderer(scenes(), keys, spp=spp), x)
+        gc.collect()
+        sums_first, sums = sums_step(Renderer(scenes(), keys, spp=spp), x, args.repeats)
         print(f"| {name} | {k_g:.0f} / {k_t:.0f} / {k_f:.0f} | {o_g:.0f} / {o_t:.0f} "
               f"({o_g / o_t:.1f}x) | {1e3 * t_g:.2f} / {1e3 * t_t:.2f} / {1e3 * t_f:.2f} "
               f"({t_g / t_f:.1f}x) | {1e3 * first:.2f} / {1e3 * second:.2f} | "
               f"{1e3 * trace_seconds:.2f} | {1e3 * render:.2f} | "
-              f"{t_g / render:.2f} / {t_t / render:.2f} / {t_f / render:.2f} |")
+              f"{t_g / render:.2f} / {t_t / render:.2f} / {t_f / render:.2f} | "
+              f"{1e3 * sums_first:.2f} / {1e3 * sums:.2f} ({sums / render:.2f}) |")
 
 
 class Clock:
     """Wall time of a fit's solve spent outside the solver: in the solver's callbacks
     (the renderer's Jacobians, and their reduction to the solver's residuals), and of
-    that the renderer's (`render_with_jacobian` within the callbacks, and `coverage`:
-    the trace done once). Installed before the first fit, so that the compiled solve
-    calls the timed callbacks."""
+    that the renderer's (`render_with_jacobian` or the sums in Dr.Jit, `ResidualSums`,
+    within the callbacks, and `coverage`: the trace done once). Installed before the
+    first fit, so that the compiled solve calls the timed callbacks."""
 
     def __init__(self):
         from lumo import bridge
@@ -169,6 +191,7 @@ class Clock:
         self._timed(bridge, "_host_reduced", "callbacks", always=True)
         self._timed(Renderer, "coverage", "renderer", always=True)
         self._timed(Renderer, "render_with_jacobian", "renderer", always=False)
+        self._timed(ResidualSums, "__call__", "renderer", always=False)
 
     def reset(self):
         self.callbacks = self.renderer = 0.0

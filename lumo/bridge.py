@@ -127,11 +127,16 @@ class Residuals:
         scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
                                 np.shape(targets))
         self.scale = scale.reshape(-1)[self.index]
-        self.targets = self.scale * np.asarray(targets, dtype=np.float64).reshape(-1)[self.index]
+        targets = np.asarray(targets, dtype=np.float64)
+        self.targets = self.scale * targets.reshape(-1)[self.index]
         self.hook = hook
+        # The sums in Dr.Jit where the renderer can (`lumo.problem.ResidualSums`): then
+        # neither the images nor the Jacobian reach the host.
+        sums = getattr(renderer, "residual_sums", None)
+        self.sums = None if sums is None else sums(targets, np.where(mask, scale, 0.0))
 
-    def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
+    def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+        """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""
         images, jac = self.renderer.render_with_jacobian(x)
         p = jac.shape[-1]
         r = self.scale * images.reshape(-1).take(self.index) - self.targets
@@ -141,16 +146,20 @@ class Residuals:
         # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
         # and a fit must land on the same bits wherever it runs; and in the solver's
         # callback thread `np.dot(r, r)` cost milliseconds (7 to 10 ms a step).
-        squares = float(np.sum(r * r))
-        g = np.einsum("ji,i->j", J, r)
+        return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
+                np.einsum("ji,ki->jk", J, J))
+
+    def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
+        squares, g, gram = self._host_sums(x) if self.sums is None else self.sums(x)
+        p = g.shape[0]
         reduced = np.zeros(p + 1)
         reduced_jac = np.zeros((p + 1, p))
-        gram = np.einsum("ji,ki->jk", J, J)
         if squares > 0:
             norm = np.sqrt(squares)
             reduced[p] = norm
             reduced_jac[p] = g / norm
-            gram -= np.outer(g, g) / squares
+            gram = gram - np.outer(g, g) / squares
         lam, V = np.linalg.eigh(gram)
         # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
         reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)

@@ -151,7 +151,7 @@ class Renderer:
             with dr.suspend_grad():
                 hits = mi.Bool(False)
                 for bsdf in fitted:
-                    hits |= traced.valid & (traced.bsdf == mi.BSDFPtr(bsdf))
+                    hits |= traced.valid & (traced.bsdf == dr.opaque(mi.BSDFPtr, bsdf))
                 value = dr.select(hits, mi.Spectrum(1.0), mi.Spectrum(0.0))
                 image = _develop(scene, value, traced)
             masks.append(np.asarray(image) > 0)
@@ -275,6 +275,10 @@ class Renderer:
 
     def _replay(self, i: int, values, traced):
         """Scene `i`'s frozen pass at `values` (recorded on the first calls)."""
+        return self._frozen_call(i, self._frozen_pass(i), values, tuple(traced), self.scenes[i])
+
+    def _frozen_call(self, i: int, function, *args):
+        """`function(*args)`, a frozen pass of scene `i`."""
         # While a pass records, nothing made before it may be freed: Dr.Jit cannot
         # record the release of that memory and aborts the process (`lumo stress
         # --full` did, in `enqueue_host_func`). So the values the pass replaces stay
@@ -283,11 +287,21 @@ class Renderer:
         collecting = gc.isenabled()
         gc.disable()
         try:
-            return self._frozen_pass(i)(values, tuple(traced), self.scenes[i])
+            return function(*args)
         finally:
             if collecting:
                 gc.enable()
             del replaced
+
+    def residual_sums(self, targets: np.ndarray, scale: np.ndarray):
+        """A fit's sums over its residual `r = scale (image - targets)` and their
+        Jacobian, computed in Dr.Jit (`ResidualSums`); None unless every scene allows
+        it (`ResidualSums.allowed`)."""
+        if not all(ResidualSums.allowed(self, i) for i in range(len(self.scenes))):
+            return None
+        if targets.shape[-1] != 3:
+            return None
+        return ResidualSums(self, targets, scale)
 
     def _frozen_pass(self, i: int):
         """Scene `i`'s Jacobian pass from its cached trace, frozen: `(values, traced
@@ -308,6 +322,137 @@ class Renderer:
 
             self._frozen[i] = dr.freeze(jacobian)
         return self._frozen[i]
+
+
+class ResidualSums:
+    """`|r|^2`, `g = J^T r` and `J^T J` of a fit's weighted residual `r = scale (image -
+    targets)` (per target, pixel and channel; a scale of 0 leaves a pixel out), from
+    the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit.
+
+    Per target, one frozen pass (`dr.freeze`, recorded on its first call): the BSDFs at
+    the cached hits and forward mode per parameter give each camera sample's radiance
+    and tangents; each pixel's value is the mean of its samples (the film's, with a
+    box filter: a camera sample's pixel is the one it falls in, and the samples of a
+    pixel are consecutive); then every sum's terms per pixel, in Float64, and their
+    sums per image row. The host adds the rows (NumPy) and the targets, so that the
+    sums do not depend on Dr.Jit's thread count (its reductions over long blocks do).
+    """
+
+    def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
+        self.renderer = renderer
+        self.width = int(targets.shape[2])
+        self.data = []
+        for i in range(len(renderer.scenes)):
+            s = [mi.Float64(np.ascontiguousarray(scale[i, ..., c]).reshape(-1))
+                 for c in range(3)]
+            t = [mi.Float64(np.ascontiguousarray(scale[i, ..., c] * targets[i, ..., c])
+                            .reshape(-1)) for c in range(3)]
+            self.data.append((s, t))
+        self._passes = [self._pass(i) for i in range(len(renderer.scenes))]
+
+    @staticmethod
+    def allowed(renderer: Renderer, i: int) -> bool:
+        """Whether scene `i` is traced once, frozen, without mirror or refracted rays,
+        and developed by an RGB film with a box filter whose pixels get their samples
+        in order."""
+        if not (renderer.traceable[i] and renderer.freeze and mi.is_rgb):
+            return False
+        film = renderer.scenes[i].sensors()[0].film()
+        if (not film.rfilter().is_box_filter()
+                or mi.has_flag(film.flags(), mi.FilmFlags.Special)):
+            return False
+        traced = renderer.traced(i)
+        if traced.sampler is not None:
+            return False
+        with dr.suspend_grad():
+            width = film.crop_size()[0]
+            pixel = dr.arange(mi.UInt32, dr.width(traced.pos)) // traced.spp
+            expected = mi.Vector2i(mi.Int32(pixel % width), mi.Int32(pixel // width))
+            at = mi.Vector2i(dr.floor(traced.pos)) - mi.Vector2i(film.crop_offset())
+            return bool(dr.all((at.x == expected.x) & (at.y == expected.y)))
+
+    def _pass(self, i: int):
+        renderer, scene = weakref.ref(self.renderer), self.renderer.scenes[i]
+        traced, width = type(self.renderer.traced(i)), self.width
+
+        def sums(values, fields, owner, scale, target):
+            leaves = [mi.Float(v) for v in values]
+            for leaf in leaves:
+                dr.enable_grad(leaf)
+            renderer().assign(leaves, only=i)
+            with dr.resume_grad():
+                cached = traced(*fields)
+                L = scene.integrator().shade(scene, cached)
+                tangents = _tangents(L, leaves)
+            with dr.suspend_grad():
+                return _normal_sums(dr.detach(L), tangents, cached.weight, cached.spp,
+                                    scale, target, width)
+
+        return dr.freeze(sums)
+
+    def _inputs(self, i: int):
+        """Scene `i`'s trace, and the variables of the BSDF parameters, so that those
+        not fitted are read at each call, not baked in. Where one BSDF is called
+        directly: its parameters' values (the BSDF object itself as an input would be
+        held by the recordings, and its scene with it), and the trace without its
+        pointers to the BSDFs (shading does not use them then, and their traversal at
+        each call costs as much as the rest); else the scene."""
+        traced = self.renderer.traced(i)
+        if not isinstance(traced.shader, mi.BSDF):
+            return traced, self.renderer.scenes[i]
+        params = mi.traverse(traced.shader)
+        return traced._replace(bsdf=None), [params[key] for key in params.keys()]
+
+    def __call__(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+        """`(|r|^2, g, J^T J)` at the parameter values `x`."""
+        r = self.renderer
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        values = [dr.opaque(mi.Float, float(v)) for v in x]
+        total = 0.0
+        for i, (passed, (scale, target)) in enumerate(zip(self._passes, self.data,
+                                                          strict=True)):
+            traced, owner = self._inputs(i)
+            rows = r._frozen_call(i, passed, values, tuple(traced), owner, scale, target)
+            total = total + np.array([np.asarray(row) for row in rows]).sum(axis=1)
+            r.assign(values, only=i)
+        r.renders += len(r.scenes)
+        p = r.size
+        g = total[1:1 + p]
+        gram = np.zeros((p, p))
+        gram[np.triu_indices(p)] = total[1 + p:]
+        gram = gram + np.triu(gram, 1).T
+        return float(total[0]), g, gram
+
+
+def _normal_sums(L, tangents, weight, spp, scale, target, width):
+    """Per image row, the sums of `r^2`, `r u_k` and `u_j u_k` (j <= k) over its pixels
+    and channels, `r = scale P - target` and `u_k = scale D_k`, with `P` and `D_k` the
+    pixel means of the samples' radiance `L` and tangents (times the sensor's weight)."""
+    samples = [L[c] * weight[c] for c in range(3)]
+    samples += [t[c] * weight[c] for t in tangents for c in range(3)]
+    dr.eval(samples)
+    pixels = dr.width(samples[0]) // spp
+    first = dr.arange(mi.UInt32, pixels) * spp
+
+    def mean(v):
+        total = mi.Float64(dr.gather(mi.Float, v, first))
+        for k in range(1, spp):
+            total += mi.Float64(dr.gather(mi.Float, v, first + k))
+        return total * (1.0 / spp)
+
+    r = [scale[c] * mean(samples[c]) - target[c] for c in range(3)]
+    u = [[scale[c] * mean(samples[3 + 3 * k + c]) for c in range(3)]
+         for k in range(len(tangents))]
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    terms = [dot(r, r)] + [dot(r, uk) for uk in u]
+    terms += [dot(u[j], u[k]) for j in range(len(u)) for k in range(j, len(u))]
+    dr.eval(terms)
+    rows = [dr.block_sum(term, width) for term in terms]
+    dr.eval(rows)
+    return rows
 
 
 def set_resolution(params: mi.SceneParameters, resolution, source=None) -> None:

@@ -190,7 +190,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             # A light that reaches no sample is left out of the shading.
             lights = [light for light in lights if dr.any(light[1])]
             tree = traces and self.max_depth >= 2
-            traced = Traced(si=si, bsdf=bsdf, valid=valid, emitted=emitted, lights=lights,
+            traced = Traced(si=si, bsdf=bsdf, shader=_shader(scene, bsdf, valid), valid=valid,
+                            emitted=emitted, lights=lights,
                             weight=weight, pos=pos, wavelengths=ray.wavelengths, spp=spp,
                             sampler=sampler.clone() if tree else None, filters=filters)
             dr.eval(si, bsdf, valid, emitted, lights, weight, pos)
@@ -202,11 +203,11 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         tree of mirror and refracted rays traced anew where there is one."""
         L = traced.emitted
         if self.max_depth >= 2:  # the local terms, as in `sample`
-            L = L + self._shade(traced.si, traced.bsdf, traced.lights, traced.valid)
+            L = L + self._shade(traced.si, traced.shader, traced.lights, traced.valid)
         if traced.sampler is not None:
             dr.schedule(L)
             L += self._ray_tree(scene, traced.sampler.clone(), traced.si,
-                                traced.bsdf, traced.valid, traced.filters)
+                                traced.shader, traced.valid, traced.filters)
         return L
 
     def _crossings(self, scene, si, target, active):
@@ -322,11 +323,25 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 f"max_depth={self.max_depth}, max_blockers={self.max_blockers}]")
 
 
+def _shader(scene, bsdf, valid):
+    """The BSDF that `shade` calls at the first hits `bsdf` (per sample): the one
+    instance where a single BSDF covers every valid sample, called directly; else the
+    pointers. A call through the pointers traces every live BSDF (each scene's, each
+    earlier fit's); a direct call traces one."""
+    instances = {id(shape.bsdf()): shape.bsdf() for shape in scene.shapes()
+                 if shape.bsdf() is not None}
+    # Opaque: a pointer as a literal would compile a kernel per instance.
+    hit = [b for b in instances.values()
+           if dr.any(valid & (bsdf == dr.opaque(mi.BSDFPtr, b)))]
+    return hit[0] if len(hit) == 1 else bsdf
+
+
 class Traced(NamedTuple):
     """The camera samples of one render and what no BSDF parameter moves at them."""
 
     si: mi.SurfaceInteraction3f
     bsdf: mi.BSDFPtr
+    shader: object  # what `shade` calls at the first hits (`_shader`)
     valid: mi.Bool
     emitted: mi.Spectrum
     lights: list  # per emitter that lights some sample: (wo, ok, radiance, crossings)

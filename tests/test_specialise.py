@@ -279,3 +279,82 @@ def test_a_frozen_pass_reads_the_parameters_not_fitted(phong_scene_path):
     image, jac = frozen.render_with_jacobian(x * 1.3)
     expected_image, expected_jac = traced.render_with_jacobian(x * 1.3)
     assert _close(image, expected_image) and _close(jac, expected_jac)
+
+
+def _host_sums(renderer, x, targets, scale):
+    """`(|r|^2, J^T r, J^T J)` of `r = scale (image - targets)` in float64 NumPy."""
+    images, jac = renderer.render_with_jacobian(x)
+    r = (scale * (images - targets)).reshape(-1)
+    J = (scale[..., None] * jac.astype(np.float64)).reshape(-1, renderer.size)
+    return r @ r, J.T @ r, J.T @ J
+
+
+def _weights(images, seed=0):
+    """Per pixel weights in [0.5, 1.5], a fifth of them 0 (masked out)."""
+    rng = np.random.default_rng(seed)
+    return rng.uniform(0.5, 1.5, images.shape) * (rng.uniform(size=images.shape) > 0.2)
+
+
+@pytest.mark.parametrize("case", ["phong", "cook-torrance"])
+def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
+    """A fit's sums over its residual, computed in Dr.Jit from the cached trace by a
+    frozen pass, are those of the images and Jacobian in float64 NumPy."""
+    name, sets, keys, values = CASES[case]
+    scenes = _scenes(root, name, sets, **values)
+    renderer = Renderer([s() for s in scenes], keys, spp=2, seed=3)
+    reference = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
+    x0 = renderer.current_values()
+    targets = reference.render(x0 * 1.1).astype(np.float64)
+    scale = _weights(targets)
+    sums = renderer.residual_sums(targets, scale)
+    assert sums is not None
+    for k in range(4):
+        x = x0 * (1 - 0.05 * k)
+        got, expected = sums(x), _host_sums(reference, x, targets, scale)
+        for a, b in zip(got, expected, strict=True):
+            assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+        assert expected[0] > 0 and np.abs(expected[1]).max() > 0
+        np.testing.assert_allclose(renderer.current_values(), x, rtol=1e-6)
+    assert max(f.n_recordings for f in sums._passes) <= 2
+
+
+def test_residual_sums_read_the_parameters_not_fitted(phong_scene_path):
+    """The sums' frozen pass reads a BSDF parameter that is not fitted at each call: kd
+    changed after the recording reaches the replayed kernels."""
+    def scene(kd):
+        s = lumo.load_scene(phong_scene_path, {"resolution": 16})
+        params = mi.traverse(s)
+        params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, kd), 0.2, 0.1)
+        params.update()
+        return s
+
+    keys = ["mat.ks", "mat.n"]
+    renderer = Renderer([scene(0.3)], keys, spp=1)
+    x = renderer.current_values()
+    targets = renderer.render(x * 1.2).astype(np.float64)
+    scale = np.ones_like(targets)
+    sums = renderer.residual_sums(targets, scale)
+    for k in range(3):
+        sums(x * (1 + 0.1 * k))
+    params = mi.traverse(renderer.scenes[0])
+    params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, 0.6), 0.2, 0.1)
+    params.update()
+    reference = Renderer([scene(0.6)], keys, spp=1, freeze=False)
+    got, expected = sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
+    for a, b in zip(got, expected, strict=True):
+        assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+
+
+def test_residual_sums_only_where_the_pixels_are_their_samples_means(root, tmp_path):
+    """No sums in Dr.Jit where a pixel is not the mean of its own samples (a Gaussian
+    reconstruction filter), or where mirror and refracted rays are traced."""
+    source = (root / "scenes" / "phong_sphere.xml").read_text()
+    assert '<rfilter type="box"/>' in source
+    gaussian = tmp_path / "gaussian.xml"
+    gaussian.write_text(source.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'))
+    for path, keys in ((gaussian, ["mat.ks"]), (root / "scenes" / "hall_sphere.xml",
+                                                ["glass.eta"])):
+        renderer = Renderer([lumo.load_scene(path, {"resolution": 8})], keys, spp=1)
+        assert all(renderer.traceable)
+        images = renderer.render(renderer.current_values()).astype(np.float64)
+        assert renderer.residual_sums(images, np.ones_like(images)) is None
