@@ -329,26 +329,39 @@ class ResidualSums:
     targets)` (per target, pixel and channel; a scale of 0 leaves a pixel out), from
     the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit.
 
-    Per target, one frozen pass (`dr.freeze`, recorded on its first call): the BSDFs at
-    the cached hits and forward mode per parameter give each camera sample's radiance
-    and tangents; each pixel's value is the mean of its samples (the film's, with a
-    box filter: a camera sample's pixel is the one it falls in, and the samples of a
-    pixel are consecutive); then every sum's terms per pixel, in Float64, and their
-    sums per image row. The host adds the rows (NumPy) and the targets, so that the
-    sums do not depend on Dr.Jit's thread count (its reductions over long blocks do).
+    One frozen pass (`dr.freeze`, recorded on its first call) for all targets where
+    they shade alike (`_groups`: the same BSDF parameters, called directly, and the same
+    integrator; their traces joined end to end), else one per target: the BSDFs at the
+    cached hits and forward mode per parameter give each camera sample's radiance and
+    tangents; each pixel's value is the mean of its samples (the film's, with a box
+    filter: a camera sample's pixel is the one it falls in, and the samples of a pixel
+    are consecutive); then every sum's terms per pixel, in Float64, and their sums per
+    image row. The host adds the rows (NumPy), so that the sums do not depend on
+    Dr.Jit's thread count (its reductions over long blocks do).
     """
 
     def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
         self.renderer = renderer
         self.width = int(targets.shape[2])
-        self.data = []
-        for i in range(len(renderer.scenes)):
-            s = [mi.Float64(np.ascontiguousarray(scale[i, ..., c]).reshape(-1))
+        self.groups = _groups(renderer)
+        self._data, self._traced = [], []
+        for group in self.groups:
+            s = [mi.Float64(np.concatenate([scale[i, ..., c].reshape(-1) for i in group]))
                  for c in range(3)]
-            t = [mi.Float64(np.ascontiguousarray(scale[i, ..., c] * targets[i, ..., c])
-                            .reshape(-1)) for c in range(3)]
-            self.data.append((s, t))
-        self._passes = [self._pass(i) for i in range(len(renderer.scenes))]
+            t = [mi.Float64(np.concatenate([(scale[i, ..., c] * targets[i, ..., c])
+                                            .reshape(-1) for i in group]))
+                 for c in range(3)]
+            self._data.append((s, t))
+            traces = [renderer.traced(i) for i in group]
+            if len(traces) > 1:
+                self._traced.append(renderer.scenes[group[0]].integrator().join(traces))
+            elif isinstance(traces[0].shader, mi.BSDF):
+                # Shading does not use the pointers then, and their traversal at each
+                # call costs as much as the rest.
+                self._traced.append(traces[0]._replace(bsdf=None))
+            else:
+                self._traced.append(traces[0])
+        self._passes = [self._pass(group[0]) for group in self.groups]
 
     @staticmethod
     def allowed(renderer: Renderer, i: int) -> bool:
@@ -372,6 +385,8 @@ class ResidualSums:
             return bool(dr.all((at.x == expected.x) & (at.y == expected.y)))
 
     def _pass(self, i: int):
+        """The frozen pass of the group whose first scene is `i` (it is shaded with
+        that scene's integrator and BSDF)."""
         renderer, scene = weakref.ref(self.renderer), self.renderer.scenes[i]
         traced, width = type(self.renderer.traced(i)), self.width
 
@@ -390,18 +405,18 @@ class ResidualSums:
 
         return dr.freeze(sums)
 
-    def _inputs(self, i: int):
-        """Scene `i`'s trace, and the variables of the BSDF parameters, so that those
-        not fitted are read at each call, not baked in. Where one BSDF is called
-        directly: its parameters' values (the BSDF object itself as an input would be
-        held by the recordings, and its scene with it), and the trace without its
-        pointers to the BSDFs (shading does not use them then, and their traversal at
-        each call costs as much as the rest); else the scene."""
-        traced = self.renderer.traced(i)
-        if not isinstance(traced.shader, mi.BSDF):
-            return traced, self.renderer.scenes[i]
-        params = mi.traverse(traced.shader)
-        return traced._replace(bsdf=None), [params[key] for key in params.keys()]
+    def _owner(self, i: int):
+        """What holds scene `i`'s BSDF parameters, an input of its pass so that those
+        not fitted are read at each call, not baked in: the values of the BSDF called
+        directly (the object itself as an input would be held by the recordings, and
+        its scene with it), else the scene."""
+        shader = self.renderer.traced(i).shader
+        if not isinstance(shader, mi.BSDF):
+            return self.renderer.scenes[i]
+        params = mi.traverse(shader)
+        values = [params[key] for key in params.keys()]
+        dr.eval(values)  # a frozen function's inputs must be evaluated (or literals)
+        return values
 
     def __call__(self, x) -> tuple[float, np.ndarray, np.ndarray]:
         """`(|r|^2, g, J^T J)` at the parameter values `x`."""
@@ -409,12 +424,13 @@ class ResidualSums:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         total = 0.0
-        for i, (passed, (scale, target)) in enumerate(zip(self._passes, self.data,
-                                                          strict=True)):
-            traced, owner = self._inputs(i)
-            rows = r._frozen_call(i, passed, values, tuple(traced), owner, scale, target)
+        for group, passed, traced, (scale, target) in zip(
+                self.groups, self._passes, self._traced, self._data, strict=True):
+            rows = r._frozen_call(group[0], passed, values, tuple(traced),
+                                  self._owner(group[0]), scale, target)
             total = total + np.array([np.asarray(row) for row in rows]).sum(axis=1)
-            r.assign(values, only=i)
+        # The scenes keep plain values (a pass leaves those of its recording).
+        r.assign(values)
         r.renders += len(r.scenes)
         p = r.size
         g = total[1:1 + p]
@@ -422,6 +438,26 @@ class ResidualSums:
         gram[np.triu_indices(p)] = total[1 + p:]
         gram = gram + np.triu(gram, 1).T
         return float(total[0]), g, gram
+
+
+def _groups(renderer: Renderer) -> list[list[int]]:
+    """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
+    directly, with the same type and parameter values, under the same integrator,
+    without filtered shadow rays; else each alone."""
+    def shading(i):
+        traced = renderer.traced(i)
+        if not isinstance(traced.shader, mi.BSDF) or traced.filters[0]:
+            return None
+        params = mi.traverse(traced.shader)
+        values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())
+        return (type(traced.shader), str(traced.shader),
+                str(renderer.scenes[i].integrator()), values)
+
+    count = len(renderer.scenes)
+    first = shading(0)
+    if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):
+        return [list(range(count))]
+    return [[i] for i in range(count)]
 
 
 def _normal_sums(L, tangents, weight, spp, scale, target, width):

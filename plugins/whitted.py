@@ -210,6 +210,28 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                                 traced.shader, traced.valid, traced.filters)
         return L
 
+    def join(self, traces):
+        """Several traces' camera samples as one trace, end to end, for one `shade`: they
+        must share the BSDF they call directly (`shader`, the first trace's is kept), have
+        no ray tree and no filtered shadow rays. Each trace's lights are padded with unlit
+        ones to the most any of them has."""
+        first, widths = traces[0], [dr.width(t.valid) for t in traces]
+        count = max(len(t.lights) for t in traces)
+        lights = []
+        for k in range(count):
+            parts = [t.lights[k][:3] if k < len(t.lights) else
+                     (mi.Vector3f(0.0), mi.Bool(False), mi.Spectrum(0.0)) for t in traces]
+            lights.append(tuple(_joined(list(p), widths) for p in zip(*parts, strict=True))
+                          + (None,))
+        joined = first._replace(si=_joined([t.si for t in traces], widths), bsdf=None,
+                                lights=lights,
+                                **{name: _joined([getattr(t, name) for t in traces], widths)
+                                   for name in ("valid", "emitted", "weight", "pos",
+                                                "wavelengths")})
+        dr.eval(joined.si, joined.valid, joined.emitted, joined.lights, joined.weight,
+                joined.pos)
+        return joined
+
     def _crossings(self, scene, si, target, active):
         """The surfaces a shadow ray from `si` to the point `target` meets, going on
         straight through the transmissive ones: `(hits, beyond)`, per crossing
@@ -321,6 +343,19 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     def to_string(self):
         return (f"WhittedIntegrator[ambient={self.ambient}, shadows={self.shadows}, "
                 f"max_depth={self.max_depth}, max_blockers={self.max_blockers}]")
+
+
+def _joined(values, widths):
+    """Dr.Jit values of one type (arrays, vectors, structs such as an interaction), one
+    per trace of `widths` samples, end to end (a value of width 1 stands for all)."""
+    struct = getattr(type(values[0]), "DRJIT_STRUCT", None)
+    if struct is None:
+        return _concat(*[v if dr.width(v) == n else dr.zeros(type(v), n) + v
+                         for v, n in zip(values, widths, strict=True)])
+    out = type(values[0])()
+    for name in struct:
+        setattr(out, name, _joined([getattr(v, name) for v in values], widths))
+    return out
 
 
 def _shader(scene, bsdf, valid):

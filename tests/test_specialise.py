@@ -257,15 +257,20 @@ def test_a_frozen_pass_replays_the_same_jacobians(root, case):
     assert len(recordings) == len(sets) and max(recordings) <= 2
 
 
+def _with_kd(path, kd):
+    """The Phong sphere with `kd[r]` set as an evaluated (opaque) value."""
+    s = lumo.load_scene(path, {"resolution": 16})
+    params = mi.traverse(s)
+    params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, kd), 0.2, 0.1)
+    params.update()
+    return s
+
+
 def test_a_frozen_pass_reads_the_parameters_not_fitted(phong_scene_path):
     """A parameter that is not fitted is an input of the frozen pass, not baked into
     it: a kd set as an evaluated value, then changed, reaches the replayed kernels."""
     def scene(kd):
-        s = lumo.load_scene(phong_scene_path, {"resolution": 16})
-        params = mi.traverse(s)
-        params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, kd), 0.2, 0.1)
-        params.update()
-        return s
+        return _with_kd(phong_scene_path, kd)
 
     frozen = Renderer([scene(0.3)], ["mat.ks", "mat.n"], spp=1)
     x = frozen.current_values()
@@ -307,7 +312,8 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     targets = reference.render(x0 * 1.1).astype(np.float64)
     scale = _weights(targets)
     sums = renderer.residual_sums(targets, scale)
-    assert sums is not None
+    # Targets that differ only in their lights are shaded in one pass.
+    assert sums is not None and sums.groups == [list(range(len(sets)))]
     for k in range(4):
         x = x0 * (1 - 0.05 * k)
         got, expected = sums(x), _host_sums(reference, x, targets, scale)
@@ -318,15 +324,28 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     assert max(f.n_recordings for f in sums._passes) <= 2
 
 
+def test_residual_sums_of_targets_that_shade_differently(root):
+    """Targets whose BSDFs differ in a parameter not fitted (ks) get a pass each, with
+    the same sums as the images and Jacobians."""
+    scenes = _scenes(root, "phong_sphere", [{"ks": 0.3}, {"ks": 0.5, "light_x": -3}],
+                     resolution=16)
+    renderer = Renderer([s() for s in scenes], ["mat.n", "mat.kd"], spp=2)
+    reference = Renderer([s() for s in scenes], ["mat.n", "mat.kd"], spp=2, freeze=False)
+    x = renderer.current_values()
+    targets = reference.render(x * 1.1).astype(np.float64)
+    scale = _weights(targets, seed=1)
+    sums = renderer.residual_sums(targets, scale)
+    assert sums.groups == [[0], [1]]
+    got, expected = sums(x * 0.95), _host_sums(reference, x * 0.95, targets, scale)
+    for a, b in zip(got, expected, strict=True):
+        assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+
+
 def test_residual_sums_read_the_parameters_not_fitted(phong_scene_path):
     """The sums' frozen pass reads a BSDF parameter that is not fitted at each call: kd
     changed after the recording reaches the replayed kernels."""
     def scene(kd):
-        s = lumo.load_scene(phong_scene_path, {"resolution": 16})
-        params = mi.traverse(s)
-        params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, kd), 0.2, 0.1)
-        params.update()
-        return s
+        return _with_kd(phong_scene_path, kd)
 
     keys = ["mat.ks", "mat.n"]
     renderer = Renderer([scene(0.3)], keys, spp=1)
