@@ -552,8 +552,6 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
 
 
 def _optimistix(problem: Problem, u0, record, on_step):
-    import jax.numpy as jnp
-
     from lumo import bridge
     from lumo.solvers import solve_optimistix
 
@@ -571,8 +569,10 @@ def _optimistix(problem: Problem, u0, record, on_step):
     rid = bridge.register(bridge.Residuals(problem.renderer, problem.targets, problem.sqrt_w,
                                            problem.masks, hook))
     try:
-        args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(kinds), jnp.asarray(lo),
-                jnp.asarray(hi))
+        # NumPy arrays: the compiled solve takes them as they are (each `jnp.asarray`
+        # dispatched a conversion of its own, about a millisecond apiece).
+        args = (np.asarray(rid, dtype=np.int32), np.asarray(kinds), np.asarray(lo),
+                np.asarray(hi))
         spec = problem.spec.solver
         u, status, steps = solve_optimistix(u0, args, method=spec.method,
                                             max_steps=spec.max_steps, rtol=spec.rtol,

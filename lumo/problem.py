@@ -346,10 +346,10 @@ class ResidualSums:
         self.groups = _groups(renderer)
         self._data, self._traced = [], []
         for group in self.groups:
-            s = [mi.Float64(np.concatenate([scale[i, ..., c].reshape(-1) for i in group]))
+            s = [_owned(np.concatenate([scale[i, ..., c].reshape(-1) for i in group]))
                  for c in range(3)]
-            t = [mi.Float64(np.concatenate([(scale[i, ..., c] * targets[i, ..., c])
-                                            .reshape(-1) for i in group]))
+            t = [_owned(np.concatenate([(scale[i, ..., c] * targets[i, ..., c]).reshape(-1)
+                                        for i in group]))
                  for c in range(3)]
             self._data.append((s, t))
             traces = [renderer.traced(i) for i in group]
@@ -423,16 +423,17 @@ class ResidualSums:
         r = self.renderer
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         values = [dr.opaque(mi.Float, float(v)) for v in x]
+        p = r.size
+        terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
         total = 0.0
         for group, passed, traced, (scale, target) in zip(
                 self.groups, self._passes, self._traced, self._data, strict=True):
             rows = r._frozen_call(group[0], passed, values, tuple(traced),
                                   self._owner(group[0]), scale, target)
-            total = total + np.array([np.asarray(row) for row in rows]).sum(axis=1)
+            total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
         # The scenes keep plain values (a pass leaves those of its recording).
         r.assign(values)
         r.renders += len(r.scenes)
-        p = r.size
         g = total[1:1 + p]
         gram = np.zeros((p, p))
         gram[np.triu_indices(p)] = total[1 + p:]
@@ -460,6 +461,17 @@ def _groups(renderer: Renderer) -> list[list[int]]:
     return [[i] for i in range(count)]
 
 
+def _owned(values: np.ndarray) -> mi.Float64:
+    """`values` in memory of Dr.Jit's own. An array made from NumPy's maps its memory,
+    aligned or not by chance, and a kernel reading it is compiled for that alignment:
+    anew in one fit out of two."""
+    # Computed by a kernel, so written to new memory (Dr.Jit would return a gather at
+    # every index, or a product by a literal 1, as the array it reads).
+    owned = mi.Float64(values) * dr.opaque(mi.Float64, 1.0)
+    dr.eval(owned)
+    return owned
+
+
 def _normal_sums(L, tangents, weight, spp, scale, target, width):
     """Per image row, the sums of `r^2`, `r u_k` and `u_j u_k` (j <= k) over its pixels
     and channels, `r = scale P - target` and `u_k = scale D_k`, with `P` and `D_k` the
@@ -470,11 +482,11 @@ def _normal_sums(L, tangents, weight, spp, scale, target, width):
     pixels = dr.width(samples[0]) // spp
     first = dr.arange(mi.UInt32, pixels) * spp
 
-    def mean(v):
-        total = mi.Float64(dr.gather(mi.Float, v, first))
+    def mean(v):  # accumulated in float32, as the film does
+        total = dr.gather(mi.Float, v, first)
         for k in range(1, spp):
-            total += mi.Float64(dr.gather(mi.Float, v, first + k))
-        return total * (1.0 / spp)
+            total += dr.gather(mi.Float, v, first + k)
+        return mi.Float64(total) * (1.0 / spp)
 
     r = [scale[c] * mean(samples[c]) - target[c] for c in range(3)]
     u = [[scale[c] * mean(samples[3 + 3 * k + c]) for c in range(3)]
@@ -486,7 +498,8 @@ def _normal_sums(L, tangents, weight, spp, scale, target, width):
     terms = [dot(r, r)] + [dot(r, uk) for uk in u]
     terms += [dot(u[j], u[k]) for j in range(len(u)) for k in range(j, len(u))]
     dr.eval(terms)
-    rows = [dr.block_sum(term, width) for term in terms]
+    # One array, one read on the host (each read waits for Dr.Jit: 60 us apiece).
+    rows = dr.block_sum(dr.concat(terms), width)
     dr.eval(rows)
     return rows
 

@@ -59,8 +59,10 @@ class Outcome:
 def _status_name(result) -> str:
     import optimistix as optx
 
+    # On the items' integer values: `result == item` dispatches a JAX comparison apiece.
+    value = int(np.asarray(result._value))
     for name, item in optx.RESULTS._name_to_item.items():
-        if bool(result == item):
+        if int(np.asarray(item._value)) == value:
             return name
     return "unknown"
 
@@ -124,17 +126,15 @@ def solve_optimistix(u0: np.ndarray, args: tuple, *, method: str, max_steps: int
 
     Arguments:
         u0: the start, unconstrained.
-        args: `(id, kinds, lo, hi)` as JAX arrays: the id of the fit's registered
+        args: `(id, kinds, lo, hi)` as NumPy (or JAX) arrays: the id of the fit's registered
             `lumo.bridge.Residuals`, and the packing's transforms.
 
     Returns:
         The last accepted `u`, the status name, and the number of steps.
     """
-    import jax.numpy as jnp
-
     if method not in LEAST_SQUARES_METHODS + MINIMISER_METHODS:
         raise ValueError(f"unknown optimistix method {method!r}")
-    u, result, steps = _compiled_solve()(jnp.asarray(u0, dtype=jnp.float64), args, method,
+    u, result, steps = _compiled_solve()(np.asarray(u0, dtype=np.float64), args, method,
                                          float(rtol), float(atol), int(max_steps))
     status = _status_name(result)
     if status == "nonlinear_max_steps_reached":
