@@ -346,21 +346,35 @@ class ResidualSums:
         self.groups = _groups(renderer)
         self._data, self._traced = [], []
         for group in self.groups:
-            s = [_owned(np.concatenate([scale[i, ..., c].reshape(-1) for i in group]))
-                 for c in range(3)]
-            t = [_owned(np.concatenate([(scale[i, ..., c] * targets[i, ..., c]).reshape(-1)
-                                        for i in group]))
-                 for c in range(3)]
-            self._data.append((s, t))
+            integrator = renderer.scenes[group[0]].integrator()
             traces = [renderer.traced(i) for i in group]
             if len(traces) > 1:
-                self._traced.append(renderer.scenes[group[0]].integrator().join(traces))
+                traced = integrator.join(traces)
             elif isinstance(traces[0].shader, mi.BSDF):
                 # Shading does not use the pointers then, and their traversal at each
                 # call costs as much as the rest.
-                self._traced.append(traces[0]._replace(bsdf=None))
+                traced = traces[0]._replace(bsdf=None)
             else:
-                self._traced.append(traces[0])
+                traced = traces[0]
+            # (pixels, channels), the group's targets end to end.
+            weight = np.concatenate([scale[i].reshape(-1, 3) for i in group])
+            target = np.concatenate([(scale[i] * targets[i]).reshape(-1, 3) for i in group])
+            # A pixel that no weight keeps (masked, or reached by no fitted material) adds
+            # nothing to any sum: it leaves, with its samples, which stay consecutive.
+            kept = np.flatnonzero(np.any(weight != 0, axis=1))
+            if 0 < len(kept) < len(weight) and not traced.filters[0]:
+                # Padded with weightless copies of a kept pixel to whole rows (the sums
+                # are per row).
+                padding = (-len(kept)) % self.width
+                weight = np.concatenate([weight[kept], np.zeros((padding, 3))])
+                target = np.concatenate([target[kept], np.zeros((padding, 3))])
+                kept = np.concatenate([kept, np.full(padding, kept[0])])
+                spp = traced.spp
+                samples = (kept[:, None] * spp + np.arange(spp)).reshape(-1)
+                traced = integrator.select(traced, mi.UInt32(samples.astype(np.uint32)))
+            self._data.append(([_owned(weight[:, c]) for c in range(3)],
+                               [_owned(target[:, c]) for c in range(3)]))
+            self._traced.append(traced)
         self._passes = [self._pass(group[0]) for group in self.groups]
 
     @staticmethod

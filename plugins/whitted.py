@@ -232,6 +232,28 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 joined.pos)
         return joined
 
+    def select(self, traced, index):
+        """The camera samples `index` of a trace without filtered shadow rays."""
+        def take(value):
+            struct = getattr(type(value), "DRJIT_STRUCT", None)
+            if struct is not None:
+                out = type(value)()
+                for name in struct:
+                    setattr(out, name, take(getattr(value, name)))
+                return out
+            if value is None or dr.width(value) == 1:  # none, or one for all samples
+                return value
+            return dr.gather(type(value), value, index)
+
+        lights = [tuple(take(v) for v in light[:3]) + (None,) for light in traced.lights]
+        selected = traced._replace(
+            si=take(traced.si), bsdf=take(traced.bsdf), lights=lights,
+            **{name: take(getattr(traced, name))
+               for name in ("valid", "emitted", "weight", "pos", "wavelengths")})
+        dr.eval(selected.si, selected.valid, selected.emitted, selected.lights,
+                selected.weight, selected.pos)
+        return selected
+
     def _crossings(self, scene, si, target, active):
         """The surfaces a shadow ray from `si` to the point `target` meets, going on
         straight through the transmissive ones: `(hits, beyond)`, per crossing

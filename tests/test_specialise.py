@@ -295,9 +295,12 @@ def _host_sums(renderer, x, targets, scale):
 
 
 def _weights(images, seed=0):
-    """Per pixel weights in [0.5, 1.5], a fifth of them 0 (masked out)."""
+    """Per pixel and channel weights in [0.5, 1.5], a fifth of them 0, and a third of
+    the pixels 0 in every channel (masked out: the sums leave them, with their
+    samples)."""
     rng = np.random.default_rng(seed)
-    return rng.uniform(0.5, 1.5, images.shape) * (rng.uniform(size=images.shape) > 0.2)
+    pixels = rng.uniform(size=images.shape[:-1] + (1,)) > 1 / 3
+    return rng.uniform(0.5, 1.5, images.shape) * (rng.uniform(size=images.shape) > 0.2) * pixels
 
 
 @pytest.mark.parametrize("case", ["phong", "cook-torrance"])
