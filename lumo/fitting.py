@@ -589,8 +589,10 @@ def _adam(problem: Problem, u0, record, on_step):
     from lumo.solvers import solve_adam
 
     renderer, packing = problem.renderer, problem.packing
-    targets = [mi.TensorXf(t.astype(np.float32)) for t in problem.targets]
-    weights = [mi.TensorXf((w * w * m).astype(np.float32))
+    from lumo.problem import owned
+
+    targets = [owned(t.astype(np.float32), mi.TensorXf) for t in problem.targets]
+    weights = [owned((w * w * m).astype(np.float32), mi.TensorXf)
                for w, m in zip(problem.sqrt_w, problem.masks, strict=True)]
 
     name = problem.spec.solver.adam_integrator

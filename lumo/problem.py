@@ -337,7 +337,9 @@ class ResidualSums:
     filter: a camera sample's pixel is the one it falls in, and the samples of a pixel
     are consecutive); then every sum's terms per pixel, in Float64, and their sums per
     image row. The host adds the rows (NumPy), so that the sums do not depend on
-    Dr.Jit's thread count (its reductions over long blocks do).
+    Dr.Jit's thread count (its reductions over long blocks do). Pixels that no weight
+    keeps (masked, or reached by no fitted material) are left out with their samples,
+    which the pass gathers from the trace as it shades them.
     """
 
     def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
@@ -371,9 +373,11 @@ class ResidualSums:
                 kept = np.concatenate([kept, np.full(padding, kept[0])])
                 spp = traced.spp
                 samples = (kept[:, None] * spp + np.arange(spp)).reshape(-1)
-                traced = integrator.select(traced, mi.UInt32(samples.astype(np.uint32)))
-            self._data.append(([_owned(weight[:, c]) for c in range(3)],
-                               [_owned(target[:, c]) for c in range(3)]))
+                index = owned(samples.astype(np.uint32), mi.UInt32)
+            else:
+                index = None
+            self._data.append(([owned(weight[:, c]) for c in range(3)],
+                               [owned(target[:, c]) for c in range(3)], index))
             self._traced.append(traced)
         self._passes = [self._pass(group[0]) for group in self.groups]
 
@@ -404,13 +408,15 @@ class ResidualSums:
         renderer, scene = weakref.ref(self.renderer), self.renderer.scenes[i]
         traced, width = type(self.renderer.traced(i)), self.width
 
-        def sums(values, fields, owner, scale, target):
+        def sums(values, fields, owner, scale, target, index):
             leaves = [mi.Float(v) for v in values]
             for leaf in leaves:
                 dr.enable_grad(leaf)
             renderer().assign(leaves, only=i)
             with dr.resume_grad():
                 cached = traced(*fields)
+                if index is not None:  # the samples of the pixels kept
+                    cached = scene.integrator().select(cached, index)
                 L = scene.integrator().shade(scene, cached)
                 tangents = _tangents(L, leaves)
             with dr.suspend_grad():
@@ -440,13 +446,16 @@ class ResidualSums:
         p = r.size
         terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
         total = 0.0
-        for group, passed, traced, (scale, target) in zip(
+        for group, passed, traced, (scale, target, index) in zip(
                 self.groups, self._passes, self._traced, self._data, strict=True):
             rows = r._frozen_call(group[0], passed, values, tuple(traced),
-                                  self._owner(group[0]), scale, target)
+                                  self._owner(group[0]), scale, target, index)
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
-        # The scenes keep plain values (a pass leaves those of its recording).
-        r.assign(values)
+        # The scenes a pass assigns keep plain values (a replay leaves those of the
+        # recording there). The others are not read before a render assigns them anew,
+        # and assigning every scene cost a third of a step.
+        for group in self.groups:
+            r.assign(values, only=group[0])
         r.renders += len(r.scenes)
         g = total[1:1 + p]
         gram = np.zeros((p, p))
@@ -475,15 +484,17 @@ def _groups(renderer: Renderer) -> list[list[int]]:
     return [[i] for i in range(count)]
 
 
-def _owned(values: np.ndarray) -> mi.Float64:
-    """`values` in memory of Dr.Jit's own. An array made from NumPy's maps its memory,
+def owned(values: np.ndarray, kind=None):
+    """`values` as a Dr.Jit array (`kind`, by default `mi.Float64`; or a tensor type)
+    whose memory is aligned to 128 bytes. An array made from NumPy's maps its memory,
     aligned or not by chance, and a kernel reading it is compiled for that alignment:
-    anew in one fit out of two."""
-    # Computed by a kernel, so written to new memory (Dr.Jit would return a gather at
-    # every index, or a product by a literal 1, as the array it reads).
-    owned = mi.Float64(values) * dr.opaque(mi.Float64, 1.0)
-    dr.eval(owned)
-    return owned
+    anew in one fit out of two (20 to 70 ms)."""
+    values = np.asarray(values)
+    buffer = np.empty(values.size + 128 // values.itemsize, dtype=values.dtype)
+    start = (-buffer.ctypes.data % 128) // values.itemsize
+    aligned = buffer[start:start + values.size].reshape(values.shape)
+    aligned[...] = values
+    return (mi.Float64 if kind is None else kind)(aligned)
 
 
 def _normal_sums(L, tangents, weight, spp, scale, target, width):

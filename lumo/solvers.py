@@ -156,7 +156,9 @@ def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_ra
     import mitsuba as mi
 
     opt = mi.ad.Adam(lr=learning_rate)
-    opt["u"] = mi.Float(np.asarray(u0, dtype=np.float32))
+    from lumo.problem import owned
+
+    opt["u"] = owned(np.asarray(u0, dtype=np.float32), mi.Float)
     decay = 0.01 ** (1.0 / max(max_steps, 1))
     history: list[dict] = []
     still, steps, status = 0, 0, "max_steps_reached"

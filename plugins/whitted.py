@@ -233,7 +233,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return joined
 
     def select(self, traced, index):
-        """The camera samples `index` of a trace without filtered shadow rays."""
+        """The camera samples `index` of a trace without filtered shadow rays, gathered
+        lazily: in a kernel that shades them, only what the shading reads is gathered
+        (a copy of every field of the trace cost more than it saved)."""
         def take(value):
             struct = getattr(type(value), "DRJIT_STRUCT", None)
             if struct is not None:
@@ -246,13 +248,10 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             return dr.gather(type(value), value, index)
 
         lights = [tuple(take(v) for v in light[:3]) + (None,) for light in traced.lights]
-        selected = traced._replace(
+        return traced._replace(
             si=take(traced.si), bsdf=take(traced.bsdf), lights=lights,
             **{name: take(getattr(traced, name))
                for name in ("valid", "emitted", "weight", "pos", "wavelengths")})
-        dr.eval(selected.si, selected.valid, selected.emitted, selected.lights,
-                selected.weight, selected.pos)
-        return selected
 
     def _crossings(self, scene, si, target, active):
         """The surfaces a shadow ray from `si` to the point `target` meets, going on
@@ -372,7 +371,8 @@ def _joined(values, widths):
     per trace of `widths` samples, end to end (a value of width 1 stands for all)."""
     struct = getattr(type(values[0]), "DRJIT_STRUCT", None)
     if struct is None:
-        return _concat(*[v if dr.width(v) == n else dr.zeros(type(v), n) + v
+        return _concat(*[v if dr.width(v) == n else
+                         dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
                          for v, n in zip(values, widths, strict=True)])
     out = type(values[0])()
     for name in struct:

@@ -380,3 +380,31 @@ def test_residual_sums_only_where_the_pixels_are_their_samples_means(root, tmp_p
         assert all(renderer.traceable)
         images = renderer.render(renderer.current_values()).astype(np.float64)
         assert renderer.residual_sums(images, np.ones_like(images)) is None
+
+
+def test_residual_sums_join_targets_with_different_lights(root, tmp_path):
+    """Targets lit by different numbers of lights still share one pass (the fewer
+    lights padded with unlit ones), with the sums of the images and Jacobians."""
+    source = (root / "scenes" / "phong_sphere.xml").read_text()
+    extra = ('    <emitter type="point" id="second">\n'
+             '        <point name="position" x="-3" y="1" z="3"/>\n'
+             '        <rgb name="intensity" value="10"/>\n    </emitter>\n</scene>')
+    two = tmp_path / "two_lights.xml"
+    two.write_text(source.replace("</scene>", extra))
+    keys = ["mat.ks", "mat.n"]
+
+    def scenes():
+        return [lumo.load_scene(root / "scenes" / "phong_sphere.xml", {"resolution": 16}),
+                lumo.load_scene(two, {"resolution": 16})]
+
+    renderer = Renderer(scenes(), keys, spp=2)
+    reference = Renderer(scenes(), keys, spp=2, freeze=False)
+    assert [len(renderer.traced(i).lights) for i in range(2)] == [1, 2]
+    x = renderer.current_values()
+    targets = reference.render(x * 1.1).astype(np.float64)
+    scale = _weights(targets, seed=2)
+    sums = renderer.residual_sums(targets, scale)
+    assert sums.groups == [[0, 1]]
+    got, expected = sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
+    for a, b in zip(got, expected, strict=True):
+        assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
