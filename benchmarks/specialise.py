@@ -28,8 +28,9 @@ n and kd, the Cook-Torrance sphere without and with kd; or `--fits` (then
 `--resolution` and `--spp` apply only where given, else each file's own).
 
 Part 3, the solver alone: optimistix's LM for 21 steps on the default fit's problem,
-with a renderer that returns one fixed image and Jacobian (no rendering), so what is
-left is the solve's own cost per step.
+with a renderer that returns one fixed image and Jacobian (no rendering), reduced on
+the host, or whose sums are handed over as the Dr.Jit pass hands them, so what is left
+is the solve's own cost per step.
 """
 
 from __future__ import annotations
@@ -265,8 +266,6 @@ def part2(args):
 
 
 def part3(args):
-    import jax.numpy as jnp
-
     from lumo import bridge
     from lumo.fitting import Problem
     from lumo.solvers import solve_optimistix
@@ -285,28 +284,45 @@ def part3(args):
         def render_with_jacobian(self, x):
             return self.render(x), jacobian
 
-    rid = bridge.register(bridge.Residuals(Fixed(), problem.targets, problem.sqrt_w,
-                                           problem.masks))
+    class FixedSums(Fixed):
+        """The same, with its sums as the fit's Dr.Jit pass hands them over
+        (`ResidualSums`): the host reduces nothing."""
+
+        def residual_sums(self, targets, scale):
+            J = (scale[..., None] * jacobian).reshape(-1, jacobian.shape[-1])
+            r0 = (scale * (image - targets)).reshape(-1)
+            gram, g0 = J.T @ J, J.T @ r0
+
+            def sums(x):
+                d = np.asarray(x) - x0
+                return float(r0 @ r0 + 2 * g0 @ d + d @ gram @ d), g0 + gram @ d, gram
+
+            return sums
+
     kinds, lo, hi = problem.packing.arrays()
-    solver_args = (jnp.asarray(rid, dtype=jnp.int32), jnp.asarray(kinds), jnp.asarray(lo),
-                   jnp.asarray(hi))
     u0 = problem.packing.to_unconstrained(x0)
-
-    def solve():
-        return solve_optimistix(u0, solver_args, method="lm", max_steps=21, rtol=0.0,
-                                atol=0.0)
-
-    solve()  # compiles
-    times = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        _, _, steps = solve()
-        times.append(time.perf_counter() - t)
-    bridge.unregister(rid)
-    seconds = statistics.median(times)
     print(f"\n## The solver alone (LM, fixed Jacobian, {problem.masks.sum()} residuals)\n")
-    print(f"{steps} steps in {1e3 * seconds:.1f} ms: {1e3 * seconds / steps:.2f} ms a step, "
-          f"{seconds / steps / problem.plain_render_seconds():.2f} render equivalents")
+    for name, renderer in (("the host reducing the images and Jacobian", Fixed()),
+                           ("the sums handed over", FixedSums())):
+        rid = bridge.register(bridge.Residuals(renderer, problem.targets, problem.sqrt_w,
+                                               problem.masks))
+        solver_args = (np.asarray(rid, dtype=np.int32), kinds, lo, hi)
+
+        def solve(solver_args=solver_args):
+            return solve_optimistix(u0, solver_args, method="lm", max_steps=21, rtol=0.0,
+                                    atol=0.0)
+
+        solve()  # compiles
+        times = []
+        for _ in range(args.repeats):
+            t = time.perf_counter()
+            _, _, steps = solve()
+            times.append(time.perf_counter() - t)
+        bridge.unregister(rid)
+        seconds = statistics.median(times)
+        print(f"{name}: {steps} steps in {1e3 * seconds:.1f} ms, "
+              f"{1e3 * seconds / steps:.2f} ms a step, "
+              f"{seconds / steps / problem.plain_render_seconds():.2f} render equivalents")
 
 
 def main():
