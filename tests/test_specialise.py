@@ -408,3 +408,23 @@ def test_residual_sums_join_targets_with_different_lights(root, tmp_path):
     got, expected = sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
     for a, b in zip(got, expected, strict=True):
         assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+
+
+def test_residual_sums_do_not_depend_on_the_thread_count(root):
+    """The same bits with one Dr.Jit thread as with several: a batch's workers run with
+    fewer threads than a serial fit, and must land where it does."""
+    name, sets, keys, values = CASES["cook-torrance"]
+    renderer = Renderer([s() for s in _scenes(root, name, sets, **values)], keys, spp=2)
+    x = renderer.current_values()
+    targets = renderer.render(x * 1.1).astype(np.float64)
+    sums = renderer.residual_sums(targets, _weights(targets))
+    threads = dr.thread_count()
+    try:
+        results = []
+        for count in (1, 3):
+            dr.set_thread_count(count)
+            results.append(sums(x * 0.9))
+    finally:
+        dr.set_thread_count(threads)
+    for a, b in zip(*results, strict=True):
+        assert np.array_equal(np.asarray(a), np.asarray(b))
