@@ -7,7 +7,8 @@ whole fits in render equivalents.
 Part 1, one Jacobian step (every target's image and Jacobian), for each case with
 `specialise` off (general: `lumo_whitted.sample` traces every ray each step), on with
 `freeze` off (traced: the trace cached, only the BSDFs evaluated, their Python traced
-each step) and on (frozen: the traced pass's kernels recorded once and replayed): the
+each step) and on (frozen, the default: the traced pass's kernels recorded once and
+replayed where its BSDFs are called through pointers, else traced as above): the
 JIT kernels launched and the sum of their operation counts (Dr.Jit's kernel history),
 and the median time, with the ratios general / specialised measured in the same run.
 Also a fresh frozen renderer's first two steps (its recordings; a renderer before it
@@ -137,7 +138,8 @@ def part1(args):
     resolution, spp = args.resolution or 64, args.spp or 4
     print(f"## One Jacobian step, {resolution}x{resolution}, {spp} spp\n")
     print("General: every ray traced each step; traced: the trace cached, the shading "
-          "traced in Python each step; frozen: its recorded kernels replayed.\n")
+          "traced in Python each step; frozen (the default): its recorded kernels "
+          "replayed where the BSDFs are called through pointers, else traced.\n")
     print("| case | kernels gen / traced / frozen | operations gen / traced (ratio) | "
           "step ms gen / traced / frozen (gen / frozen) | frozen's first two steps ms "
           "(recording) | trace ms (compiled) | plain render ms | step, render equivalents "

@@ -19,8 +19,9 @@ anew only the mirror and refracted rays, which `eta` moves): the same images, fr
 the same sampler draws. `coverage()` gives the pixels a fitted material reaches where
 pixels depend on their first hits alone; the others are constant in every parameter.
 Without mirror or refracted rays, the pass that shades the trace and gives the
-Jacobian is frozen (`dr.freeze`, `freeze`): recorded on its first calls, then replayed
-without tracing its Python or traversing its derivative graph.
+Jacobian is frozen (`dr.freeze`, `freeze`) where it calls the BSDFs through pointers:
+recorded on its first calls, then replayed without tracing its Python or traversing
+its derivative graph. A fit's sums (`ResidualSums`) are frozen wherever they apply.
 """
 
 from __future__ import annotations
@@ -65,8 +66,9 @@ class Renderer:
             module's docstring; a scene that does not allow it is rendered in full).
         freeze: record a traced-once scene's Jacobian pass (`dr.freeze`) and replay
             its kernels at every later parameter vector, without tracing its Python or
-            traversing its derivative graph again (not for a scene with mirror or
-            refracted rays, whose ray tree changes size with `eta`).
+            traversing its derivative graph again (where its BSDFs are called through
+            pointers; not for a scene with mirror or refracted rays, whose ray tree
+            changes size with `eta`), and a fit's sums (`ResidualSums`).
     """
 
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
@@ -221,6 +223,7 @@ class Renderer:
 
     def render(self, x) -> np.ndarray:
         """The images `(targets, height, width, channels)` at parameter values `x`."""
+        _new_scope()
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if self._cache_x is not None and np.array_equal(x, self._cache_x):
             return self._cache_images
@@ -236,9 +239,13 @@ class Renderer:
         the radiance is traced once with all parameters attached, forward mode runs
         once per parameter over the kept graph (edges are not cleared), the radiance
         and its tangents are splatted together as the channels of one film, and one
-        `dr.eval` launches the lot. A traced-once scene's pass is frozen (`freeze`):
-        from the second step on, its recorded kernels are replayed.
+        `dr.eval` launches the lot. A traced-once scene whose shading calls its BSDFs
+        through pointers has its pass frozen (`freeze`): from the second step on, its
+        recorded kernels are replayed. Where one BSDF is called directly, tracing the
+        pass costs less than traversing a frozen pass's inputs (the scene and the
+        trace) at every call, and it is traced.
         """
+        _new_scope()
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if (self._cache_x is not None and np.array_equal(x, self._cache_x)
                 and self._cache_jacobian is not None):
@@ -248,7 +255,8 @@ class Renderer:
         for i, scene in enumerate(self.scenes):
             values = [dr.opaque(mi.Float, float(v)) for v in x]
             traced = self.traced(i) if self.traceable[i] else None
-            if traced is not None and self.freeze and traced.sampler is None:
+            if (traced is not None and self.freeze and traced.sampler is None
+                    and not isinstance(traced.shader, mi.BSDF)):
                 developed = self._replay(i, values, traced)
             else:
                 # Fresh leaves per scene: the graph of one scene's pass, whose edges
@@ -440,6 +448,7 @@ class ResidualSums:
 
     def __call__(self, x) -> tuple[float, np.ndarray, np.ndarray]:
         """`(|r|^2, g, J^T J)` at the parameter values `x`."""
+        _new_scope()
         r = self.renderer
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         values = [dr.opaque(mi.Float, float(v)) for v in x]
@@ -527,6 +536,13 @@ def _normal_sums(L, tangents, weight, spp, scale, target, width):
     rows = dr.block_sum(dr.concat(terms), width)
     dr.eval(rows)
     return rows
+
+
+def _new_scope() -> None:
+    """A new Dr.Jit scope: solvers call the renderer from threads of their own (JAX's
+    callbacks), and a thread must open one before it uses arrays another thread made
+    (Dr.Jit refuses to compile the kernel otherwise)."""
+    dr.detail.new_scope(dr.backend_v(mi.Float))
 
 
 def set_resolution(params: mi.SceneParameters, resolution, source=None) -> None:

@@ -248,8 +248,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             return dr.gather(type(value), value, index)
 
         lights = [tuple(take(v) for v in light[:3]) + (None,) for light in traced.lights]
+        shader = traced.shader if isinstance(traced.shader, mi.BSDF) else take(traced.shader)
         return traced._replace(
-            si=take(traced.si), bsdf=take(traced.bsdf), lights=lights,
+            si=take(traced.si), bsdf=take(traced.bsdf), shader=shader, lights=lights,
             **{name: take(getattr(traced, name))
                for name in ("valid", "emitted", "weight", "pos", "wavelengths")})
 

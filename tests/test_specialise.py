@@ -237,12 +237,46 @@ def test_refraction_traces_the_first_hits_once(root, name, keys):
     assert np.abs(jg).max() > 0
 
 
+def _with_backdrop(root, tmp_path):
+    """The Phong sphere in front of a diffuse rectangle: two BSDFs at the first hits,
+    so shading calls them through pointers."""
+    source = (root / "scenes" / "phong_sphere.xml").read_text()
+    backdrop = ('    <shape type="rectangle" id="backdrop">\n'
+                '        <transform name="to_world"><scale x="3" y="3"/>'
+                '<translate z="-2"/></transform>\n'
+                '        <bsdf type="diffuse"/>\n    </shape>\n</scene>')
+    path = tmp_path / "phong_backdrop.xml"
+    path.write_text(source.replace("</scene>", backdrop))
+    return path
+
+
 @pytest.mark.parametrize("case", ["phong", "cook-torrance"])
-def test_a_frozen_pass_replays_the_same_jacobians(root, case):
-    """From the third step on, the traced-once Jacobian pass replays recorded kernels
-    (`dr.freeze`); it gives the images and Jacobians of the pass traced anew."""
+def test_one_bsdf_is_called_directly_and_its_pass_traced(root, case):
+    """Where one BSDF covers every first hit, shading calls it directly, and the
+    Jacobian pass is traced rather than frozen (cheaper than traversing a frozen
+    pass's inputs); the images and Jacobians are the same either way."""
     name, sets, keys, values = CASES[case]
     scenes = _scenes(root, name, sets, **values)
+    renderer = Renderer([s() for s in scenes], keys, spp=2, seed=3)
+    reference = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
+    assert all(isinstance(renderer.traced(i).shader, mi.BSDF) for i in range(len(sets)))
+    x = renderer.current_values()
+    for k in range(3):
+        image, jac = renderer.render_with_jacobian(x * (1 + 0.1 * k))
+        expected_image, expected_jac = reference.render_with_jacobian(x * (1 + 0.1 * k))
+        assert _close(image, expected_image) and _close(jac, expected_jac)
+    assert renderer._frozen == {}
+
+
+@pytest.mark.parametrize("case", ["phong", "phong mirror energy"])
+def test_a_frozen_pass_replays_the_same_jacobians(root, tmp_path, case):
+    """From the third step on, the traced-once Jacobian pass of a scene whose shading
+    calls its BSDFs through pointers replays recorded kernels (`dr.freeze`); it gives
+    the images and Jacobians of the pass traced anew."""
+    _, sets, keys, values = CASES[case]
+    path = _with_backdrop(root, tmp_path)
+    scenes = [lambda s=s: lumo.load_scene(path, {**values, **s}) for s in sets]
+    assert not isinstance(Renderer([scenes[0]()], keys).traced(0).shader, mi.BSDF)
     traced = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
     frozen = Renderer([s() for s in scenes], keys, spp=2, seed=3)
     x0 = traced.current_values()
@@ -266,11 +300,13 @@ def _with_kd(path, kd):
     return s
 
 
-def test_a_frozen_pass_reads_the_parameters_not_fitted(phong_scene_path):
+def test_a_frozen_pass_reads_the_parameters_not_fitted(root, tmp_path):
     """A parameter that is not fitted is an input of the frozen pass, not baked into
     it: a kd set as an evaluated value, then changed, reaches the replayed kernels."""
+    path = _with_backdrop(root, tmp_path)
+
     def scene(kd):
-        return _with_kd(phong_scene_path, kd)
+        return _with_kd(path, kd)
 
     frozen = Renderer([scene(0.3)], ["mat.ks", "mat.n"], spp=1)
     x = frozen.current_values()
@@ -428,3 +464,27 @@ def test_residual_sums_do_not_depend_on_the_thread_count(root):
         dr.set_thread_count(threads)
     for a, b in zip(*results, strict=True):
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_residual_sums_where_shading_calls_bsdfs_through_pointers(root, tmp_path):
+    """Two BSDFs at the first hits (the sphere's and a backdrop's): the sums' pass calls
+    them through pointers, with the scene as its input, and gives the sums of the images
+    and Jacobians; a pass each, since such targets are not joined."""
+    path = _with_backdrop(root, tmp_path)
+    keys = ["mat.ks", "mat.n", "mat.kd"]
+
+    def scenes():
+        return [lumo.load_scene(path, {"resolution": 16, "light_x": lx}) for lx in (2, -3)]
+
+    renderer = Renderer(scenes(), keys, spp=2)
+    reference = Renderer(scenes(), keys, spp=2, freeze=False)
+    x = renderer.current_values()
+    targets = reference.render(x * 1.1).astype(np.float64)
+    scale = _weights(targets, seed=3)
+    sums = renderer.residual_sums(targets, scale)
+    assert sums.groups == [[0], [1]]
+    for k in range(3):
+        got = sums(x * (1 - 0.05 * k))
+        expected = _host_sums(reference, x * (1 - 0.05 * k), targets, scale)
+        for a, b in zip(got, expected, strict=True):
+            assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
