@@ -488,3 +488,29 @@ def test_residual_sums_where_shading_calls_bsdfs_through_pointers(root, tmp_path
         expected = _host_sums(reference, x * (1 - 0.05 * k), targets, scale)
         for a, b in zip(got, expected, strict=True):
             assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+
+
+def test_a_second_fits_sums_compile_nothing(root):
+    """Each fit records its own pass; a second one of the same scene finds all its
+    kernels compiled (arrays from NumPy are copied to aligned memory, whose alignment
+    would otherwise change the kernels by chance)."""
+    name, sets, keys, values = CASES["cook-torrance"]
+
+    def first_call():
+        renderer = Renderer([s() for s in _scenes(root, name, sets, **values)], keys, spp=2)
+        x = renderer.current_values()
+        targets = renderer.render(x * 1.1).astype(np.float64)
+        sums = renderer.residual_sums(targets, _weights(targets))
+        dr.set_flag(dr.JitFlag.KernelHistory, True)
+        dr.kernel_history()
+        try:
+            sums(x)
+            history = dr.kernel_history()
+        finally:
+            dr.set_flag(dr.JitFlag.KernelHistory, False)
+        return [k for k in history if k["type"] == dr.KernelType.JIT]
+
+    first_call()
+    for _ in range(3):
+        kernels = first_call()
+        assert kernels and all(k["cache_hit"] for k in kernels)
