@@ -3,8 +3,10 @@
 For each material: its plugin, the lobes it uses (a lobe whose weight is zero and that
 no fitted parameter touches is not needed), and the fitted parameters that belong to
 it; for the scene: whether reflection or refraction recursion is needed (a delta or
-transmissive BSDF), whether an occluder can exist (shadow rays), and which share of
-the pixels each material covers (traced at the pixel centres).
+transmissive BSDF), whether an occluder can exist (shadow rays), which share of the
+pixels each material covers (traced at the pixel centres), whether a fit traces once
+and keeps its sums in Dr.Jit, and whether shading calls the one material seen directly
+(judged at the pixel centres; `lumo_whitted` decides from the camera samples).
 
 Importing this module imports no JAX.
 """
@@ -52,6 +54,7 @@ class Analysis:
     depth: int | None  # the ray depth the scene needs: 1 without secondary rays; None
     # where the integrator's is unbounded or unknown
     trace_once: str | None  # why a fit cannot trace once and reuse it; None if it can
+    sums: str | None  # why a fit's step cannot keep its sums in Dr.Jit; None if it can
 
     def lines(self) -> list[str]:
         w, h = self.resolution
@@ -67,6 +70,15 @@ class Analysis:
                + (f"no ({self.trace_once})" if self.trace_once is not None
                   else "yes" if not self.recursion else
                   "the first hits and their shadow rays; mirror and refracted rays anew")]
+        out.append("a fit's step: " + (
+            "its sums in Dr.Jit (|r|^2, J^T r, J^T J; no image or Jacobian to the host)"
+            if self.sums is None else f"images and Jacobians to the host ({self.sums})"))
+        seen = [m.id for m in self.materials if m.coverage > 0]
+        if len(seen) == 1:
+            out.append(f"shading: calls {seen[0]} directly (the only material seen)")
+        elif seen:
+            out.append(f"shading: calls the BSDFs through per-sample pointers ({len(seen)} "
+                       "materials seen)")
         for m in self.materials:
             unused = f"; not needed: {', '.join(m.unused_lobes)}" if m.unused_lobes else ""
             fitted = f"; fitted: {', '.join(m.fitted)}" if m.fitted else ""
@@ -125,6 +137,27 @@ def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     return None
 
 
+def pixel_means(scene: mi.Scene) -> str | None:
+    """Why the scene's pixels are not the means of their own camera samples (which a
+    fit's sums in Dr.Jit assume), or None if they are: an RGB film with a box filter."""
+    film = scene.sensors()[0].film()
+    if not film.rfilter().is_box_filter():
+        return (f"the film's filter is {_kind(film.rfilter())}, not a box: a pixel is not "
+                "the mean of its own samples")
+    if not mi.is_rgb or mi.has_flag(film.flags(), mi.FilmFlags.Special):
+        return f"the film is not an RGB one of variant {mi.variant()}"
+    return None
+
+
+def _sums(scene: mi.Scene, trace: str | None) -> str | None:
+    """Why a fit's step cannot keep its sums in Dr.Jit (`lumo.problem.ResidualSums`)."""
+    if trace is not None:
+        return "the fit does not trace once"
+    if scene_flags(scene)[0]:
+        return "mirror and refracted rays are traced each step"
+    return pixel_means(scene)
+
+
 def _coverage(scene: mi.Scene, bsdfs) -> tuple[list[float], tuple[int, int]]:
     """Per BSDF, the share of the pixel-centre rays whose first hit has it."""
     sensor = scene.sensors()[0]
@@ -135,8 +168,9 @@ def _coverage(scene: mi.Scene, bsdfs) -> tuple[list[float], tuple[int, int]]:
         ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5))
         si = scene.ray_intersect(ray)
         hits = si.bsdf()
-        shares = [float(dr.count(si.is_valid() & (hits == mi.BSDFPtr(b)))[0]) / (w * h)
-                  for b in bsdfs]
+        # Opaque: a pointer as a literal would compile a kernel per instance.
+        shares = [float(dr.count(si.is_valid() & (hits == dr.opaque(mi.BSDFPtr, b)))[0])
+                  / (w * h) for b in bsdfs]
     return shares, (w, h)
 
 
@@ -182,11 +216,13 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
     max_depth = getattr(scene.integrator(), "max_depth", None)
     depth = 1 if not recursion else (
         None if max_depth is None or int(max_depth) >= 0xFFFFFFFF else int(max_depth) - 1)
+    trace = trace_once(scene, fitted_keys, params)
     return Analysis(
         materials=tuple(materials),
         recursion=recursion,
         depth=depth,
-        trace_once=trace_once(scene, fitted_keys, params),
+        trace_once=trace,
+        sums=_sums(scene, trace),
         shadows=shadows,
         emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),
         integrator=_kind(scene.integrator()),

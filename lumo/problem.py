@@ -394,11 +394,12 @@ class ResidualSums:
         """Whether scene `i` is traced once, frozen, without mirror or refracted rays,
         and developed by an RGB film with a box filter whose pixels get their samples
         in order."""
-        if not (renderer.traceable[i] and renderer.freeze and mi.is_rgb):
+        from lumo.analysis import pixel_means
+
+        if not (renderer.traceable[i] and renderer.freeze):
             return False
         film = renderer.scenes[i].sensors()[0].film()
-        if (not film.rfilter().is_box_filter()
-                or mi.has_flag(film.flags(), mi.FilmFlags.Special)):
+        if pixel_means(renderer.scenes[i]) is not None:
             return False
         traced = renderer.traced(i)
         if traced.sampler is not None:

@@ -54,6 +54,24 @@ def test_depth_and_whether_a_fit_traces_once(root, phong_scene_path):
             "refracted rays anew") in g.lines()
 
 
+def test_whether_a_fits_sums_stay_in_drjit_and_how_shading_calls(root, phong_scene_path,
+                                                                 tmp_path):
+    phong = analyse(lumo.load_scene(phong_scene_path, {"resolution": 8}), ["mat.ks"])
+    assert phong.sums is None
+    assert "shading: calls mat directly (the only material seen)" in phong.lines()
+    glass = analyse(lumo.load_scene(root / "scenes" / "hall_sphere.xml", {"resolution": 8}),
+                    ["glass.eta"])
+    assert "mirror and refracted rays are traced each step" in glass.sums
+    assert ("shading: calls the BSDFs through per-sample pointers (2 materials seen)"
+            in glass.lines())
+    gaussian = tmp_path / "gaussian.xml"
+    gaussian.write_text(phong_scene_path.read_text().replace('<rfilter type="box"/>',
+                                                             '<rfilter type="gaussian"/>'))
+    a = analyse(lumo.load_scene(gaussian, {"resolution": 8}), ["mat.ks"])
+    assert "not a box" in a.sums
+    assert f"a fit's step: images and Jacobians to the host ({a.sums})" in a.lines()
+
+
 def test_a_fit_logs_its_analysis(root):
     spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
     result = lumo.fit(spec.replace(solver=spec.solver.__class__(method="lm", max_steps=2)))
