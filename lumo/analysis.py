@@ -105,6 +105,16 @@ def scene_flags(scene: mi.Scene) -> tuple[bool, bool]:
     return bool(flags & int(mi.BSDFFlags.Delta)), bool(flags & int(mi.BSDFFlags.Transmission))
 
 
+def scene_bsdfs(scene: mi.Scene) -> list:
+    """The scene's BSDFs, each once, in the order of the shapes that hold them."""
+    bsdfs = []
+    for shape in scene.shapes():
+        bsdf = shape.bsdf()
+        if bsdf is not None and all(bsdf is not b for b in bsdfs):
+            bsdfs.append(bsdf)
+    return bsdfs
+
+
 def local_only(scene: mi.Scene) -> bool:
     """Whether each pixel depends only on the materials its camera samples hit first:
     no mirror or refracted rays, and no shadow filtered by a transmissive surface."""
@@ -183,11 +193,7 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
     """Analyse `scene`; `fitted_keys` are the `mi.traverse` keys a fit changes."""
     params = mi.traverse(scene)
     fitted_keys = tuple(fitted_keys)
-    bsdfs = []
-    for shape in scene.shapes():
-        bsdf = shape.bsdf()
-        if bsdf is not None and all(bsdf is not b for b in bsdfs):
-            bsdfs.append(bsdf)
+    bsdfs = scene_bsdfs(scene)
     shares, resolution = _coverage(scene, bsdfs)
     materials = []
     for bsdf, share in zip(bsdfs, shares, strict=True):

@@ -123,17 +123,19 @@ class Residuals:
 
     def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
         self.renderer = renderer
-        self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
-        scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
-                                np.shape(targets))
-        self.scale = scale.reshape(-1)[self.index]
-        targets = np.asarray(targets, dtype=np.float64)
-        self.targets = self.scale * targets.reshape(-1)[self.index]
         self.hook = hook
+        targets = np.asarray(targets, dtype=np.float64)
+        scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
+                                targets.shape)
         # The sums in Dr.Jit where the renderer can (`lumo.problem.ResidualSums`): then
-        # neither the images nor the Jacobian reach the host.
+        # neither the images nor the Jacobian reach the host. Else the masked pixels'
+        # weights and targets, for the host's sums.
         sums = getattr(renderer, "residual_sums", None)
         self.sums = None if sums is None else sums(targets, np.where(mask, scale, 0.0))
+        if self.sums is None:
+            self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
+            self.scale = scale.reshape(-1)[self.index]
+            self.targets = self.scale * targets.reshape(-1)[self.index]
 
     def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
         """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""

@@ -586,11 +586,10 @@ def _adam(problem: Problem, u0, record, on_step):
     import drjit as dr
     import mitsuba as mi
 
+    from lumo.problem import owned
     from lumo.solvers import solve_adam
 
     renderer, packing = problem.renderer, problem.packing
-    from lumo.problem import owned
-
     targets = [owned(t.astype(np.float32), mi.TensorXf) for t in problem.targets]
     weights = [owned((w * w * m).astype(np.float32), mi.TensorXf)
                for w, m in zip(problem.sqrt_w, problem.masks, strict=True)]

@@ -193,6 +193,16 @@ class Renderer:
                 params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
             params.update()
 
+    def _attached(self, values, i: int) -> list:
+        """Fresh leaves with gradients from `values`, written into scene `i` only: the
+        graph of one scene's pass, whose edges are kept, must not reach into
+        another's."""
+        leaves = [mi.Float(v) for v in values]
+        for leaf in leaves:
+            dr.enable_grad(leaf)
+        self.assign(leaves, only=i)
+        return leaves
+
     def _assign(self, x: np.ndarray, grad_index: int | None = None):
         """Write `x` into every scene as opaque values; enable the gradient of one."""
         x = np.asarray(x, dtype=np.float64).reshape(-1)
@@ -259,12 +269,7 @@ class Renderer:
                     and not isinstance(traced.shader, mi.BSDF)):
                 developed = self._replay(i, values, traced)
             else:
-                # Fresh leaves per scene: the graph of one scene's pass, whose edges
-                # are kept, must not reach into another's.
-                leaves = [mi.Float(v) for v in values]
-                for leaf in leaves:
-                    dr.enable_grad(leaf)
-                self.assign(leaves, only=i)
+                leaves = self._attached(values, i)
                 if traced is not None:
                     developed = _shade_forward(scene, traced, leaves)
                 else:
@@ -305,9 +310,8 @@ class Renderer:
         """A fit's sums over its residual `r = scale (image - targets)` and their
         Jacobian, computed in Dr.Jit (`ResidualSums`); None unless every scene allows
         it (`ResidualSums.allowed`)."""
-        if not all(ResidualSums.allowed(self, i) for i in range(len(self.scenes))):
-            return None
-        if targets.shape[-1] != 3:
+        if targets.shape[-1] != 3 or not all(ResidualSums.allowed(self, i)
+                                             for i in range(len(self.scenes))):
             return None
         return ResidualSums(self, targets, scale)
 
@@ -322,10 +326,7 @@ class Renderer:
             renderer, traced = weakref.ref(self), type(self.traced(i))
 
             def jacobian(values, fields, scene):
-                leaves = [mi.Float(v) for v in values]
-                for leaf in leaves:
-                    dr.enable_grad(leaf)
-                renderer().assign(leaves, only=i)
+                leaves = renderer()._attached(values, i)
                 return _shade_forward(scene, traced(*fields), leaves)
 
             self._frozen[i] = dr.freeze(jacobian)
@@ -418,10 +419,7 @@ class ResidualSums:
         traced, width = type(self.renderer.traced(i)), self.width
 
         def sums(values, fields, owner, scale, target, index):
-            leaves = [mi.Float(v) for v in values]
-            for leaf in leaves:
-                dr.enable_grad(leaf)
-            renderer().assign(leaves, only=i)
+            leaves = renderer()._attached(values, i)
             with dr.resume_grad():
                 cached = traced(*fields)
                 if index is not None:  # the samples of the pixels kept
@@ -533,7 +531,7 @@ def _normal_sums(L, tangents, weight, spp, scale, target, width):
     terms = [dot(r, r)] + [dot(r, uk) for uk in u]
     terms += [dot(u[j], u[k]) for j in range(len(u)) for k in range(j, len(u))]
     dr.eval(terms)
-    # One array, one read on the host (each read waits for Dr.Jit: 60 us apiece).
+    # One array, one read on the host.
     rows = dr.block_sum(dr.concat(terms), width)
     dr.eval(rows)
     return rows

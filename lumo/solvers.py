@@ -155,9 +155,9 @@ def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_ra
     import drjit as dr
     import mitsuba as mi
 
-    opt = mi.ad.Adam(lr=learning_rate)
     from lumo.problem import owned
 
+    opt = mi.ad.Adam(lr=learning_rate)
     opt["u"] = owned(np.asarray(u0, dtype=np.float32), mi.Float)
     decay = 0.01 ** (1.0 / max(max_steps, 1))
     history: list[dict] = []

@@ -60,7 +60,7 @@ from typing import NamedTuple
 import drjit as dr
 import mitsuba as mi
 
-from lumo.analysis import occluders, scene_flags
+from lumo.analysis import occluders, scene_bsdfs, scene_flags
 
 _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
 
@@ -215,19 +215,14 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         must share the BSDF they call directly (`shader`, the first trace's is kept), have
         no ray tree and no filtered shadow rays. Each trace's lights are padded with unlit
         ones to the most any of them has."""
-        first, widths = traces[0], [dr.width(t.valid) for t in traces]
-        count = max(len(t.lights) for t in traces)
-        lights = []
-        for k in range(count):
-            parts = [t.lights[k][:3] if k < len(t.lights) else
-                     (mi.Vector3f(0.0), mi.Bool(False), mi.Spectrum(0.0)) for t in traces]
-            lights.append(tuple(_joined(list(p), widths) for p in zip(*parts, strict=True))
-                          + (None,))
-        joined = first._replace(si=_joined([t.si for t in traces], widths), bsdf=None,
-                                lights=lights,
-                                **{name: _joined([getattr(t, name) for t in traces], widths)
-                                   for name in ("valid", "emitted", "weight", "pos",
-                                                "wavelengths")})
+        widths = [dr.width(t.valid) for t in traces]
+
+        def ends(values):  # a value of width 1 stands for all of its trace's samples
+            return _concat(*[v if dr.width(v) == n else
+                             dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
+                             for v, n in zip(values, widths, strict=True)])
+
+        joined = _per_sample(traces, ends)._replace(bsdf=None)
         dr.eval(joined.si, joined.valid, joined.emitted, joined.lights, joined.weight,
                 joined.pos)
         return joined
@@ -236,23 +231,16 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         """The camera samples `index` of a trace without filtered shadow rays, gathered
         lazily: in a kernel that shades them, only what the shading reads is gathered
         (a copy of every field of the trace cost more than it saved)."""
-        def take(value):
-            struct = getattr(type(value), "DRJIT_STRUCT", None)
-            if struct is not None:
-                out = type(value)()
-                for name in struct:
-                    setattr(out, name, take(getattr(value, name)))
-                return out
+        def take(values):
+            (value,) = values
             if value is None or dr.width(value) == 1:  # none, or one for all samples
                 return value
             return dr.gather(type(value), value, index)
 
-        lights = [tuple(take(v) for v in light[:3]) + (None,) for light in traced.lights]
-        shader = traced.shader if isinstance(traced.shader, mi.BSDF) else take(traced.shader)
-        return traced._replace(
-            si=take(traced.si), bsdf=take(traced.bsdf), shader=shader, lights=lights,
-            **{name: take(getattr(traced, name))
-               for name in ("valid", "emitted", "weight", "pos", "wavelengths")})
+        shader = traced.shader
+        return _per_sample([traced], take)._replace(
+            bsdf=take([traced.bsdf]),
+            shader=shader if isinstance(shader, mi.BSDF) else take([shader]))
 
     def _crossings(self, scene, si, target, active):
         """The surfaces a shadow ray from `si` to the point `target` meets, going on
@@ -367,18 +355,29 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 f"max_depth={self.max_depth}, max_blockers={self.max_blockers}]")
 
 
-def _joined(values, widths):
-    """Dr.Jit values of one type (arrays, vectors, structs such as an interaction), one
-    per trace of `widths` samples, end to end (a value of width 1 stands for all)."""
-    struct = getattr(type(values[0]), "DRJIT_STRUCT", None)
-    if struct is None:
-        return _concat(*[v if dr.width(v) == n else
-                         dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
-                         for v, n in zip(values, widths, strict=True)])
-    out = type(values[0])()
-    for name in struct:
-        setattr(out, name, _joined([getattr(v, name) for v in values], widths))
-    return out
+_PER_SAMPLE = ("si", "valid", "emitted", "weight", "pos", "wavelengths")
+
+
+def _per_sample(traces, leaf):
+    """The first trace with its per-sample fields (and its lights') made from all the
+    traces' by `leaf(values)` at each leaf (structs such as an interaction entered);
+    lights missing from a trace are unlit ones. No filtered shadow rays."""
+    def tree(values):
+        struct = getattr(type(values[0]), "DRJIT_STRUCT", None)
+        if struct is None:
+            return leaf(values)
+        out = type(values[0])()
+        for name in struct:
+            setattr(out, name, tree([getattr(v, name) for v in values]))
+        return out
+
+    unlit = (mi.Vector3f(0.0), mi.Bool(False), mi.Spectrum(0.0))
+    lights = []
+    for k in range(max(len(t.lights) for t in traces)):
+        parts = [t.lights[k][:3] if k < len(t.lights) else unlit for t in traces]
+        lights.append(tuple(tree(list(p)) for p in zip(*parts, strict=True)) + (None,))
+    return traces[0]._replace(lights=lights, **{
+        name: tree([getattr(t, name) for t in traces]) for name in _PER_SAMPLE})
 
 
 def _shader(scene, bsdf, valid):
@@ -386,11 +385,8 @@ def _shader(scene, bsdf, valid):
     instance where a single BSDF covers every valid sample, called directly; else the
     pointers. A call through the pointers traces every live BSDF (each scene's, each
     earlier fit's); a direct call traces one."""
-    instances = {id(shape.bsdf()): shape.bsdf() for shape in scene.shapes()
-                 if shape.bsdf() is not None}
     # Opaque: a pointer as a literal would compile a kernel per instance.
-    hit = [b for b in instances.values()
-           if dr.any(valid & (bsdf == dr.opaque(mi.BSDFPtr, b)))]
+    hit = [b for b in scene_bsdfs(scene) if dr.any(valid & (bsdf == dr.opaque(mi.BSDFPtr, b)))]
     return hit[0] if len(hit) == 1 else bsdf
 
 
