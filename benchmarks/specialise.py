@@ -32,6 +32,10 @@ Part 3, the solver alone: optimistix's LM for 21 steps on the default fit's prob
 with a renderer that returns one fixed image and Jacobian (no rendering), reduced on
 the host, or whose sums are handed over as the Dr.Jit pass hands them, so what is left
 is the solve's own cost per step.
+
+Part 4, where a whole fit's seconds go (part 2's fits, or `--fits`): the trace done
+once, the setup of the solver's residuals, the sums' first call (the recording) and
+the others, the solver's own time, and the rest.
 """
 
 from __future__ import annotations
@@ -327,6 +331,75 @@ def part3(args):
               f"{seconds / steps / problem.plain_render_seconds():.2f} render equivalents")
 
 
+def part4(args):
+    """Where a whole fit's seconds go, median over `--repeats` fits after one untimed."""
+    from lumo import bridge, fitting, solvers
+
+    spent: dict[str, list[float]] = {}
+
+    def timed(owner, name, label, first=None):
+        original = getattr(owner, name)
+
+        def wrapper(*a, **k):
+            t = time.perf_counter()
+            try:
+                return original(*a, **k)
+            finally:
+                key = label
+                if first is not None:
+                    key = first if first not in spent["_calls"] else label
+                    spent["_calls"].add(first)
+                spent[key][-1] += time.perf_counter() - t
+
+        setattr(owner, name, wrapper)
+        return original
+
+    labels = ("Residuals (setup)", "the sums' first call (recording)", "the sums' other calls",
+              "solve_optimistix")
+    originals = [timed(bridge.Residuals, "__init__", labels[0]),
+                 timed(ResidualSums, "__call__", labels[2], first=labels[1]),
+                 timed(solvers, "solve_optimistix", labels[3])]
+    print(f"\n## Where a fit's seconds go, medians of {args.repeats}, resolution "
+          f"{args.resolution}, spp {args.spp} (ms)\n")
+    print("The trace (done once, counted as the fit's; its kernels may finish in the first "
+          "call), the setup of the solver's residuals, the sums' first call (the "
+          "recording) and the others, and the solve's own time (solve_optimistix less the "
+          "sums: the solver, the callbacks and the host's reduction of the sums to P + 1 "
+          "residuals); the rest of the fit is its bookkeeping.\n")
+    print("| fit | steps | fit | trace | " + " | ".join(labels[:3]) + " | solver's own | rest |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    try:
+        for name, spec in fits(args).items():
+            spec = spec.replace(render=settings(args, spec.render))
+            rows = []
+            for k in range(args.repeats + 1):
+                spent.clear()
+                spent.update({label: [0.0] for label in labels}, _calls=set())
+                traces = []
+                problem_init = fitting.Problem.__init__
+
+                def init(self, *a, _init=problem_init, traces=traces, **kw):
+                    _init(self, *a, **kw)
+                    traces.append(self.renderer)
+
+                fitting.Problem.__init__ = init
+                try:
+                    result = lumo.fit(spec)
+                finally:
+                    fitting.Problem.__init__ = problem_init
+                trace = traces[0].trace_seconds
+                setup, first, others, solve = (spent[label][0] for label in labels)
+                own = solve - first - others
+                rest = result.seconds - trace - setup - solve
+                if k:  # the first run compiles
+                    rows.append((result.seconds, trace, setup, first, others, own, rest))
+            medians = [1e3 * statistics.median(r[i] for r in rows) for i in range(7)]
+            print(f"| {name} | {result.steps} | " + " | ".join(f"{v:.1f}" for v in medians)
+                  + " |")
+    finally:
+        bridge.Residuals.__init__, ResidualSums.__call__, solvers.solve_optimistix = originals
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int,
@@ -336,7 +409,7 @@ def main():
                                                 "the files')")
     parser.add_argument("--fits", nargs="+", metavar="FIT.toml", help="part 2: these fits")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--part", type=int, choices=(1, 2, 3), help="run one part only")
+    parser.add_argument("--part", type=int, choices=(1, 2, 3, 4), help="run one part only")
     args = parser.parse_args()
     if not args.fits:
         args.resolution = args.resolution or 64
@@ -348,6 +421,8 @@ def main():
         part2(args)
     if args.part in (None, 3):
         part3(args)
+    if args.part in (None, 4):
+        part4(args)
 
 
 if __name__ == "__main__":

@@ -570,7 +570,7 @@ def _optimistix(problem: Problem, u0, record, on_step):
                                            problem.masks, hook))
     try:
         # NumPy arrays: the compiled solve takes them as they are (each `jnp.asarray`
-        # dispatched a conversion of its own, about a millisecond apiece).
+        # dispatched a conversion of its own).
         args = (np.asarray(rid, dtype=np.int32), np.asarray(kinds), np.asarray(lo),
                 np.asarray(hi))
         spec = problem.spec.solver

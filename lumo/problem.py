@@ -461,7 +461,7 @@ class ResidualSums:
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
         # The scenes a pass assigns keep plain values (a replay leaves those of the
         # recording there). The others are not read before a render assigns them anew,
-        # and assigning every scene cost a third of a step.
+        # and assigning them too would cost a `parameters_changed` each per step.
         for group in self.groups:
             r.assign(values, only=group[0])
         r.renders += len(r.scenes)
@@ -496,7 +496,8 @@ def owned(values: np.ndarray, kind=None):
     """`values` as a Dr.Jit array (`kind`, by default `mi.Float64`; or a tensor type)
     whose memory is aligned to 128 bytes. An array made from NumPy's maps its memory,
     aligned or not by chance, and a kernel reading it is compiled for that alignment:
-    anew in one fit out of two (20 to 70 ms)."""
+    anew in about one fit out of two (`tests/test_specialise.py` checks that a second
+    fit compiles nothing)."""
     values = np.asarray(values)
     buffer = np.empty(values.size + 128 // values.itemsize, dtype=values.dtype)
     start = (-buffer.ctypes.data % 128) // values.itemsize
