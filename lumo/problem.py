@@ -130,10 +130,18 @@ class Renderer:
         not yet)."""
         key = (i, self.seed, self.spp)
         if key not in self._traced:
+            # Every traceable scene at once: their traces are evaluated together, in one
+            # kernel.
             start = time.perf_counter()
-            scene = self.scenes[i]
-            self._traced[key] = scene.integrator().trace(scene, scene.sensors()[0],
-                                                         self.seed, self.spp)
+            pending = {}
+            for j, scene in enumerate(self.scenes):
+                if (self.traceable[j] or j == i) and (j, self.seed, self.spp) not in self._traced:
+                    pending[j] = scene.integrator().schedule_trace(
+                        scene, scene.sensors()[0], self.seed, self.spp)
+            dr.eval()
+            for j, traced in pending.items():
+                self._traced[j, self.seed, self.spp] = self.scenes[j].integrator().settle(
+                    self.scenes[j], traced)
             self.trace_seconds += time.perf_counter() - start
         return self._traced[key]
 

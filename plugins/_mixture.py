@@ -60,6 +60,10 @@ def _base(variant: str):
         value, leaving out the lobes that are off), `_sample_lobe(v, sample)`,
         `_lobe_pdf(v, l)` and `_specular_probability(v)`."""
 
+        # The fields of an interaction that this BSDF's methods read (`lumo_whitted`'s
+        # traces keep only these).
+        INTERACTION = ("wi",)
+
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
             diffuse = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide

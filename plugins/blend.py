@@ -38,6 +38,10 @@ _LOBES = (mi.BSDFFlags.DiffuseReflection, mi.BSDFFlags.GlossyReflection,
 
 
 class BlendBSDF(mi.BSDF):
+    # The fields of an interaction that this BSDF's methods read (`lumo_whitted`'s
+    # traces keep only these).
+    INTERACTION = ("wi",)
+
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
         self.kd = color(props, _NAME, "kd", 0.5)

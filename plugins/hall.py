@@ -51,6 +51,10 @@ _SMOOTH = 4  # the first four are smooth
 
 
 class HallBSDF(mi.BSDF):
+    # The fields of an interaction that this BSDF's methods read (`lumo_whitted`'s
+    # traces keep only these).
+    INTERACTION = ("wi",)
+
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
         self.kd = color(props, _NAME, "kd", 0.0)

@@ -174,6 +174,14 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         refracted rays, which `eta` moves and `shade` traces every time. The same
         sampler draws, in the same order, as `sample`, so `shade` gives the image
         `mi.render` gives."""
+        traced = self.schedule_trace(scene, sensor, seed, spp)
+        dr.eval()
+        return self.settle(scene, traced)
+
+    def schedule_trace(self, scene, sensor, seed, spp):
+        """`trace`'s fields, scheduled (`dr.schedule`) rather than evaluated: the traces
+        of several scenes evaluated together (one `dr.eval()`) are one kernel. Then
+        `settle` each."""
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
             ray, weight, pos = self.sample_rays(scene, sensor, sampler)
@@ -187,15 +195,21 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             lights = []
             if self.max_depth >= 2:
                 lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
-            # A light that reaches no sample is left out of the shading.
-            lights = [light for light in lights if dr.any(light[1])]
             tree = traces and self.max_depth >= 2
-            traced = Traced(si=si, bsdf=bsdf, shader=_shader(scene, bsdf, valid), valid=valid,
-                            emitted=emitted, lights=lights,
-                            weight=weight, pos=pos, wavelengths=ray.wavelengths, spp=spp,
+            traced = Traced(si=si if tree else _interaction(scene, si), bsdf=bsdf, shader=bsdf,
+                            valid=valid, emitted=emitted, lights=lights, weight=weight,
+                            pos=pos, wavelengths=ray.wavelengths, spp=spp,
                             sampler=sampler.clone() if tree else None, filters=filters)
-            dr.eval(si, bsdf, valid, emitted, lights, weight, pos)
+            dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos)
         return traced
+
+    def settle(self, scene, traced):
+        """A trace from `schedule_trace`, once evaluated: without the lights that reach
+        no sample, and with the BSDF that shading calls (`_shader`). Its reductions
+        read the stored fields (before they were evaluated, each computed the
+        intersections again, in a kernel of its own)."""
+        lights = [light for light in traced.lights if dr.any(light[1])]
+        return traced._replace(lights=lights, shader=_shader(scene, traced.bsdf, traced.valid))
 
     def shade(self, scene, traced):
         """The radiance of each camera sample of `traced` at the BSDFs' current
@@ -218,6 +232,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         widths = [dr.width(t.valid) for t in traces]
 
         def ends(values):  # a value of width 1 stands for all of its trace's samples
+            if all(dr.width(v) == 1 for v in values) and all(
+                    _entries(v) == _entries(values[0]) for v in values):
+                return values[0]  # the same for every sample of every trace
             return _concat(*[v if dr.width(v) == n else
                              dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
                              for v, n in zip(values, widths, strict=True)])
@@ -378,6 +395,29 @@ def _per_sample(traces, leaf):
         lights.append(tuple(tree(list(p)) for p in zip(*parts, strict=True)) + (None,))
     return traces[0]._replace(lights=lights, **{
         name: tree([getattr(t, name) for t in traces]) for name in _PER_SAMPLE})
+
+
+def _entries(value) -> list:
+    """The entries of a Dr.Jit value of width 1 (reading a literal launches no kernel)."""
+    return [value[0]] if dr.depth_v(value) == 1 else [c[0] for c in value]
+
+
+def _interaction(scene, si):
+    """What a trace without a ray tree keeps of the first hits' interaction `si`: the
+    fields that the scene's BSDFs read (`INTERACTION`, which lumo's BSDFs declare) and
+    literal zeros for the rest; all of it where a BSDF does not declare them. The rest
+    is most of it (an interaction has about 45 values a sample, lumo's BSDFs read the
+    3 of `wi`), and a trace's fields are stored, joined, and handed to frozen passes."""
+    read = set()
+    for bsdf in scene_bsdfs(scene):
+        fields = getattr(bsdf, "INTERACTION", None)
+        if fields is None:
+            return si
+        read.update(fields)
+    kept = dr.zeros(mi.SurfaceInteraction3f)
+    for name in sorted(read):
+        setattr(kept, name, getattr(si, name))
+    return kept
 
 
 def _shader(scene, bsdf, valid):

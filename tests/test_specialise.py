@@ -122,8 +122,8 @@ def test_traced_once_per_fit(phong_scene_path, monkeypatch):
     scene = lumo.load_scene(phong_scene_path, {"resolution": 16})
     integrator = scene.integrator()
     calls = []
-    trace = integrator.trace
-    monkeypatch.setattr(integrator, "trace", lambda *a: calls.append(1) or trace(*a))
+    trace = integrator.schedule_trace
+    monkeypatch.setattr(integrator, "schedule_trace", lambda *a: calls.append(1) or trace(*a))
     r = Renderer([scene], ["mat.ks", "mat.n"])
     for k in range(4):
         r.render_with_jacobian(np.array([0.3 + 0.01 * k, 30.0 + k]))
@@ -248,6 +248,29 @@ def _with_backdrop(root, tmp_path):
     path = tmp_path / "phong_backdrop.xml"
     path.write_text(source.replace("</scene>", backdrop))
     return path
+
+
+def test_a_trace_keeps_what_its_bsdfs_read_and_is_one_kernel(root, tmp_path):
+    """lumo's BSDFs read only `wi` of an interaction, and a trace of their scenes keeps
+    only that (the rest are literals); a scene with a BSDF that does not say what it
+    reads keeps all of it. Every target is traced in one kernel. The images equal the
+    general path's (`test_same_images_and_jacobians`, and the backdrop's tests)."""
+    scenes = _scenes(root, "phong_sphere", [{"light_x": 2}, {"light_x": -3}, {}],
+                     resolution=8)
+    renderer = Renderer([s() for s in scenes], ["mat.ks", "mat.n"], spp=2)
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        dr.kernel_history()
+        traces = [renderer.traced(i) for i in range(3)]
+        history = dr.kernel_history()
+    intersecting = [k for k in history if k["type"] == dr.KernelType.JIT
+                    and k["operation_count"] > 100]
+    assert len(intersecting) == 1
+    for traced in traces:
+        assert dr.width(traced.si.wi) == 8 * 8 * 2
+        assert traced.si.p.x.state == dr.VarState.Literal and dr.width(traced.si.n) == 1
+    backdrop = lumo.load_scene(_with_backdrop(root, tmp_path), {"resolution": 8})
+    full = Renderer([backdrop], ["mat.ks"], spp=2).traced(0).si
+    assert dr.width(full.p) == dr.width(full.n) == 8 * 8 * 2
 
 
 @pytest.mark.parametrize("case", ["phong", "cook-torrance"])
