@@ -296,7 +296,7 @@ class Renderer:
 
     def _replay(self, i: int, values, traced):
         """Scene `i`'s frozen pass at `values` (recorded on the first calls)."""
-        return self._frozen_call(i, self._frozen_pass(i), values, tuple(traced), self.scenes[i])
+        return self._frozen_call(i, self._frozen_pass(i), values, traced.packed(), self.scenes[i])
 
     def _frozen_call(self, i: int, function, *args):
         """`function(*args)`, a frozen pass of scene `i`."""
@@ -335,7 +335,7 @@ class Renderer:
 
             def jacobian(values, fields, scene):
                 leaves = renderer()._attached(values, i)
-                return _shade_forward(scene, traced(*fields), leaves)
+                return _shade_forward(scene, traced.unpacked(fields), leaves)
 
             self._frozen[i] = dr.freeze(jacobian)
         return self._frozen[i]
@@ -429,7 +429,7 @@ class ResidualSums:
         def sums(values, fields, owner, scale, target, index):
             leaves = renderer()._attached(values, i)
             with dr.resume_grad():
-                cached = traced(*fields)
+                cached = traced.unpacked(fields)
                 if index is not None:  # the samples of the pixels kept
                     cached = scene.integrator().select(cached, index)
                 L = scene.integrator().shade(scene, cached)
@@ -464,7 +464,7 @@ class ResidualSums:
         total = 0.0
         for group, passed, traced, (scale, target, index) in zip(
                 self.groups, self._passes, self._traced, self._data, strict=True):
-            rows = r._frozen_call(group[0], passed, values, tuple(traced),
+            rows = r._frozen_call(group[0], passed, values, traced.packed(),
                                   self._owner(group[0]), scale, target, index)
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
         # The scenes a pass assigns keep plain values (a replay leaves those of the

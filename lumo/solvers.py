@@ -6,8 +6,10 @@ not write its own.
 
 - `lm`, `gn`, `dogleg`: optimistix's `LevenbergMarquardt`, `GaussNewton` and `Dogleg`
   on the residuals; `bfgs`: optimistix's `BFGS` on the loss `0.5 |r|^2` (its gradient
-  comes from reverse mode through the bridge). Each is driven step by step (`init`,
-  `step`, `terminate`) so that each step's time, renders and loss are recorded.
+  comes from reverse mode through the bridge). The whole loop is compiled by JAX
+  (`optx.least_squares`, `optx.minimise`); each step's time, renders and loss are
+  recorded by the residuals' callback (`lumo.bridge.Residuals`'s hook), once per
+  evaluation.
 - `adam`: `mi.ad.Adam` in Dr.Jit's reverse mode through `mi.render`, the usual
   Mitsuba workflow, as the baseline. The learning rate decays exponentially to 1% of
   its start over `max_steps`; it stops once every `u` moves less than

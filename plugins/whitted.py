@@ -196,10 +196,12 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             if self.max_depth >= 2:
                 lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
             tree = traces and self.max_depth >= 2
-            traced = Traced(si=si if tree else _interaction(scene, si), bsdf=bsdf, shader=bsdf,
-                            valid=valid, emitted=emitted, lights=lights, weight=weight,
-                            pos=pos, wavelengths=ray.wavelengths, spp=spp,
-                            sampler=sampler.clone() if tree else None, filters=filters)
+            read = None if tree else _read(scene)
+            traced = Traced(si=si if read is None else _interaction(si, read), bsdf=bsdf,
+                            shader=bsdf, valid=valid, emitted=emitted, lights=lights,
+                            weight=weight, pos=pos, wavelengths=ray.wavelengths, spp=spp,
+                            sampler=sampler.clone() if tree else None, filters=filters,
+                            read=read)
             dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos)
         return traced
 
@@ -239,7 +241,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                              dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
                              for v, n in zip(values, widths, strict=True)])
 
-        joined = _per_sample(traces, ends)._replace(bsdf=None)
+        reads = {t.read for t in traces}
+        joined = _per_sample(traces, ends)._replace(
+            bsdf=None, read=reads.pop() if len(reads) == 1 else None)
         dr.eval(joined.si, joined.valid, joined.emitted, joined.lights, joined.weight,
                 joined.pos)
         return joined
@@ -402,20 +406,25 @@ def _entries(value) -> list:
     return [value[0]] if dr.depth_v(value) == 1 else [c[0] for c in value]
 
 
-def _interaction(scene, si):
-    """What a trace without a ray tree keeps of the first hits' interaction `si`: the
-    fields that the scene's BSDFs read (`INTERACTION`, which lumo's BSDFs declare) and
-    literal zeros for the rest; all of it where a BSDF does not declare them. The rest
-    is most of it (an interaction has about 45 values a sample, lumo's BSDFs read the
-    3 of `wi`), and a trace's fields are stored, joined, and handed to frozen passes."""
+def _read(scene) -> tuple[str, ...] | None:
+    """The fields of an interaction that the scene's BSDFs read (`INTERACTION`, which
+    lumo's BSDFs declare), or None (all) where a BSDF does not say."""
     read = set()
     for bsdf in scene_bsdfs(scene):
         fields = getattr(bsdf, "INTERACTION", None)
         if fields is None:
-            return si
+            return None
         read.update(fields)
+    return tuple(sorted(read))
+
+
+def _interaction(si, read):
+    """What a trace without a ray tree keeps of the first hits' interaction `si`: the
+    fields `read` (`_read`), and literal zeros for the rest. The rest is most of it (an
+    interaction has about 45 values a sample, lumo's BSDFs read the 3 of `wi`), and a
+    trace's fields are stored, joined, and handed to frozen passes."""
     kept = dr.zeros(mi.SurfaceInteraction3f)
-    for name in sorted(read):
+    for name in read:
         setattr(kept, name, getattr(si, name))
     return kept
 
@@ -445,6 +454,25 @@ class Traced(NamedTuple):
     spp: int
     sampler: object  # the sampler after the first hits' draws, for the tree; or None
     filters: tuple  # `_rays`: (filtered, tested)
+    read: tuple | None  # the fields of `si` kept (`_read`), the rest zeros; or None: all
+
+    def packed(self) -> tuple:
+        """The trace as a frozen pass's input: of an interaction kept in part, only the
+        fields kept (a frozen function traverses every leaf of its inputs at each call,
+        and the literals of the rest cost as much as all else). `unpacked` undoes it."""
+        if self.read is None:
+            return tuple(self)
+        return tuple(self._replace(si={name: getattr(self.si, name) for name in self.read}))
+
+    @classmethod
+    def unpacked(cls, fields) -> Traced:
+        traced = cls(*fields)
+        if traced.read is None:
+            return traced
+        si = dr.zeros(mi.SurfaceInteraction3f)
+        for name, value in traced.si.items():
+            setattr(si, name, value)
+        return traced._replace(si=si)
 
 
 mi.register_integrator("lumo_whitted", lambda props: WhittedIntegrator(props))

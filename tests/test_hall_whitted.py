@@ -19,6 +19,8 @@ test09  the forward-mode derivative of a refraction image in eta against central
 
 from __future__ import annotations
 
+import gc
+
 import drjit as dr
 import mitsuba as mi
 import numpy as np
@@ -464,6 +466,10 @@ def test07_penumbra_width_matches_pcss(z_blocker):
 
 
 def test08_new_eta_compiles_nothing(root):
+    # The renders call the BSDFs through pointers, which traces every live instance:
+    # those of earlier tests' scenes that only the collector frees would change that set
+    # between the two renders.
+    gc.collect()
     scene = lumo.load_scene(root / "scenes" / "hall_sphere.xml", {"resolution": 16})
     params = mi.traverse(scene)
     params["glass.eta"] = dr.opaque(mi.Float, 1.4)

@@ -266,11 +266,17 @@ def test_a_trace_keeps_what_its_bsdfs_read_and_is_one_kernel(root, tmp_path):
                     and k["operation_count"] > 100]
     assert len(intersecting) == 1
     for traced in traces:
-        assert dr.width(traced.si.wi) == 8 * 8 * 2
+        assert traced.read == ("wi",) and dr.width(traced.si.wi) == 8 * 8 * 2
         assert traced.si.p.x.state == dr.VarState.Literal and dr.width(traced.si.n) == 1
+        # A frozen pass is handed the fields kept, and rebuilds the rest as zeros.
+        packed = traced.packed()
+        assert list(packed[0]) == ["wi"]
+        rebuilt = type(traced).unpacked(packed).si
+        assert dr.all(rebuilt.wi == traced.si.wi, axis=None) and dr.width(rebuilt.p) == 1
     backdrop = lumo.load_scene(_with_backdrop(root, tmp_path), {"resolution": 8})
-    full = Renderer([backdrop], ["mat.ks"], spp=2).traced(0).si
-    assert dr.width(full.p) == dr.width(full.n) == 8 * 8 * 2
+    full = Renderer([backdrop], ["mat.ks"], spp=2).traced(0)
+    assert full.read is None and dr.width(full.si.p) == dr.width(full.si.n) == 8 * 8 * 2
+    assert full.packed()[0] is full.si
 
 
 @pytest.mark.parametrize("case", ["phong", "cook-torrance"])
