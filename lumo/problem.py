@@ -397,6 +397,10 @@ class ResidualSums:
                                [owned(target[:, c]) for c in range(3)], index))
             self._traced.append(traced)
         self._passes = [self._pass(group[0]) for group in self.groups]
+        # The fitted values opaque from the start, as every call leaves them: a literal
+        # there at the first call (a scene not rendered yet) and an array at the next
+        # would record the pass again.
+        renderer.assign([dr.opaque(mi.Float, v) for v in renderer.current_values()])
 
     @staticmethod
     def allowed(renderer: Renderer, i: int) -> bool:
@@ -423,10 +427,11 @@ class ResidualSums:
     def _pass(self, i: int):
         """The frozen pass of the group whose first scene is `i` (it is shaded with
         that scene's integrator and BSDF)."""
-        renderer, scene = weakref.ref(self.renderer), self.renderer.scenes[i]
+        renderer = weakref.ref(self.renderer)
         traced, width = type(self.renderer.traced(i)), self.width
 
         def sums(values, fields, owner, scale, target, index):
+            scene = renderer().scenes[i]
             leaves = renderer()._attached(values, i)
             with dr.resume_grad():
                 cached = traced.unpacked(fields)

@@ -389,7 +389,9 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
             assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
         assert expected[0] > 0 and np.abs(expected[1]).max() > 0
         np.testing.assert_allclose(renderer.current_values(), x, rtol=1e-6)
-    assert max(f.n_recordings for f in sums._passes) <= 2
+    # Recorded once: the inputs keep their layout from call to call (a scene that the
+    # pass captured changed it after the first, and was traversed at every call).
+    assert [f.n_recordings for f in sums._passes] == [1]
 
 
 def test_residual_sums_of_targets_that_shade_differently(root):
