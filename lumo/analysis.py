@@ -138,7 +138,7 @@ def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     and every fitted key must belong to a BSDF. `params`: the scene's `mi.traverse`,
     where the caller has it."""
     integrator = scene.integrator()
-    if not hasattr(integrator, "trace"):
+    if not hasattr(integrator, "schedule_trace"):
         return f"the integrator {_kind(integrator)} cannot split trace from shade"
     params = mi.traverse(scene) if params is None else params
     for key in fitted_keys:

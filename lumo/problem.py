@@ -106,6 +106,10 @@ class Renderer:
                              file=source)
         self.traceable = [specialise and not self.reseed and self._traceable(s, p)
                           for s, p in zip(self.scenes, self.params, strict=True)]
+        # The fitted values opaque from the start, as every pass leaves them: a literal
+        # there at a frozen pass's first call and an array at the next would record it
+        # again.
+        self.assign([dr.opaque(mi.Float, v) for v in self.current_values()])
         self.freeze = bool(freeze)
         self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
         self._traced: dict[tuple[int, int, int], object] = {}  # (scene, seed, spp) ->
@@ -397,10 +401,6 @@ class ResidualSums:
                                [owned(target[:, c]) for c in range(3)], index))
             self._traced.append(traced)
         self._passes = [self._pass(group[0]) for group in self.groups]
-        # The fitted values opaque from the start, as every call leaves them: a literal
-        # there at the first call (a scene not rendered yet) and an array at the next
-        # would record the pass again.
-        renderer.assign([dr.opaque(mi.Float, v) for v in renderer.current_values()])
 
     @staticmethod
     def allowed(renderer: Renderer, i: int) -> bool:

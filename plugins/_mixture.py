@@ -31,6 +31,10 @@ def in_use(weight) -> bool:
     return any(dr.width(c) != 1 or c[0] != 0 for c in channels)
 
 
+# The fields of an interaction that the methods of lumo's BSDFs read (`lumo_whitted`'s
+# traces keep only these): each class declares it as its `INTERACTION`.
+INTERACTION = ("wi",)
+
 # A total weight below this counts as none: 1 / total and the derivatives of w / total
 # (up to w / total^2) overflow float32 for a subnormal total.
 MIN_TOTAL = 1e-15
@@ -60,9 +64,7 @@ def _base(variant: str):
         value, leaving out the lobes that are off), `_sample_lobe(v, sample)`,
         `_lobe_pdf(v, l)` and `_specular_probability(v)`."""
 
-        # The fields of an interaction that this BSDF's methods read (`lumo_whitted`'s
-        # traces keep only these).
-        INTERACTION = ("wi",)
+        INTERACTION = INTERACTION
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)

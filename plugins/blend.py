@@ -28,7 +28,7 @@ import mitsuba as mi
 
 from lumo.models import blend as model
 from lumo.models import phong
-from lumo.plugins._mixture import shares
+from lumo.plugins._mixture import INTERACTION, shares
 from lumo.plugins._properties import color, number
 
 _NAME = "lumo_blend"
@@ -38,9 +38,7 @@ _LOBES = (mi.BSDFFlags.DiffuseReflection, mi.BSDFFlags.GlossyReflection,
 
 
 class BlendBSDF(mi.BSDF):
-    # The fields of an interaction that this BSDF's methods read (`lumo_whitted`'s
-    # traces keep only these).
-    INTERACTION = ("wi",)
+    INTERACTION = INTERACTION
 
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)

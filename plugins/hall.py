@@ -33,7 +33,7 @@ import mitsuba as mi
 
 from lumo.models import hall as model
 from lumo.models.phong import lobe_pdf, sample_lobe
-from lumo.plugins._mixture import shares
+from lumo.plugins._mixture import INTERACTION, shares
 from lumo.plugins._properties import color, number
 
 _NAME = "lumo_hall"
@@ -51,9 +51,7 @@ _SMOOTH = 4  # the first four are smooth
 
 
 class HallBSDF(mi.BSDF):
-    # The fields of an interaction that this BSDF's methods read (`lumo_whitted`'s
-    # traces keep only these).
-    INTERACTION = ("wi",)
+    INTERACTION = INTERACTION
 
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)

@@ -46,11 +46,12 @@ what its live rays cost.
 It derives from Mitsuba's `ADIntegrator`, so `mi.render(scene, params)` differentiates
 it in forward and reverse mode.
 
-For fits, `trace(scene, sensor, seed, spp)` and `shade(scene, traced)` split a render
-in two: what no BSDF parameter moves (camera samples, first hits, light directions and
-radiance, the shadow rays' blockers and crossings) traced once, and the rest evaluated
-at the BSDFs' current parameters (with the tree of mirror and refracted rays traced
-anew). `lumo.Renderer` uses them; the image is the one `sample` gives.
+For fits, `schedule_trace(scene, sensor, seed, spp)` (then `dr.eval()` and `settle`)
+and `shade(scene, traced)` split a render in two: what no BSDF parameter moves (camera
+samples, first hits, light directions and radiance, the shadow rays' blockers and
+crossings) traced once, and the rest evaluated at the BSDFs' current parameters (with
+the tree of mirror and refracted rays traced anew). `lumo.Renderer` uses them; the
+image is the one `sample` gives.
 """
 
 from __future__ import annotations
@@ -166,21 +167,15 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return L
 
     # ------------------------------------------------------------- trace once, shade
-    def trace(self, scene, sensor, seed, spp):
+    def schedule_trace(self, scene, sensor, seed, spp):
         """What no BSDF parameter moves, traced once for the camera samples of `seed`:
         the first hits, what the emitters bring to them (directions, radiance, the
         shadow rays' blockers and the surfaces they cross) and the emitters seen
         directly; and the sampler's state after those draws, for the mirror and
         refracted rays, which `eta` moves and `shade` traces every time. The same
         sampler draws, in the same order, as `sample`, so `shade` gives the image
-        `mi.render` gives."""
-        traced = self.schedule_trace(scene, sensor, seed, spp)
-        dr.eval()
-        return self.settle(scene, traced)
-
-    def schedule_trace(self, scene, sensor, seed, spp):
-        """`trace`'s fields, scheduled (`dr.schedule`) rather than evaluated: the traces
-        of several scenes evaluated together (one `dr.eval()`) are one kernel. Then
+        `mi.render` gives. Scheduled (`dr.schedule`), not evaluated: the traces of
+        several scenes evaluated together (one `dr.eval()`) are one kernel; then
         `settle` each."""
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
@@ -197,9 +192,10 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
             tree = traces and self.max_depth >= 2
             read = None if tree else _read(scene)
-            traced = Traced(si=si if read is None else _interaction(si, read), bsdf=bsdf,
-                            shader=bsdf, valid=valid, emitted=emitted, lights=lights,
-                            weight=weight, pos=pos, wavelengths=ray.wavelengths, spp=spp,
+            kept = si if read is None else _interaction({n: getattr(si, n) for n in read})
+            traced = Traced(si=kept, bsdf=bsdf, shader=bsdf, valid=valid, emitted=emitted,
+                            lights=lights, weight=weight, pos=pos,
+                            wavelengths=ray.wavelengths, spp=spp,
                             sampler=sampler.clone() if tree else None, filters=filters,
                             read=read)
             dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos)
@@ -418,14 +414,14 @@ def _read(scene) -> tuple[str, ...] | None:
     return tuple(sorted(read))
 
 
-def _interaction(si, read):
-    """What a trace without a ray tree keeps of the first hits' interaction `si`: the
-    fields `read` (`_read`), and literal zeros for the rest. The rest is most of it (an
-    interaction has about 45 values a sample, lumo's BSDFs read the 3 of `wi`), and a
-    trace's fields are stored, joined, and handed to frozen passes."""
+def _interaction(fields):
+    """What a trace without a ray tree keeps of the first hits' interaction: `fields`
+    (name -> value, those `_read` names), and literal zeros for the rest. The rest is
+    most of it (an interaction has about 45 values a sample, lumo's BSDFs read the 3 of
+    `wi`), and a trace's fields are stored, joined, and handed to frozen passes."""
     kept = dr.zeros(mi.SurfaceInteraction3f)
-    for name in read:
-        setattr(kept, name, getattr(si, name))
+    for name, value in fields.items():
+        setattr(kept, name, value)
     return kept
 
 
@@ -467,12 +463,7 @@ class Traced(NamedTuple):
     @classmethod
     def unpacked(cls, fields) -> Traced:
         traced = cls(*fields)
-        if traced.read is None:
-            return traced
-        si = dr.zeros(mi.SurfaceInteraction3f)
-        for name, value in traced.si.items():
-            setattr(si, name, value)
-        return traced._replace(si=si)
+        return traced if traced.read is None else traced._replace(si=_interaction(traced.si))
 
 
 mi.register_integrator("lumo_whitted", lambda props: WhittedIntegrator(props))
