@@ -170,18 +170,26 @@ class Residuals:
         return reduced, reduced_jac
 
 
-def _host_reduced(x, rid):
-    batch, rows, ids = _rows(x, rid)
-    out = [_REGISTRY[int(i)].reduced(row) for row, i in zip(rows, ids, strict=True)]
-    p = x.shape[-1]
-    return (np.stack([r for r, _ in out]).reshape(batch + (p + 1,)).astype(x.dtype),
-            np.stack([j for _, j in out]).reshape(batch + (p + 1, p)).astype(x.dtype))
+def _host_reduced(xr):
+    """The reduced residuals of `xr`'s rows: the physical values, then the id of the
+    registered `Residuals` as the last entry (JAX puts each array it hands a callback
+    on its device, about 30 us an array: one array costs half of two)."""
+    xr = np.asarray(xr)
+    rows = xr.reshape(-1, xr.shape[-1])
+    out = [_REGISTRY[int(row[-1])].reduced(row[:-1]) for row in rows]
+    p = xr.shape[-1] - 1
+    if xr.ndim == 1:
+        return np.asarray(out[0][0], xr.dtype), np.asarray(out[0][1], xr.dtype)
+    batch = xr.shape[:-1]
+    return (np.stack([r for r, _ in out]).reshape(batch + (p + 1,)).astype(xr.dtype),
+            np.stack([j for _, j in out]).reshape(batch + (p + 1, p)).astype(xr.dtype))
 
 
 def _reduced_call(x, rid):
     p = x.shape[-1]
     out = (jax.ShapeDtypeStruct((p + 1,), x.dtype), jax.ShapeDtypeStruct((p + 1, p), x.dtype))
-    return jax.pure_callback(_host_reduced, out, x, rid, vmap_method="expand_dims")
+    xr = jnp.concatenate([x, jnp.asarray(rid, x.dtype)[None]])
+    return jax.pure_callback(_host_reduced, out, xr, vmap_method="expand_dims")
 
 
 @jax.custom_jvp

@@ -504,11 +504,14 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     def physical(u) -> np.ndarray:
         return np.array([float(v) for v in packing.to_physical(list(u), np)])
 
-    def record(u, loss=None, x=None) -> dict:
-        seconds = time.perf_counter() - start
+    def record(u, loss=None, x=None, at=None) -> dict:
+        """The history entry at `u` (or `x`), as of now or of `at` (a time and the
+        renders then)."""
+        now, renders = (time.perf_counter(), renderer.renders) if at is None else at
+        seconds = now - start
         x = physical(u) if x is None else np.asarray(x, dtype=np.float64)
         return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
-                "renders": renderer.renders,
+                "renders": renders,
                 "loss": problem.loss(x) if loss is None else float(loss),
                 "values": packing.unflatten(x),
                 "errors": problem.relative_errors(x)}
@@ -556,14 +559,22 @@ def _optimistix(problem: Problem, u0, record, on_step):
     from lumo.solvers import solve_optimistix
 
     history: list[dict] = []
+    steps: list[tuple] = []  # (x, loss, (time, renders)) of the steps not recorded yet
 
     def hook(x, loss):
-        # Once per Jacobian, i.e. once per solver step, at the point it evaluates.
-        entry = record(None, loss, x=x)
-        entry["step"] = len(history)
-        history.append(entry)
+        # Once per Jacobian, i.e. once per solver step, at the point it evaluates. The
+        # entries are made after the solve, unless a caller watches the steps.
+        steps.append((np.array(x, dtype=np.float64), loss,
+                      (time.perf_counter(), problem.renderer.renders)))
         if on_step:
-            on_step(entry)
+            entries()
+            on_step(history[-1])
+
+    def entries():
+        for x, loss, at in steps:
+            history.append(record(None, loss, x=x, at=at))
+            history[-1]["step"] = len(history) - 1
+        steps.clear()
 
     kinds, lo, hi = problem.packing.arrays()
     rid = bridge.register(bridge.Residuals(problem.renderer, problem.targets, problem.sqrt_w,
@@ -574,12 +585,13 @@ def _optimistix(problem: Problem, u0, record, on_step):
         args = (np.asarray(rid, dtype=np.int32), np.asarray(kinds), np.asarray(lo),
                 np.asarray(hi))
         spec = problem.spec.solver
-        u, status, steps = solve_optimistix(u0, args, method=spec.method,
+        u, status, count = solve_optimistix(u0, args, method=spec.method,
                                             max_steps=spec.max_steps, rtol=spec.rtol,
                                             atol=spec.atol)
     finally:
         bridge.unregister(rid)
-    return Outcome(u, status, steps, history)
+    entries()
+    return Outcome(u, status, count, history)
 
 
 def _adam(problem: Problem, u0, record, on_step):

@@ -106,6 +106,15 @@ class Renderer:
                              file=source)
         self.traceable = [specialise and not self.reseed and self._traceable(s, p)
                           for s, p in zip(self.scenes, self.params, strict=True)]
+        # The fitted keys alone, for `assign`: an update schedules every key it holds.
+        self._fitted = []
+        for params in self.params:
+            fitted = params.copy()
+            fitted.keep(self.keys)
+            self._fitted.append(fitted)
+        # Scenes whose fitted values a frozen pass left as its recording's leaves, and
+        # the values of its last call, written back before the scenes are next read.
+        self._unsettled: dict[int, list] = {}
         # The fitted values opaque from the start, as every pass leaves them: a literal
         # there at a frozen pass's first call and an array at the next would record it
         # again.
@@ -185,6 +194,7 @@ class Renderer:
 
     def current_values(self) -> np.ndarray:
         """The parameter vector as the (first) scene holds it now."""
+        self._settle_values()
         x = []
         for comp in self.components:
             value = np.array(self.params[0][comp.key], dtype=np.float64).reshape(-1)
@@ -200,10 +210,22 @@ class Renderer:
         by_key: dict[str, list] = {}
         for comp, v in zip(self.components, values, strict=True):
             by_key.setdefault(comp.key, []).append(v)
-        for params in self.params if only is None else [self.params[only]]:
+        for i in range(len(self.scenes)) if only is None else [only]:
+            params = self._fitted[i]
             for key, vs in by_key.items():
                 params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
             params.update()
+            self._unsettled.pop(i, None)
+
+    def _leave_unsettled(self, i: int, values) -> None:
+        """Scene `i` holds a replayed pass's leaves (those of its recording), not
+        `values`: they are written back only when the scene is next read
+        (`_settle_values`), not at every step of a fit."""
+        self._unsettled[i] = values
+
+    def _settle_values(self) -> None:
+        for i, values in list(self._unsettled.items()):
+            self.assign(values, only=i)
 
     def _attached(self, values, i: int) -> list:
         """Fresh leaves with gradients from `values`, written into scene `i` only: the
@@ -230,6 +252,7 @@ class Renderer:
     def _render_all(self, specialised: bool = False) -> np.ndarray:
         """Every target's image at the values assigned: in full (`mi.render`), or,
         `specialised`, by shading the cached trace where there is one."""
+        self._settle_values()
         seed = self.next_seed()
         images = []
         for i, scene in enumerate(self.scenes):
@@ -272,6 +295,7 @@ class Renderer:
         if (self._cache_x is not None and np.array_equal(x, self._cache_x)
                 and self._cache_jacobian is not None):
             return self._cache_images, self._cache_jacobian
+        self._settle_values()  # a frozen pass's scene is one of its inputs
         images, jacobians = [], []
         seed = self.next_seed()
         for i, scene in enumerate(self.scenes):
@@ -367,7 +391,7 @@ class ResidualSums:
         self.renderer = renderer
         self.width = int(targets.shape[2])
         self.groups = _groups(renderer)
-        self._data, self._traced = [], []
+        self._data, self._fields = [], []
         for group in self.groups:
             integrator = renderer.scenes[group[0]].integrator()
             traces = [renderer.traced(i) for i in group]
@@ -399,8 +423,10 @@ class ResidualSums:
                 index = None
             self._data.append(([owned(weight[:, c]) for c in range(3)],
                                [owned(target[:, c]) for c in range(3)], index))
-            self._traced.append(traced)
+            self._fields.append(self._inputs(traced))
+        self._owners = [self._owner(group[0]) for group in self.groups]
         self._passes = [self._pass(group[0]) for group in self.groups]
+        self._upper = np.triu_indices(renderer.size)
 
     @staticmethod
     def allowed(renderer: Renderer, i: int) -> bool:
@@ -435,6 +461,8 @@ class ResidualSums:
             leaves = renderer()._attached(values, i)
             with dr.resume_grad():
                 cached = traced.unpacked(fields)
+                if cached.shader is None:  # the BSDF called directly (`_inputs`)
+                    cached = cached._replace(shader=renderer().traced(i).shader)
                 if index is not None:  # the samples of the pixels kept
                     cached = scene.integrator().select(cached, index)
                 L = scene.integrator().shade(scene, cached)
@@ -445,17 +473,36 @@ class ResidualSums:
 
         return dr.freeze(sums)
 
+    @staticmethod
+    def _inputs(traced) -> tuple:
+        """The trace as its pass's input (`Traced.packed`), less a BSDF called
+        directly: as an input, it would be traversed at every call, and its fitted
+        values with it, which are the recording's leaves after a replay (see
+        `_owner`)."""
+        if isinstance(traced.shader, mi.BSDF):
+            traced = traced._replace(shader=None)
+        return traced.packed()
+
     def _owner(self, i: int):
-        """What holds scene `i`'s BSDF parameters, an input of its pass so that those
-        not fitted are read at each call, not baked in: the values of the BSDF called
-        directly (the object itself as an input would be held by the recordings, and
-        its scene with it), else the scene."""
+        """`() ->` what holds scene `i`'s BSDF parameters that are not fitted, an input
+        of its pass so that they are read at each call, not baked in: the values of the
+        BSDF called directly (the BSDF itself is no input, `_inputs`, and the pass
+        replaces its fitted values), else the scene."""
         shader = self.renderer.traced(i).shader
         if not isinstance(shader, mi.BSDF):
-            return self.renderer.scenes[i]
-        params = mi.traverse(shader)
-        values = [params[key] for key in params.keys()]
-        dr.eval(values)  # a frozen function's inputs must be evaluated (or literals)
+            renderer = weakref.ref(self.renderer)
+            return lambda: renderer().scenes[i]
+        params = mi.traverse(shader)  # assignments change its values in place
+        scene = self.renderer.params[i]
+        fitted = {key.rsplit(".", 1)[-1] for key in self.renderer.keys
+                  if scene.properties[key][2] is shader}
+        others = [key for key in params.keys() if key not in fitted]
+
+        def values():
+            values = [params[key] for key in others]
+            dr.eval(values)  # a frozen function's inputs must be evaluated (or literals)
+            return values
+
         return values
 
     def __call__(self, x) -> tuple[float, np.ndarray, np.ndarray]:
@@ -467,21 +514,19 @@ class ResidualSums:
         p = r.size
         terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
         total = 0.0
-        for group, passed, traced, (scale, target, index) in zip(
-                self.groups, self._passes, self._traced, self._data, strict=True):
-            rows = r._frozen_call(group[0], passed, values, traced.packed(),
-                                  self._owner(group[0]), scale, target, index)
+        for group, passed, fields, owner, (scale, target, index) in zip(
+                self.groups, self._passes, self._fields, self._owners, self._data,
+                strict=True):
+            rows = r._frozen_call(group[0], passed, values, fields, owner(), scale, target,
+                                  index)
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
-        # The scenes a pass assigns keep plain values (a replay leaves those of the
-        # recording there). The others are not read before a render assigns them anew,
-        # and assigning them too would cost a `parameters_changed` each per step.
-        for group in self.groups:
-            r.assign(values, only=group[0])
+            # The scene a pass assigns holds its recording's leaves after a replay.
+            # The others are not read before a render assigns them anew.
+            r._leave_unsettled(group[0], values)
         r.renders += len(r.scenes)
         g = total[1:1 + p]
-        gram = np.zeros((p, p))
-        gram[np.triu_indices(p)] = total[1 + p:]
-        gram = gram + np.triu(gram, 1).T
+        gram = np.empty((p, p))
+        gram[self._upper] = gram.T[self._upper] = total[1 + p:]
         return float(total[0]), g, gram
 
 

@@ -382,16 +382,19 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     sums = renderer.residual_sums(targets, scale)
     # Targets that differ only in their lights are shaded in one pass.
     assert sums is not None and sums.groups == [list(range(len(sets)))]
-    for k in range(4):
+    for k in range(4):  # one call after another, as in a fit
         x = x0 * (1 - 0.05 * k)
         got, expected = sums(x), _host_sums(reference, x, targets, scale)
         for a, b in zip(got, expected, strict=True):
             assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
         assert expected[0] > 0 and np.abs(expected[1]).max() > 0
-        np.testing.assert_allclose(renderer.current_values(), x, rtol=1e-6)
     # Recorded once: the inputs keep their layout from call to call (a scene that the
-    # pass captured changed it after the first, and was traversed at every call).
+    # pass captured changed it after the first, and was traversed at every call; the
+    # BSDF as an input held the recording's leaves after a replay).
     assert [f.n_recordings for f in sums._passes] == [1]
+    # Read after the calls, the scenes hold the last call's values.
+    np.testing.assert_allclose(renderer.current_values(), x, rtol=1e-6)
+    assert _close(renderer.render(x), reference.render(x))
 
 
 def test_residual_sums_of_targets_that_shade_differently(root):
