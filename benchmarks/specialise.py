@@ -2,7 +2,7 @@
 whole fits in render equivalents.
 
     .venv/bin/python benchmarks/specialise.py [--resolution 64] [--spp 4] [--repeats 5]
-        [--part 1|2|3] [--fits FIT.toml ...]
+        [--part 1|2|3|4|5] [--fits FIT.toml ...]
 
 Part 1, one Jacobian step (every target's image and Jacobian), for each case with
 `specialise` off (general: `lumo_whitted.sample` traces every ray each step), on with
@@ -36,6 +36,11 @@ is the solve's own cost per step.
 Part 4, where a whole fit's seconds go (part 2's fits, or `--fits`): the trace done
 once, the setup of the solver's residuals, the sums' first call (the recording) and
 the others, the solver's own time, and the rest.
+
+Part 5, the BLAS threads (part 2's fits, or `--fits`): whole fits as `lumo.fit` runs
+them (NumPy's and SciPy's BLAS on one thread, `lumo.fitting._one_blas_thread`) and with
+the BLAS libraries as they are, `--repeats` of each in a block: the median and 90th
+percentile of the seconds, and the median render equivalents.
 """
 
 from __future__ import annotations
@@ -400,6 +405,34 @@ def part4(args):
         bridge.Residuals.__init__, ResidualSums.__call__, solvers.solve_optimistix = originals
 
 
+def part5(args):
+    from lumo import backend, fitting
+
+    print(f"\n## The BLAS threads, {args.repeats} fits each, resolution {args.resolution}, "
+          f"spp {args.spp}\n")
+    print("| fit | BLAS | seconds, median / 90th percentile | render equivalents |")
+    print("|---|---|---|---|")
+    backend.ensure_variant()
+    for name, spec in fits(args).items():
+        spec = spec.replace(render=settings(args, spec.render))
+        runs = {"one thread (lumo.fit)": lambda spec=spec: lumo.fit(spec),
+                "as they are": lambda spec=spec: fitting._fit(spec, None)}
+        rows = {label: [] for label in runs}
+        lumo.fit(spec)  # compiles
+        # In blocks, not alternately: an OpenBLAS worker that one fit woke spins into
+        # the next. Each block starts after that spin has ended.
+        for label, run in runs.items():
+            time.sleep(0.5)
+            for _ in range(args.repeats):
+                result = run()
+                rows[label].append((result.seconds, result.seconds / result.render_seconds))
+        for label, values in rows.items():
+            seconds = [v[0] for v in values]
+            print(f"| {name} | {label} | {statistics.median(seconds):.4f} / "
+                  f"{np.percentile(seconds, 90):.4f} | "
+                  f"{statistics.median(v[1] for v in values):.1f} |")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--resolution", type=int,
@@ -409,7 +442,7 @@ def main():
                                                 "the files')")
     parser.add_argument("--fits", nargs="+", metavar="FIT.toml", help="part 2: these fits")
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--part", type=int, choices=(1, 2, 3, 4), help="run one part only")
+    parser.add_argument("--part", type=int, choices=(1, 2, 3, 4, 5), help="run one part only")
     args = parser.parse_args()
     if not args.fits:
         args.resolution = args.resolution or 64
@@ -423,6 +456,8 @@ def main():
         part3(args)
     if args.part in (None, 4):
         part4(args)
+    if args.part in (None, 5):
+        part5(args)
 
 
 if __name__ == "__main__":

@@ -493,7 +493,23 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
         backend.set_variant(variant)
     else:
         backend.ensure_variant()
+    with _one_blas_thread():
+        return _fit(spec, on_step)
 
+
+def _one_blas_thread():
+    """The BLAS libraries (NumPy's, and SciPy's under JAX's LAPACK calls) on one thread
+    while a fit runs. Its matrices have a few rows or columns, and an OpenBLAS worker
+    that ran once spins for about 0.1 s after: on a machine with few cores it took a
+    core from Dr.Jit's kernels, and the fit's thread waited for the next scheduler tick
+    (4 ms) about once a fit (`benchmarks/specialise.py --part 5`). A library loaded
+    during a fit (SciPy's, at JAX's first LAPACK call) is held from the next fit on."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _fit(spec: FitSpec, on_step) -> FitResult:
     problem = Problem(spec)
     renderer, packing = problem.renderer, problem.packing
     u0 = packing.to_unconstrained(problem.x_init)

@@ -548,3 +548,21 @@ def test_a_second_fits_sums_compile_nothing(root):
     for _ in range(3):
         kernels = first_call()
         assert kernels and all(k["cache_hit"] for k in kernels)
+
+
+def _blas_threads():
+    from threadpoolctl import threadpool_info
+
+    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+
+
+def test_a_fit_holds_blas_to_one_thread(root):
+    """`lumo.fit` runs the BLAS libraries on one thread (an idle OpenBLAS worker spins
+    and takes a core from Dr.Jit's kernels), and gives them their threads back after."""
+    lumo.fit(root / "fits" / "phong_sphere.toml")  # loads every library a fit uses
+    before = _blas_threads()
+    during = []
+    lumo.fit(root / "fits" / "phong_sphere.toml", on_step=lambda entry: during.append(
+        _blas_threads()))
+    assert before and during and all(counts == [1] * len(before) for counts in during)
+    assert _blas_threads() == before
