@@ -131,7 +131,7 @@ class Residuals:
         # neither the images nor the Jacobian reach the host. Else the masked pixels'
         # weights and targets, for the host's sums.
         sums = getattr(renderer, "residual_sums", None)
-        self.sums = None if sums is None else sums(targets, np.where(mask, scale, 0.0))
+        self.sums = None if sums is None else sums(targets, scale * mask)
         if self.sums is None:
             self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
             self.scale = scale.reshape(-1)[self.index]

@@ -403,22 +403,28 @@ class ResidualSums:
                 traced = traces[0]._replace(bsdf=None)
             else:
                 traced = traces[0]
-            # (pixels, channels), the group's targets end to end.
+            # (pixels, channels), the group's targets end to end. (NumPy's operations
+            # along rows of three, `any(axis=1)` and `[kept]`, cost several times these.)
             weight = np.concatenate([scale[i].reshape(-1, 3) for i in group])
-            target = np.concatenate([(scale[i] * targets[i]).reshape(-1, 3) for i in group])
+            target = np.concatenate([targets[i].reshape(-1, 3) for i in group])
+            target *= weight
             # A pixel that no weight keeps (masked, or reached by no fitted material) adds
             # nothing to any sum: it leaves, with its samples, which stay consecutive.
-            kept = np.flatnonzero(np.any(weight != 0, axis=1))
+            keep = weight[:, 0] != 0
+            keep |= weight[:, 1] != 0
+            keep |= weight[:, 2] != 0
+            kept = np.flatnonzero(keep)
             if 0 < len(kept) < len(weight) and not traced.filters[0]:
                 # Padded with weightless copies of a kept pixel to whole rows (the sums
                 # are per row).
                 padding = (-len(kept)) % self.width
-                weight = np.concatenate([weight[kept], np.zeros((padding, 3))])
-                target = np.concatenate([target[kept], np.zeros((padding, 3))])
-                kept = np.concatenate([kept, np.full(padding, kept[0])])
+                weight = np.concatenate([weight.take(kept, axis=0), np.zeros((padding, 3))])
+                target = np.concatenate([target.take(kept, axis=0), np.zeros((padding, 3))])
+                kept = np.concatenate([kept, np.full(padding, kept[0])]).astype(np.uint32)
                 spp = traced.spp
-                samples = (kept[:, None] * spp + np.arange(spp)).reshape(-1)
-                index = owned(samples.astype(np.uint32), mi.UInt32)
+                samples = (np.repeat(kept * np.uint32(spp), spp)
+                           + np.tile(np.arange(spp, dtype=np.uint32), len(kept)))
+                index = owned(samples, mi.UInt32)
             else:
                 index = None
             self._data.append(([owned(weight[:, c]) for c in range(3)],
