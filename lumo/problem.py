@@ -595,8 +595,8 @@ def _normal_sums(L, tangents, weight, spp, scale, target, width):
 
     terms = [dot(r, r)] + [dot(r, uk) for uk in u]
     terms += [dot(u[j], u[k]) for j in range(len(u)) for k in range(j, len(u))]
-    dr.eval(terms)
-    # One array, one read on the host.
+    # One array, one read on the host. Scattered into it as they are computed, in the
+    # kernel of the means (evaluated first, the terms took a kernel more to copy).
     rows = dr.block_sum(dr.concat(terms), width)
     dr.eval(rows)
     return rows
