@@ -147,7 +147,8 @@ class Residuals:
         J *= self.scale
         # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
         # and a fit must land on the same bits wherever it runs; and in the solver's
-        # callback thread `np.dot(r, r)` cost milliseconds (7 to 10 ms a step).
+        # callback thread `np.dot(r, r)` cost milliseconds (7 to 10 ms a step; its
+        # OpenBLAS worker spun after, see `lumo.fitting._one_blas_thread`).
         return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
                 np.einsum("ji,ki->jk", J, J))
 

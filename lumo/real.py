@@ -55,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from lumo.io import write_text
+from lumo.report import csv_text, fmt, markdown_table
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 DEFAULT_DATA = ROOT.parent / "shared" / "data"
@@ -524,40 +525,22 @@ def strongest_correlation(uncertainty: dict) -> str:
     return "" if best is None else f"{best[1]}~{best[2]} {best[0]:+.7f}"
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else f"{v:.4g}"
-    if isinstance(v, list):
-        return "(" + ", ".join(_fmt(x) for x in v) + ")"
-    return str(v)
-
-
 def _with_se(row, name) -> str:
     value, se = row.get(name), row.get(f"{name}_se")
     if value is None:
         return "-"
     labels = row.get("unidentifiable", "").split()
     if any(label == name or label.startswith(f"{name}[") for label in labels):
-        return f"{_fmt(value)} (unidentifiable)"
+        return f"{fmt(value)} (unidentifiable)"
     if se is None or (isinstance(se, list) and None in se):
-        return _fmt(value)
+        return fmt(value)
     if isinstance(value, list):
         return "(" + ", ".join(f"{v:.4g} ± {s:.2g}" for v, s in zip(value, se, strict=True)) + ")"
     return f"{value:.4g} ± {se:.2g}"
 
 
 def write_table(rows, path) -> pathlib.Path:
-    from lumo.report import csv_text
-
     return write_text(path, csv_text(rows))
-
-
-def _markdown(header: list[str], lines: list[list[str]]) -> str:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    out += ["| " + " | ".join(line) + " |" for line in lines]
-    return "\n".join(out) + "\n"
 
 
 def report_text(rows, batch, data_root) -> str:
@@ -584,20 +567,20 @@ def report_text(rows, batch, data_root) -> str:
         lines = []
         for r in rows["ball"]:
             width = "n" if "n" in r else "roughness"
-            lines.append([r["model"], r["status"], _fmt(r["fit_rmse"]), _fmt(r["fit_relative"]),
-                          _fmt(r["heldout_rmse"]), _fmt(r["heldout_relative"]),
+            lines.append([r["model"], r["status"], fmt(r["fit_rmse"]), fmt(r["fit_relative"]),
+                          fmt(r["heldout_rmse"]), fmt(r["heldout_relative"]),
                           _with_se(r, "exposure"), _with_se(r, "ks"), _with_se(r, width),
                           _with_se(r, "eta"), r.get("correlation", "")])
-        parts += [_markdown(header, lines),
+        parts += [markdown_table(header, lines),
                   "\n![fit and held-out errors](ball_errors.png)\n\n"
                   "![held-out photographs and predictions](ball_heldout.png)\n"]
     if rows["gray"]:
         parts.append("\n## The UW gray sphere\n\n")
         header = ["model", "status", "reason", "fit RMSE", "fit rel.", "exposure", "ks", "n"]
-        lines = [[r["model"], r["status"], r["reason"], _fmt(r["fit_rmse"]),
-                  _fmt(r["fit_relative"]), _with_se(r, "exposure"), _with_se(r, "ks"),
+        lines = [[r["model"], r["status"], r["reason"], fmt(r["fit_rmse"]),
+                  fmt(r["fit_relative"]), _with_se(r, "exposure"), _with_se(r, "ks"),
                   _with_se(r, "n")] for r in rows["gray"]]
-        parts.append(_markdown(header, lines))
+        parts.append(markdown_table(header, lines))
         parts.append(_gray_verdict(rows["gray"]))
         profile = gray_profile(data_root)
         best = min(profile, key=lambda r: r["loss_over_lambert"])
@@ -612,7 +595,7 @@ def report_text(rows, batch, data_root) -> str:
                   f"at most {100 * (1 - held['heldout_over_lambert']):.2g}% of Lambert's "
                   f"(n = {held['n']:.3g}), and falls at {better} of the {len(profile)} "
                   "exponents.\n\n",
-                  _markdown(["n", "ks", "loss / Lambert's", "held-out loss / Lambert's"],
+                  markdown_table(["n", "ks", "loss / Lambert's", "held-out loss / Lambert's"],
                             [[f"{r['n']:.3g}", f"{r['ks']:.3g}",
                               f"{r['loss_over_lambert']:.4f}",
                               f"{r['heldout_over_lambert']:.4f}"] for r in profile])]
@@ -627,16 +610,16 @@ def report_text(rows, batch, data_root) -> str:
         lines = []
         for material in dict.fromkeys(r["material"] for r in rows["measured"]):
             cells = [table.get((material, m)) for m in models]
-            lines.append([material] + [_fmt(c["fit_relative"]) if c else "-" for c in cells]
+            lines.append([material] + [fmt(c["fit_relative"]) if c else "-" for c in cells]
                          + [c["status"] if c else "-" for c in cells])
-        parts.append(_markdown(header, lines))
+        parts.append(markdown_table(header, lines))
         header = ["material", "model", "kd", "ks", "n / roughness", "eta", "fit RMSE"]
         lines = []
         for r in rows["measured"]:
             width = "n" if "n" in r else "roughness"
             lines.append([r["material"], r["model"], _with_se(r, "kd"), _with_se(r, "ks"),
-                          _with_se(r, width), _with_se(r, "eta"), _fmt(r["fit_rmse"])])
-        parts += ["\nFitted values:\n\n", _markdown(header, lines),
+                          _with_se(r, width), _with_se(r, "eta"), fmt(r["fit_rmse"])])
+        parts += ["\nFitted values:\n\n", markdown_table(header, lines),
                   "\n![measured materials: relative RMSE](measured_errors.png)\n\n"
                   "![each material beside its fits, light 45 degrees from the camera]"
                   "(measured_images.png)\n"]

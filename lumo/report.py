@@ -95,14 +95,23 @@ def summary_rows(results) -> list[dict[str, Any]]:
     return rows
 
 
-def _fmt(v) -> str:
+def fmt(v) -> str:
+    """A value for a table: `-` for none, four significant digits, lists in
+    parentheses."""
     if v is None:
         return "-"
     if isinstance(v, float):
         return f"{v:.4g}"
     if isinstance(v, list):
-        return "(" + ", ".join(_fmt(x) for x in v) + ")"
+        return "(" + ", ".join(fmt(x) for x in v) + ")"
     return str(v)
+
+
+def markdown_table(header: list[str], lines: list[list[str]]) -> str:
+    """A Markdown table of the cells `lines` (strings) under `header`."""
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(line) + " |" for line in lines]
+    return "\n".join(out) + "\n"
 
 
 def columns_of(rows) -> list[str]:
@@ -128,9 +137,7 @@ def csv_text(rows) -> str:
 def write_tables(rows, directory: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
     columns = columns_of(rows)
     text_csv = csv_text(rows)
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
-    lines += ["| " + " | ".join(_fmt(row.get(c)) for c in columns) + " |" for row in rows]
-    text_md = "\n".join(lines) + "\n"
+    text_md = markdown_table(columns, [[fmt(row.get(c)) for c in columns] for row in rows])
     csv_path = write_text(directory / "summary.csv", text_csv)
     md_path = write_text(directory / "summary.md", text_md)
     return csv_path, md_path
