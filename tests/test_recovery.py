@@ -31,6 +31,22 @@ def test_lm_recovers_ks_and_n(spec, ks0, n0):
     assert result.history[-1]["loss"] < 1e-6 * result.history[0]["loss"]
 
 
+def test_the_history_is_the_same_watched_or_not(spec):
+    """Unwatched, a fit makes its history's entries after the solve; watched
+    (`on_step`), at each step: the same points, losses, errors and renders, with
+    seconds that rise."""
+    watched = []
+    runs = [lumo.fit(spec), lumo.fit(spec, on_step=watched.append)]
+    assert [e["step"] for e in watched] == list(range(runs[1].steps))
+    for run in runs:
+        seconds = [e["seconds"] for e in run.history]
+        assert seconds == sorted(seconds) and seconds[0] > 0
+    for a, b, c in zip(runs[0].history, runs[1].history, watched, strict=True):
+        assert b is c
+        for key in ("step", "values", "errors", "renders", "loss"):
+            assert a[key] == b[key], key
+
+
 @pytest.mark.slow
 def test_adam_recovers_to_1e_2(spec):
     result = lumo.fit(spec, method="adam", max_steps=400)
