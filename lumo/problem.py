@@ -431,6 +431,8 @@ class ResidualSums:
                                [owned(target[:, c]) for c in range(3)], index))
             self._fields.append(self._inputs(traced))
         self._owners = [self._owner(group[0]) for group in self.groups]
+        self._direct = [isinstance(renderer.traced(group[0]).shader, mi.BSDF)
+                        for group in self.groups]
         self._passes = [self._pass(group[0]) for group in self.groups]
         self._upper = np.triu_indices(renderer.size)
 
@@ -520,15 +522,21 @@ class ResidualSums:
         p = r.size
         terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
         total = 0.0
-        for group, passed, fields, owner, (scale, target, index) in zip(
-                self.groups, self._passes, self._fields, self._owners, self._data,
-                strict=True):
+        for group, passed, fields, owner, direct, (scale, target, index) in zip(
+                self.groups, self._passes, self._fields, self._owners, self._direct,
+                self._data, strict=True):
             rows = r._frozen_call(group[0], passed, values, fields, owner(), scale, target,
                                   index)
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
-            # The scene a pass assigns holds its recording's leaves after a replay.
-            # The others are not read before a render assigns them anew.
-            r._leave_unsettled(group[0], values)
+            # The scene a pass assigns holds its recording's leaves after a replay. Where
+            # the scene is the pass's input (shading through pointers), it gets its
+            # values back now, or the next call would see another layout and record
+            # again; else when it is next read. The other scenes are not read before a
+            # render assigns them anew.
+            if direct:
+                r._leave_unsettled(group[0], values)
+            else:
+                r.assign(values, only=group[0])
         r.renders += len(r.scenes)
         g = total[1:1 + p]
         gram = np.empty((p, p))

@@ -517,10 +517,15 @@ def test_residual_sums_where_shading_calls_bsdfs_through_pointers(root, tmp_path
     scale = _weights(targets, seed=3)
     sums = renderer.residual_sums(targets, scale)
     assert sums.groups == [[0], [1]]
-    for k in range(3):
-        got = sums(x * (1 - 0.05 * k))
-        expected = _host_sums(reference, x * (1 - 0.05 * k), targets, scale)
-        for a, b in zip(got, expected, strict=True):
+    xs = [x * (1 - 0.05 * k) for k in range(3)]
+    got = [sums(xk) for xk in xs]  # one call after another, as in a fit
+    # The scene is the pass's input: left holding the recording's leaves, the next
+    # call would record again. (The reference's work between two calls records them
+    # again too, so it comes after.)
+    assert [f.n_recordings for f in sums._passes] == [1, 1]
+    for xk, sums_k in zip(xs, got, strict=True):
+        expected = _host_sums(reference, xk, targets, scale)
+        for a, b in zip(sums_k, expected, strict=True):
             assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
 
 
