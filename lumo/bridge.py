@@ -178,10 +178,7 @@ def _host_reduced(xr):
     xr = np.asarray(xr)
     rows = xr.reshape(-1, xr.shape[-1])
     out = [_REGISTRY[int(row[-1])].reduced(row[:-1]) for row in rows]
-    p = xr.shape[-1] - 1
-    if xr.ndim == 1:
-        return np.asarray(out[0][0], xr.dtype), np.asarray(out[0][1], xr.dtype)
-    batch = xr.shape[:-1]
+    p, batch = xr.shape[-1] - 1, xr.shape[:-1]
     return (np.stack([r for r, _ in out]).reshape(batch + (p + 1,)).astype(xr.dtype),
             np.stack([j for _, j in out]).reshape(batch + (p + 1, p)).astype(xr.dtype))
 

@@ -391,18 +391,11 @@ class ResidualSums:
         self.renderer = renderer
         self.width = int(targets.shape[2])
         self.groups = _groups(renderer)
-        self._data, self._fields = [], []
+        self._data, self._fields, self._direct = [], [], []
         for group in self.groups:
             integrator = renderer.scenes[group[0]].integrator()
             traces = [renderer.traced(i) for i in group]
-            if len(traces) > 1:
-                traced = integrator.join(traces)
-            elif isinstance(traces[0].shader, mi.BSDF):
-                # Shading does not use the pointers then, and their traversal at each
-                # call costs as much as the rest.
-                traced = traces[0]._replace(bsdf=None)
-            else:
-                traced = traces[0]
+            traced = integrator.join(traces) if len(traces) > 1 else traces[0]
             # (pixels, channels), the group's targets end to end. (NumPy's operations
             # along rows of three, `any(axis=1)` and `[kept]`, cost several times these.)
             weight = np.concatenate([scale[i].reshape(-1, 3) for i in group])
@@ -430,9 +423,8 @@ class ResidualSums:
             self._data.append(([owned(weight[:, c]) for c in range(3)],
                                [owned(target[:, c]) for c in range(3)], index))
             self._fields.append(self._inputs(traced))
+            self._direct.append(isinstance(traced.shader, mi.BSDF))
         self._owners = [self._owner(group[0]) for group in self.groups]
-        self._direct = [isinstance(renderer.traced(group[0]).shader, mi.BSDF)
-                        for group in self.groups]
         self._passes = [self._pass(group[0]) for group in self.groups]
         self._upper = np.triu_indices(renderer.size)
 
@@ -483,12 +475,13 @@ class ResidualSums:
 
     @staticmethod
     def _inputs(traced) -> tuple:
-        """The trace as its pass's input (`Traced.packed`), less a BSDF called
-        directly: as an input, it would be traversed at every call, and its fitted
-        values with it, which are the recording's leaves after a replay (see
-        `_owner`)."""
+        """The trace as its pass's input (`Traced.packed`), less the BSDF called
+        directly and the pointers, which shading does not use then: as inputs, they
+        would be traversed at every call (the pointers cost as much as the rest), and
+        the BSDF's fitted values with them, which are the recording's leaves after a
+        replay (see `_owner`)."""
         if isinstance(traced.shader, mi.BSDF):
-            traced = traced._replace(shader=None)
+            traced = traced._replace(shader=None, bsdf=None)
         return traced.packed()
 
     def _owner(self, i: int):

@@ -596,9 +596,9 @@ def report_text(rows, batch, data_root) -> str:
                   f"(n = {held['n']:.3g}), and falls at {better} of the {len(profile)} "
                   "exponents.\n\n",
                   markdown_table(["n", "ks", "loss / Lambert's", "held-out loss / Lambert's"],
-                            [[f"{r['n']:.3g}", f"{r['ks']:.3g}",
-                              f"{r['loss_over_lambert']:.4f}",
-                              f"{r['heldout_over_lambert']:.4f}"] for r in profile])]
+                                 [[f"{r['n']:.3g}", f"{r['ks']:.3g}",
+                                   f"{r['loss_over_lambert']:.4f}",
+                                   f"{r['heldout_over_lambert']:.4f}"] for r in profile])]
     if rows["measured"]:
         parts.append("\n## Measured materials (RGL-EPFL)\n\nRelative RMSE of each model's "
                      f"fit to a sphere of the material under {len(MEASURED_SETUPS)} light "
