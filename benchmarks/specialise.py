@@ -40,7 +40,8 @@ the others, the solver's own time, and the rest.
 Part 5, the BLAS threads (part 2's fits, or `--fits`): whole fits as `lumo.fit` runs
 them (NumPy's and SciPy's BLAS on one thread, `lumo.fitting._one_blas_thread`) and with
 the BLAS libraries as they are, `--repeats` of each in a block: the median and 90th
-percentile of the seconds, and the median render equivalents.
+percentile of the seconds, the median render equivalents, and the longest step (a
+fit's thread that waited for a scheduler tick makes one of 4 ms or more).
 """
 
 from __future__ import annotations
@@ -410,8 +411,12 @@ def part5(args):
 
     print(f"\n## The BLAS threads, {args.repeats} fits each, resolution {args.resolution}, "
           f"spp {args.spp}\n")
-    print("| fit | BLAS | seconds, median / 90th percentile | render equivalents |")
-    print("|---|---|---|---|")
+    print("The longest step: the most time between two evaluations of the fit (its "
+          "history's seconds); a fit whose thread waited for a scheduler tick has one of "
+          "4 ms or more.\n")
+    print("| fit | BLAS | seconds, median / 90th percentile | render equivalents | "
+          "longest step ms, median / max |")
+    print("|---|---|---|---|---|")
     backend.ensure_variant()
     for name, spec in fits(args).items():
         spec = spec.replace(render=settings(args, spec.render))
@@ -425,12 +430,15 @@ def part5(args):
             time.sleep(0.5)
             for _ in range(args.repeats):
                 result = run()
-                rows[label].append((result.seconds, result.seconds / result.render_seconds))
+                longest = np.diff([h["seconds"] for h in result.history]).max()
+                rows[label].append((result.seconds, result.seconds / result.render_seconds,
+                                    longest))
         for label, values in rows.items():
-            seconds = [v[0] for v in values]
+            seconds, longest = [v[0] for v in values], [1e3 * v[2] for v in values]
             print(f"| {name} | {label} | {statistics.median(seconds):.4f} / "
                   f"{np.percentile(seconds, 90):.4f} | "
-                  f"{statistics.median(v[1] for v in values):.1f} |")
+                  f"{statistics.median(v[1] for v in values):.1f} | "
+                  f"{statistics.median(longest):.1f} / {max(longest):.1f} |")
 
 
 def main():
