@@ -31,7 +31,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from lumo.batch import run_batch  # noqa: E402
-from lumo.suite import load_cases  # noqa: E402
+from lumo.fitting.suite import load_cases  # noqa: E402
 
 
 def run(cases, **options) -> tuple[float, float, set]:

@@ -92,7 +92,7 @@ def main():
             print(f"{method:8} {status:18} {first_s:11.3f} {seconds:10.3f} {equivalents:10.0f} "
                   f"{step:6.0f} {ratios[0]:>14} {ratios[1]:>14}")
     if args.output:
-        from lumo.report import report
+        from lumo.studies.report import report
 
         for path in report([args.output], pathlib.Path(args.output) / "report"):
             print(f"wrote {path}")

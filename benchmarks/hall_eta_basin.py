@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 import lumo
-from lumo.fitting import Problem
+from lumo.fitting.problem import Problem
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

@@ -32,21 +32,21 @@ X = np.array([0.4, 40.0, 0.2, 0.3, 0.6])
 def baseline(renderer: lumo.Renderer, x: np.ndarray):
     """A primal render and one `render_forward` per parameter (Mitsuba's API)."""
     scene, params = renderer.scenes[0], renderer.params[0]
-    renderer._assign(x)
+    renderer.values.assign_vector(x)
     image = np.asarray(mi.render(scene, spp=renderer.spp, seed=renderer.seed))
     columns = []
     for i in range(renderer.size):
-        leaf = renderer._assign(x, grad_index=i)
+        leaf = renderer.values.assign_vector(x, grad_index=i)
         dr.set_grad(leaf, 1.0)
         grad = scene.integrator().render_forward(scene, params, seed=renderer.seed,
                                                  spp=renderer.spp)
         columns.append(np.asarray(grad))
-    renderer._assign(x)
+    renderer.values.assign_vector(x)
     return image, np.stack(columns, axis=-1)
 
 
 def fused(renderer: lumo.Renderer, x: np.ndarray):
-    renderer._cache_x = None  # no cache hits: every call renders
+    renderer.forget()  # no cache hits: every call renders
     images, jac = renderer.render_with_jacobian(x)
     return images[0], jac[0]
 

@@ -14,7 +14,7 @@ and the median time, with the ratios general / specialised measured in the same 
 Also a fresh frozen renderer's first two steps (its recordings; a renderer before it
 compiled their kernels), the one-time trace, a plain render (`mi.render`, the unit of
 render equivalents), and what a fit's step costs where its sums stay in Dr.Jit
-(`lumo.problem.ResidualSums`: `|r|^2`, `J^T r` and `J^T J`, no image or Jacobian on
+(`lumo.render.sums.ResidualSums`: `|r|^2`, `J^T r` and `J^T J`, no image or Jacobian on
 the host): its first call (the recording) and the median step.
 
 Part 2, whole fits, each run once untimed first (no compilation in the timed runs),
@@ -38,7 +38,7 @@ once, the setup of the solver's residuals, the sums' first call (the recording) 
 the others, the solver's own time, and the rest.
 
 Part 5, the BLAS threads (part 2's fits, or `--fits`): whole fits as `lumo.fit` runs
-them (NumPy's and SciPy's BLAS on one thread, `lumo.fitting._one_blas_thread`) and with
+them (NumPy's and SciPy's BLAS on one thread, `lumo.fitting.run._one_blas_thread`) and with
 the BLAS libraries as they are, `--repeats` of each in a block: the median and 90th
 percentile of the seconds, the median render equivalents, and the longest step (a
 fit's thread that waited for a scheduler tick makes one of 4 ms or more).
@@ -58,7 +58,8 @@ import mitsuba as mi
 import numpy as np
 
 import lumo
-from lumo.problem import Renderer, ResidualSums
+from lumo.render.renderer import Renderer
+from lumo.render.sums import ResidualSums
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 TEAPOT = ROOT.parent / "shared" / "data" / "meshes" / "teapot.ply"
@@ -87,11 +88,11 @@ def cases(resolution):
 def step(renderer, x, repeats):
     """Median seconds, kernels and operations of one uncached Jacobian step."""
     for k in range(2):  # compiles, traces once where it may, and records a frozen pass
-        renderer._cache_x = None
+        renderer.forget()
         renderer.render_with_jacobian(x * (1 - 0.01 * k))
     times, kernels, ops = [], [], []
     for k in range(repeats):
-        renderer._cache_x = None
+        renderer.forget()
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history()
         t = time.perf_counter()
@@ -111,7 +112,7 @@ def recordings(renderer, x):
         renderer.traced(i)
     seconds = []
     for k in range(2):
-        renderer._cache_x = None
+        renderer.forget()
         t = time.perf_counter()
         renderer.render_with_jacobian(x * (1 + 0.01 * k))
         seconds.append(time.perf_counter() - t)
@@ -135,11 +136,11 @@ def sums_step(renderer, x, repeats):
 
 
 def plain_render(renderer, repeats):
-    renderer._render_all()
+    renderer.render_all()
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        renderer._render_all()
+        renderer.render_all()
         times.append(time.perf_counter() - t)
     return min(times)
 
@@ -167,7 +168,7 @@ def part1(args):
         t_g, k_g, o_g = step(general, x, args.repeats)
         t_t, k_t, o_t = step(traced, x, args.repeats)
         t_f, k_f, _ = step(frozen, x, args.repeats)
-        traced._traced.clear()  # trace again, compiled: what a later fit's trace costs
+        traced.traces.clear()  # trace again, compiled: what a later fit's trace costs
         traced.trace_seconds = 0.0
         traced.render_with_jacobian(x * 0.9)
         render = plain_render(general, args.repeats)
@@ -197,7 +198,7 @@ class Clock:
     first fit, so that the compiled solve calls the timed callbacks."""
 
     def __init__(self):
-        from lumo import bridge
+        from lumo.fitting import bridge
 
         self.callbacks = self.renderer = 0.0
         self._inside = False
@@ -278,9 +279,9 @@ def part2(args):
 
 
 def part3(args):
-    from lumo import bridge
-    from lumo.fitting import Problem
-    from lumo.solvers import solve_optimistix
+    from lumo.fitting import bridge
+    from lumo.fitting.problem import Problem
+    from lumo.fitting.solvers import solve_optimistix
 
     problem = Problem(lumo.load_spec(ROOT / "fits" / "phong_sphere.toml"))
     x0 = problem.x_init
@@ -339,7 +340,8 @@ def part3(args):
 
 def part4(args):
     """Where a whole fit's seconds go, median over `--repeats` fits after one untimed."""
-    from lumo import bridge, fitting, solvers
+    from lumo.fitting import bridge, solvers
+    from lumo.fitting.problem import Problem
 
     spent: dict[str, list[float]] = {}
 
@@ -382,17 +384,17 @@ def part4(args):
                 spent.clear()
                 spent.update({label: [0.0] for label in labels}, _calls=set())
                 traces = []
-                problem_init = fitting.Problem.__init__
+                problem_init = Problem.__init__
 
                 def init(self, *a, _init=problem_init, traces=traces, **kw):
                     _init(self, *a, **kw)
                     traces.append(self.renderer)
 
-                fitting.Problem.__init__ = init
+                Problem.__init__ = init
                 try:
                     result = lumo.fit(spec)
                 finally:
-                    fitting.Problem.__init__ = problem_init
+                    Problem.__init__ = problem_init
                 trace = traces[0].trace_seconds
                 setup, first, others, solve = (spent[label][0] for label in labels)
                 own = solve - first - others
@@ -407,7 +409,8 @@ def part4(args):
 
 
 def part5(args):
-    from lumo import backend, fitting
+    from lumo.fitting import run as fitting
+    from lumo.render import backend
 
     print(f"\n## The BLAS threads, {args.repeats} fits each, resolution {args.resolution}, "
           f"spp {args.spp}\n")

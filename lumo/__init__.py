@@ -11,13 +11,13 @@ plugins (`lumo_phong`, `lumo_cooktorrance`, `lumo_hall`, `lumo_blend`,
 needs it (`fit`, `jax_renderer`).
 """
 
-from lumo.backend import set_variant
 from lumo.errors import BackendError, ImageError, LumoError, SceneError, SpecError
+from lumo.fitting.result import FitResult
+from lumo.fitting.spec import FitSpec, ParameterSpec, TargetSpec, load_spec, parse_spec
 from lumo.io import read_exr, write_exr, write_json
-from lumo.problem import Renderer
-from lumo.result import FitResult
-from lumo.scene import load_scene
-from lumo.spec import FitSpec, ParameterSpec, TargetSpec, load_spec, parse_spec
+from lumo.render.backend import set_variant
+from lumo.render.renderer import Renderer
+from lumo.render.scene import load_scene
 
 __all__ = [
     "BackendError",
@@ -43,21 +43,21 @@ __all__ = [
 
 
 def fit(spec, **kwargs):
-    """Fit a `FitSpec` (or the path of a fit file); see `lumo.fitting.fit`."""
-    from lumo.fitting import fit as _fit
+    """Fit a `FitSpec` (or the path of a fit file); see `lumo.fitting.run.fit`."""
+    from lumo.fitting.run import fit as _fit
 
     return _fit(spec, **kwargs)
 
 
 def jax_renderer(renderer):
-    """The renderer as a JAX function; see `lumo.bridge.jax_renderer`."""
-    from lumo.bridge import jax_renderer as _jax_renderer
+    """The renderer as a JAX function; see `lumo.fitting.bridge.jax_renderer`."""
+    from lumo.fitting.bridge import jax_renderer as _jax_renderer
 
     return _jax_renderer(renderer)
 
 
 def _activate() -> None:
-    from lumo import backend
+    from lumo.render import backend
 
     try:
         backend.ensure_variant()

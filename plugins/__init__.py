@@ -3,7 +3,7 @@
 Each module defines its classes against the *current* Mitsuba variant (`mi.BSDF` is a
 different class in each variant) and registers them at its bottom. So `register()`
 executes every module afresh for the variant that is active; lumo calls it whenever
-the variant changes (`lumo.backend`).
+the variant changes (`lumo.render.backend`).
 """
 
 from __future__ import annotations

@@ -32,11 +32,16 @@ from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
 from lumo.plugins._mixture import base, shares
 from lumo.plugins._properties import choice, color, number
+from lumo.plugins.protocol import Lobe
 
 _NAME = "lumo_cooktorrance"
 
 
 class CookTorranceBSDF(base()):
+    # The image shows the specular lobe's weight as `ks F(eta)`.
+    LOBES = (Lobe("diffuse", ("kd",)),
+             Lobe("specular", ("ks",), shape=("roughness",), fresnel="eta", highlight=True))
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.kd = color(props, _NAME, "kd", 0.5)

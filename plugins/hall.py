@@ -35,6 +35,7 @@ from lumo.models import hall as model
 from lumo.models.phong import lobe_pdf, sample_lobe
 from lumo.plugins._mixture import INTERACTION, shares
 from lumo.plugins._properties import color, number
+from lumo.plugins.protocol import Lobe
 
 _NAME = "lumo_hall"
 _SIDES = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
@@ -52,6 +53,12 @@ _SMOOTH = 4  # the first four are smooth
 
 class HallBSDF(mi.BSDF):
     INTERACTION = INTERACTION
+    LOBES = (Lobe("diffuse", ("kd",)),
+             Lobe("specular", ("ks",), shape=("n",), highlight=True),
+             Lobe("diffuse transmission", ("kdt",)),
+             Lobe("transmitted highlight", ("kt",), shape=("nt",), highlight=True),
+             Lobe("mirror ray", ("ks_mirror",)),
+             Lobe("refracted ray", ("kt_refract",)))
 
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)

@@ -22,11 +22,15 @@ import mitsuba as mi
 from lumo.models import phong as model
 from lumo.plugins._mixture import base, shares
 from lumo.plugins._properties import choice, color, number
+from lumo.plugins.protocol import Lobe
 
 _NAME = "lumo_phong"
 
 
 class PhongBSDF(base()):
+    LOBES = (Lobe("diffuse", ("kd",)),
+             Lobe("specular", ("ks",), shape=("n",), highlight=True))
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.kd = color(props, _NAME, "kd", 0.5)

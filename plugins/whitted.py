@@ -46,8 +46,9 @@ what its live rays cost.
 It derives from Mitsuba's `ADIntegrator`, so `mi.render(scene, params)` differentiates
 it in forward and reverse mode.
 
-For fits, `schedule_trace(scene, sensor, seed, spp)` (then `dr.eval()` and `settle`)
-and `shade(scene, traced)` split a render in two: what no BSDF parameter moves (camera
+For fits it implements `lumo.plugins.protocol.TraceOnce`: `schedule_trace(scene, sensor,
+seed, spp)` (then `dr.eval()` and `finish_trace`) and `shade(scene, traced)` split a
+render in two: what no BSDF parameter moves (camera
 samples, first hits, light directions and radiance, the shadow rays' blockers and
 crossings) traced once, and the rest evaluated at the BSDFs' current parameters (with
 the tree of mirror and refracted rays traced anew). `lumo.Renderer` uses them; the
@@ -56,12 +57,11 @@ image is the one `sample` gives.
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import drjit as dr
 import mitsuba as mi
 
-from lumo.analysis import occluders, scene_bsdfs, scene_flags
+from lumo.plugins.protocol import Traced, interaction_fields, kept_interaction
+from lumo.plugins.scene import occluders, scene_bsdfs, scene_flags
 
 _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
 
@@ -176,7 +176,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         sampler draws, in the same order, as `sample`, so `shade` gives the image
         `mi.render` gives. Scheduled (`dr.schedule`), not evaluated: the traces of
         several scenes evaluated together (one `dr.eval()`) are one kernel; then
-        `settle` each."""
+        `finish_trace` each."""
         with dr.suspend_grad():
             sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
             ray, weight, pos = self.sample_rays(scene, sensor, sampler)
@@ -192,7 +192,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
             tree = traces and self.max_depth >= 2
             read = None if tree else _read(scene)
-            kept = si if read is None else _interaction({n: getattr(si, n) for n in read})
+            kept = si if read is None else kept_interaction({n: getattr(si, n) for n in read})
             traced = Traced(si=kept, bsdf=bsdf, shader=bsdf, valid=valid, emitted=emitted,
                             lights=lights, weight=weight, pos=pos,
                             wavelengths=ray.wavelengths, spp=spp,
@@ -201,11 +201,10 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos)
         return traced
 
-    def settle(self, scene, traced):
+    def finish_trace(self, scene, traced):
         """A trace from `schedule_trace`, once evaluated: without the lights that reach
-        no sample, and with the BSDF that shading calls (`_shader`). Its reductions
-        read the stored fields (before they were evaluated, each computed the
-        intersections again, in a kernel of its own)."""
+        no sample, and with the BSDF that shading calls (`_shader`). Called after the
+        trace is evaluated, its reductions read the stored fields."""
         lights = [light for light in traced.lights if dr.any(light[1])]
         return traced._replace(lights=lights, shader=_shader(scene, traced.bsdf, traced.valid))
 
@@ -246,8 +245,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def select(self, traced, index):
         """The camera samples `index` of a trace without filtered shadow rays, gathered
-        lazily: in a kernel that shades them, only what the shading reads is gathered
-        (a copy of every field of the trace cost more than it saved)."""
+        lazily: in a kernel that shades them, only what the shading reads is gathered."""
         def take(values):
             (value,) = values
             if value is None or dr.width(value) == 1:  # none, or one for all samples
@@ -407,22 +405,11 @@ def _read(scene) -> tuple[str, ...] | None:
     lumo's BSDFs declare), or None (all) where a BSDF does not say."""
     read = set()
     for bsdf in scene_bsdfs(scene):
-        fields = getattr(bsdf, "INTERACTION", None)
+        fields = interaction_fields(bsdf)
         if fields is None:
             return None
         read.update(fields)
     return tuple(sorted(read))
-
-
-def _interaction(fields):
-    """What a trace without a ray tree keeps of the first hits' interaction: `fields`
-    (name -> value, those `_read` names), and literal zeros for the rest. The rest is
-    most of it (an interaction has about 45 values a sample, lumo's BSDFs read the 3 of
-    `wi`), and a trace's fields are stored, joined, and handed to frozen passes."""
-    kept = dr.zeros(mi.SurfaceInteraction3f)
-    for name, value in fields.items():
-        setattr(kept, name, value)
-    return kept
 
 
 def _shader(scene, bsdf, valid):
@@ -433,37 +420,6 @@ def _shader(scene, bsdf, valid):
     # Opaque: a pointer as a literal would compile a kernel per instance.
     hit = [b for b in scene_bsdfs(scene) if dr.any(valid & (bsdf == dr.opaque(mi.BSDFPtr, b)))]
     return hit[0] if len(hit) == 1 else bsdf
-
-
-class Traced(NamedTuple):
-    """The camera samples of one render and what no BSDF parameter moves at them."""
-
-    si: mi.SurfaceInteraction3f
-    bsdf: mi.BSDFPtr
-    shader: object  # what `shade` calls at the first hits (`_shader`)
-    valid: mi.Bool
-    emitted: mi.Spectrum
-    lights: list  # per emitter that lights some sample: (wo, ok, radiance, crossings)
-    weight: mi.Spectrum
-    pos: mi.Vector2f
-    wavelengths: object
-    spp: int
-    sampler: object  # the sampler after the first hits' draws, for the tree; or None
-    filters: tuple  # `_rays`: (filtered, tested)
-    read: tuple | None  # the fields of `si` kept (`_read`), the rest zeros; or None: all
-
-    def packed(self) -> tuple:
-        """The trace as a frozen pass's input: of an interaction kept in part, only the
-        fields kept (a frozen function traverses every leaf of its inputs at each call,
-        and the literals of the rest cost as much as all else). `unpacked` undoes it."""
-        if self.read is None:
-            return tuple(self)
-        return tuple(self._replace(si={name: getattr(self.si, name) for name in self.read}))
-
-    @classmethod
-    def unpacked(cls, fields) -> Traced:
-        traced = cls(*fields)
-        return traced if traced.read is None else traced._replace(si=_interaction(traced.si))
 
 
 mi.register_integrator("lumo_whitted", lambda props: WhittedIntegrator(props))

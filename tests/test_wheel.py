@@ -30,7 +30,7 @@ scene = mi.load_string('''{XML}''')
 image = np.asarray(mi.render(scene, spp=1))
 print(lumo.__file__)
 print(image.shape, float(image.max()) > 0)
-print(pathlib.Path(lumo.spec.default_spec_path()).is_file())
+print(pathlib.Path(lumo.fitting.spec.default_spec_path()).is_file())
 """
 
 

@@ -21,7 +21,7 @@ Normalisations:
   `(K_d/pi + K_s (n+2)/(2 pi) (R.V)^n) (L.N)` for the mirror lobe. The mirror factor is
   exact at normal incidence (albedo 1 for `K_s = 1`); the half-vector factor is the usual
   approximation of the exact `(n+2)(n+4) / (8 pi (2^(-n/2) + n))`, whose albedo at normal
-  incidence overshoots 1 by up to 7.5% (n near 10; tests/test_phong_plugin.py, test06).
+  incidence overshoots 1 by up to 7.5% (n near 10; tests/plugins/test_plugin_phong.py, test01).
 """
 
 from __future__ import annotations

@@ -1,0 +1,85 @@
+"""The progress display of a batch: what it will do, a progress bar with an ETA and a
+line per fit as it ends, and a closing line.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+from lumo.batch.records import FAILED, FitOutcome
+
+
+class Display:
+    """A progress bar with an ETA, a line per fit as it ends, and a closing line."""
+
+    def __init__(self, total: int, *, quiet: bool, console=None):
+        from rich.console import Console
+
+        self.total, self.quiet = total, quiet
+        self.console = console or Console()
+        self.progress = None
+        self.counts: dict[str, int] = {}
+
+    def announce(self, fits: int, skipped: int, changed: int, output: pathlib.Path) -> None:
+        if self.quiet:
+            return
+        text = f"lumo batch: {fits} fits, {self.total} to run, {skipped} skipped (finished)"
+        if changed:
+            text += f"; {changed} run again (definition changed)"
+        self.console.print(text + f" -> {output}", markup=False, highlight=False)
+
+    def __enter__(self) -> Display:
+        if self.quiet or not self.total:
+            return self
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.progress = Progress(TextColumn("fitting"), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                 TextColumn("{task.fields[counts]}"), console=self.console)
+        self.progress.__enter__()
+        self.task = self.progress.add_task("fits", total=self.total, counts="")
+        return self
+
+    def done(self, outcome: FitOutcome) -> None:
+        self.counts[outcome.status] = self.counts.get(outcome.status, 0) + 1
+        if self.progress is None:
+            return
+        mark = "x" if outcome.status in FAILED else "+"
+        line = f"{mark} {outcome.name}: {outcome.status}"
+        if outcome.result is not None:
+            errors = [e for e in outcome.result.relative_errors().values() if e is not None]
+            line += f", {outcome.result.steps} steps"
+            line += f", max rel. error {max(errors):.1e}" if errors else ""
+        line += f" ({outcome.seconds:.1f} s)"
+        if outcome.error:
+            line += f": {outcome.error}"
+        self.progress.console.print(line, markup=False, highlight=False)
+        counts = ", ".join(f"{n} {s}" for s, n in sorted(self.counts.items()))
+        self.progress.update(self.task, advance=1, counts=counts)
+
+    def __exit__(self, *exc) -> None:
+        if self.progress is not None:
+            self.progress.__exit__(*exc)
+            self.progress = None
+
+    def close(self, report) -> None:
+        """The closing line, from the batch's `BatchReport`."""
+        if self.quiet:
+            return
+        counts = ", ".join(f"{n} {s}" for s, n in sorted(self.counts.items())) or "none"
+        text = f"lumo batch: ran {len(report.ran)} ({counts}), skipped {len(report.skipped)}"
+        if report.interrupted:
+            text += (f"; stopped by {report.interrupted}: run the same command again to "
+                     f"resume")
+        if report.failed:
+            text += f"; {len(report.failed)} failed (see their result.json and log.txt)"
+        self.console.print(text + f"; summary in {report.output / 'summary.md'}", markup=False,
+                           highlight=False)
+

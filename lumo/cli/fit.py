@@ -1,0 +1,84 @@
+"""`lumo fit [FIT.toml]`: one fit, with progress and a closing table."""
+
+from __future__ import annotations
+
+import pathlib
+
+from lumo.cli.options import common
+from lumo.fitting.solvers import METHODS
+
+
+def add_parser(commands) -> None:
+    p = commands.add_parser("fit",
+                            help="fit parameters to targets (default: fits/phong_sphere.toml)")
+    p.add_argument("fit", nargs="?", help="fit file (TOML); default: the embedded phong_sphere")
+    p.add_argument("-o", "--output", help="directory for result.json and the renders")
+    p.add_argument("--method", choices=METHODS, help="override [solver] method")
+    p.add_argument("--max-steps", type=int, help="override [solver] max_steps")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    common(p)
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.table import Table
+
+    from lumo.fitting.run import fit
+    from lumo.fitting.spec import default_spec_path, load_spec
+    from lumo.render import backend
+
+    backend.set_variant(args.variant)
+    path = pathlib.Path(args.fit) if args.fit else default_spec_path()
+    spec = load_spec(path)
+    console = Console(stderr=False)
+    method = args.method or spec.solver.method
+    console.print(f"[bold]lumo fit[/bold] {path} ({method})")
+    max_steps = args.max_steps or spec.solver.max_steps
+    columns = (TextColumn("{task.description}"), BarColumn(),
+               TextColumn("step {task.completed}/{task.total}"),
+               TextColumn("loss {task.fields[loss]:.3e}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True, disable=args.quiet) as progress:
+        task = progress.add_task("fitting", total=max_steps, loss=float("nan"))
+
+        def on_step(entry):
+            progress.update(task, completed=entry["step"], loss=entry["loss"])
+
+        result = fit(spec, method=args.method, max_steps=args.max_steps, on_step=on_step)
+
+    if not args.quiet:
+        for line in result.analysis:
+            console.print(line, style="dim", markup=False, highlight=False, soft_wrap=True)
+    table = Table(title=f"{result.method}: {result.status} after {result.steps} steps, "
+                        f"{result.renders} renders, {result.seconds:.2f} s")
+    for column in ("parameter", "truth", "start", "fitted", "std. error", "rel. error"):
+        table.add_column(column, justify="right" if column != "parameter" else "left")
+    errors = result.relative_errors()
+    unidentifiable = set((result.uncertainty or {}).get("unidentifiable", []))
+
+    def fmt(v):
+        if v is None:
+            return "-"
+        if isinstance(v, list):
+            return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
+        return f"{v:.6g}"
+
+    for name, p in result.parameters.items():
+        err = errors[name]
+        se = p.get("standard_error")
+        if any(label == name or label.startswith(f"{name}[") for label in unidentifiable):
+            se = "unidentifiable"
+        table.add_row(name, fmt(p["truth"]), fmt(p["init"]), fmt(p["value"]),
+                      se if isinstance(se, str) else fmt(se),
+                      "-" if err is None else f"{err:.2e}")
+    console.print(table)
+    if result.status != "successful":
+        console.print(f"{result.status}: {result.reason}")
+    if unidentifiable:
+        names = ", ".join(sorted(unidentifiable))
+        console.print(f"the targets carry no information about: {names}")
+    if args.output:
+        written = result.save(args.output)
+        console.print(f"wrote {written}")
+    return 0

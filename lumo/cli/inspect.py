@@ -1,0 +1,33 @@
+"""`lumo inspect SCENE.xml [FIT.toml]`: what the scene and the fit need."""
+
+from __future__ import annotations
+
+from lumo.cli.options import common, parse_sets
+
+
+def add_parser(commands) -> None:
+    p = commands.add_parser("inspect", help="what a scene (and a fit) needs")
+    p.add_argument("scene", help="Mitsuba XML scene")
+    p.add_argument("fit", nargs="?", help="fit file (TOML) whose parameters to show")
+    p.add_argument("--set", action="append", metavar="NAME=VALUE", help="a $name scene parameter")
+    common(p)
+    p.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from lumo.fitting.spec import load_spec
+    from lumo.render import backend
+    from lumo.render.analysis import analyse
+    from lumo.render.scene import load_scene
+
+    backend.set_variant(args.variant)
+    keys: list[str] = []
+    values = parse_sets(args.set)
+    if args.fit:
+        spec = load_spec(args.fit)
+        keys = [p.key for p in spec.parameters]
+        values = {**spec.scene_set, **values}
+    scene = load_scene(args.scene, values)
+    for line in analyse(scene, keys).lines():
+        print(line)
+    return 0

@@ -1,0 +1,227 @@
+"""The renderer as a JAX function: the one module that imports both JAX and Dr.Jit.
+
+Dr.Jit's `dr.wrap` lets Dr.Jit call JAX, not JAX call Dr.Jit, so lumo builds the
+other direction itself. If this looks like word soup, here is what is going on:
+
+- `jax.pure_callback` runs `Renderer.render_with_jacobian` on the host and returns the
+  images *and* their Jacobian `J` as primal outputs.
+- A `jax.custom_jvp` defines the tangent as `J @ t`, written in `jnp`. That is linear
+  in `t`, so JAX can transpose it: reverse mode (`jax.grad`, `jac="bwd"`, Dogleg,
+  BFGS) works, not only forward mode. A JVP that called back into Dr.Jit on the
+  tangents would not be transposable.
+- The primal alone (no derivative asked for) renders without the Jacobian.
+- `vmap_method="expand_dims"`: under `jax.vmap` the callback sees a leading batch axis
+  (of size 1 for unbatched arguments) and renders each row.
+- Renderers are looked up by an integer id that travels as an ordinary (traced)
+  argument, and the image shape is static: so one compiled JAX function serves every
+  renderer of the same shape.
+- A fit hands the solver its residuals reduced to `P + 1` numbers (`Residuals`), with
+  the full problem's loss, gradient and Gauss-Newton matrix: the solver's work and the
+  data that cross the callback per step do not grow with the pixels, and a second fit
+  with as many parameters compiles nothing, whatever its images.
+
+The renderer caches the last point, so repeated requests for the same Jacobian cost
+nothing. Importing this module enables float64 in JAX (`jax_enable_x64`): the
+solvers need it, the images stay float32 in Dr.Jit.
+"""
+
+from __future__ import annotations
+
+import functools
+import itertools
+import weakref
+from collections.abc import Callable
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from lumo.render.renderer import Renderer  # noqa: E402
+
+_REGISTRY: dict[int, object] = {}  # id -> a Renderer, or the Residuals of a fit
+_ids = itertools.count()
+
+
+def register(renderer) -> int:
+    """Make a `Renderer` (or `Residuals`) callable from JAX by id."""
+    rid = next(_ids)
+    _REGISTRY[rid] = renderer
+    return rid
+
+
+def unregister(rid: int) -> None:
+    _REGISTRY.pop(rid, None)
+
+
+def _rows(x: np.ndarray, rid: np.ndarray):
+    x = np.asarray(x)
+    rid = np.broadcast_to(np.asarray(rid), x.shape[:-1])
+    return x.shape[:-1], x.reshape(-1, x.shape[-1]), rid.reshape(-1)
+
+
+def _host_images(x, rid):
+    batch, rows, ids = _rows(x, rid)
+    out = [_REGISTRY[int(i)].render(row) for row, i in zip(rows, ids, strict=True)]
+    return np.stack(out).reshape(batch + out[0].shape).astype(x.dtype)
+
+
+def _host_images_and_jacobian(x, rid):
+    batch, rows, ids = _rows(x, rid)
+    images, jacobians = [], []
+    for row, i in zip(rows, ids, strict=True):
+        image, jac = _REGISTRY[int(i)].render_with_jacobian(row)
+        images.append(image)
+        jacobians.append(jac)
+    return (np.stack(images).reshape(batch + images[0].shape).astype(x.dtype),
+            np.stack(jacobians).reshape(batch + jacobians[0].shape).astype(x.dtype))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def render_by_id(x, rid, shape: tuple[int, ...]):
+    """The images `shape` of the registered renderer `rid` at physical values `x`."""
+    out = jax.ShapeDtypeStruct(shape, x.dtype)
+    return jax.pure_callback(_host_images, out, x, rid, vmap_method="expand_dims")
+
+
+@render_by_id.defjvp
+def _render_by_id_jvp(shape, primals, tangents):
+    x, rid = primals
+    t, _ = tangents
+    out = (jax.ShapeDtypeStruct(shape, x.dtype),
+           jax.ShapeDtypeStruct(shape + (x.shape[-1],), x.dtype))
+    images, jac = jax.pure_callback(_host_images_and_jacobian, out, x, rid,
+                                    vmap_method="expand_dims")
+    return images, jnp.tensordot(jac, t, axes=1)
+
+
+class Residuals:
+    """A fit's weighted residuals `sqrt(w) (render(x) - targets)` at the masked pixels,
+    handed to the solver reduced to `P + 1` numbers.
+
+    At each `x` the residual `r` (m entries) and its Jacobian `J` (m x P) become the
+    `P + 1` numbers `(0, ..., 0, |r|)` and a `(P + 1) x P` matrix `[M; g^T / |r|]`, with
+    `g = J^T r` and `M` the symmetric square root of `J^T J - g g^T / |r|^2` (positive
+    semi-definite: `g^T (J^T J)^+ g` is the part of `|r|^2` in the columns of `J`). The
+    loss `|r|^2`, the gradient `g` and the Gauss-Newton matrix `J^T J` are the full
+    problem's, so a solver that uses only these (Gauss-Newton, Levenberg-Marquardt,
+    dogleg, BFGS on the loss) takes the same steps, while its linear algebra and the
+    data it moves no longer grow with the pixel count. The reduction is unique and
+    moves continuously with `x`, and its residual changes between two points only by
+    the change in `|r|`: the solver's test on successive residuals (`atol + rtol |r|`)
+    is a test on the residual's norm, not on every pixel, where the float32 rounding
+    of one bright pixel alone can exceed `atol`.
+
+    Arguments:
+        renderer: gives `render_with_jacobian(x)`.
+        targets: `(targets, height, width, channels)`; weights: `sqrt(w)` per target;
+        mask: the residual's pixels, the targets' shape.
+        hook: `hook(x, loss)` after each evaluation (the fit's history).
+    """
+
+    def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
+        self.renderer = renderer
+        self.hook = hook
+        targets = np.asarray(targets, dtype=np.float64)
+        scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
+                                targets.shape)
+        # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then
+        # neither the images nor the Jacobian reach the host. Else the masked pixels'
+        # weights and targets, for the host's sums.
+        sums = getattr(renderer, "residual_sums", None)
+        self.sums = None if sums is None else sums(targets, scale * mask)
+        if self.sums is None:
+            self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
+            self.scale = scale.reshape(-1)[self.index]
+            self.targets = self.scale * targets.reshape(-1)[self.index]
+
+    def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+        """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""
+        images, jac = self.renderer.render_with_jacobian(x)
+        p = jac.shape[-1]
+        r = self.scale * images.reshape(-1).take(self.index) - self.targets
+        # One row per parameter: the sums below run along rows.
+        J = jac.reshape(-1, p).take(self.index, axis=0).T.astype(np.float64, order="C")
+        J *= self.scale
+        # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
+        # and a fit must land on the same bits wherever it runs; and in the solver's
+        # callback thread its worker spins after each call (see
+        # `lumo.fitting.run._one_blas_thread`).
+        return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
+                np.einsum("ji,ki->jk", J, J))
+
+    def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
+        squares, g, gram = self._host_sums(x) if self.sums is None else self.sums(x)
+        p = g.shape[0]
+        reduced = np.zeros(p + 1)
+        reduced_jac = np.zeros((p + 1, p))
+        if squares > 0:
+            norm = np.sqrt(squares)
+            reduced[p] = norm
+            reduced_jac[p] = g / norm
+            gram = gram - np.outer(g, g) / squares
+        lam, V = np.linalg.eigh(gram)
+        # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
+        reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)
+        if self.hook is not None:
+            self.hook(x, 0.5 * squares)
+        return reduced, reduced_jac
+
+
+def _host_reduced(xr):
+    """The reduced residuals of `xr`'s rows: the physical values, then the id of the
+    registered `Residuals` as the last entry (JAX puts each array it hands a callback
+    on its device, about 30 us an array: one array costs half of two)."""
+    xr = np.asarray(xr)
+    rows = xr.reshape(-1, xr.shape[-1])
+    out = [_REGISTRY[int(row[-1])].reduced(row[:-1]) for row in rows]
+    p, batch = xr.shape[-1] - 1, xr.shape[:-1]
+    return (np.stack([r for r, _ in out]).reshape(batch + (p + 1,)).astype(xr.dtype),
+            np.stack([j for _, j in out]).reshape(batch + (p + 1, p)).astype(xr.dtype))
+
+
+def _reduced_call(x, rid):
+    p = x.shape[-1]
+    out = (jax.ShapeDtypeStruct((p + 1,), x.dtype), jax.ShapeDtypeStruct((p + 1, p), x.dtype))
+    xr = jnp.concatenate([x, jnp.asarray(rid, x.dtype)[None]])
+    return jax.pure_callback(_host_reduced, out, xr, vmap_method="expand_dims")
+
+
+@jax.custom_jvp
+def reduced_residuals_by_id(x, rid):
+    """The reduced residual (`Residuals.reduced`) of the registered `Residuals` `rid` at
+    physical values `x`. The value alone costs a Jacobian too: the rotation is the
+    Jacobian's, so that value and derivative always agree."""
+    return _reduced_call(x, rid)[0]
+
+
+@reduced_residuals_by_id.defjvp
+def _reduced_jvp(primals, tangents):
+    x, rid = primals
+    t, _ = tangents
+    r, jac = _reduced_call(x, rid)
+    return r, jac @ t
+
+
+def jax_renderer(renderer: Renderer):
+    """A JAX function from physical parameter values to the rendered images.
+
+    Arguments:
+        renderer: a `lumo.Renderer` (its scenes and keys fix what is rendered).
+
+    Returns:
+        `render(x) -> images`, `x` of shape `(P,)` (`P = renderer.size`), images of
+        shape `(targets, height, width, channels)` in `x`'s dtype. It works under
+        `jax.jit`, `jax.grad`, `jax.jacfwd`, `jax.jacrev` and `jax.vmap`.
+    """
+    shape = tuple(renderer.render(renderer.current_values()).shape)
+    rid = register(renderer)
+
+    def render(x):
+        return render_by_id(x, jnp.asarray(rid, dtype=jnp.int32), shape)
+
+    weakref.finalize(render, unregister, rid)
+    return render

@@ -1,0 +1,276 @@
+"""What a fit's status claims, checked against what its targets support.
+
+A solver can stop `successful` on a parameter the targets say nothing about; the
+diagnosis names it (`unidentifiable`), and names targets the model cannot render
+(`constant_target`, `clipped_target`), a nearly singular Jacobian (`ill_conditioned`)
+and a noise-free synthetic fit that stopped above its noise (`local_minimum`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from lumo.fitting.problem import Problem
+from lumo.plugins import protocol
+
+ILL_CONDITIONED = 1e7  # condition number of the column-scaled Jacobian
+
+
+def _property(problem: Problem, key: str) -> tuple[object, str, str]:
+    """`(owner, prefix, name)`: the scene object that holds the fitted `key` (a BSDF
+    declares its lobes, `lumo.plugins.protocol`), the key's prefix and the property's
+    name."""
+    prefix, _, name = key.rpartition(".")
+    return problem.renderer.params[0].properties[key][2], prefix, name
+
+
+def _acts_through(owner, name: str) -> str | None:
+    """The coefficient that the property `name` acts on the image through (the weight
+    of the lobe it shapes: `ks` for `n`), or None."""
+    lobe = protocol.shaped_by(owner, name)
+    return None if lobe is None else lobe.weight
+
+
+def _scene_value(problem: Problem, x, key: str) -> float | None:
+    """The first component of `key`'s value: fitted, else the (first) scene's."""
+    fitted = dict(zip([p.key for p in problem.spec.parameters],
+                      problem.packing.unflatten(x).values(), strict=True))
+    if key in fitted:
+        return float(np.atleast_1d(fitted[key])[0])
+    scene = problem.renderer.params[0]
+    if key in scene.keys():
+        return float(np.asarray(scene[key]).reshape(-1)[0])
+    return None
+
+
+def _through_zero(problem: Problem, x) -> dict[str, str]:
+    """The fitted parameters whose coefficient is 0 (`n` where `ks` is), with a reason.
+
+    A fitted coefficient counts as 0 below 1e-4 of its range (a fit into a vanishing
+    lobe may stop just short of 0), a fixed one below 1e-6. Cook-Torrance's `ks` and
+    `eta`, both fitted, with `ks` at 0: the image says only that `ks F(eta)` is 0, which
+    `eta = 1` gives as well, so `ks` is named too."""
+    out = {}
+    ranges = {p.key: p.bounds[1] - p.bounds[0] for p in problem.spec.parameters}
+    fitted_keys = {p.key: p.name for p in problem.spec.parameters}
+    for p in problem.spec.parameters:
+        owner, bsdf, leaf = _property(problem, p.key)
+        coefficient = _acts_through(owner, leaf)
+        lobe = protocol.fresnel_of(owner, leaf)
+        fresnel = lobe is not None
+        if fresnel:
+            coefficient = lobe.weight
+        key = f"{bsdf}.{coefficient}"
+        value = None if coefficient is None else _scene_value(problem, x, key)
+        zero = 1e-4 * ranges[key] if key in ranges else 1e-6
+        if value is None:
+            continue
+        if abs(value) < zero:
+            out[p.name] = f"{p.name} unidentifiable: {coefficient} is 0"
+            if fresnel and key in fitted_keys:
+                ks = fitted_keys[key]
+                out[ks] = (f"{ks} unidentifiable: it fits 0, but eta = 1 (no Fresnel "
+                           f"reflection) gives the same image")
+        elif fresnel and key in fitted_keys:
+            # With both fitted, the lobe is weighted by ks F(eta), F(eta) from
+            # ((eta - 1) / (eta + 1))^2 at normal incidence: that weight at 0 (a fit
+            # on its way along ks F(eta) = 0 towards eta = 1) is ks at 0.
+            eta = _scene_value(problem, x, p.key)
+            weight = abs(value) * ((eta - 1.0) / (eta + 1.0)) ** 2
+            if weight < zero:
+                ks = fitted_keys[key]
+                out[p.name] = out[ks] = (
+                    f"{p.name} and {ks} unidentifiable: the lobe's weight ks F(eta) is "
+                    f"{weight:.2g} at normal incidence, as if ks were 0 or eta 1")
+    return out
+
+
+# A fitted coefficient within this many standard errors of 0 is consistent with 0 (at
+# about 95%): the targets do not show its lobe, so what acts through it is not identified.
+ZERO_WITHIN = 2.0
+
+
+def _consistent_with_zero(problem: Problem, x, uncertainty) -> dict[str, str]:
+    """The fitted parameters whose fitted coefficient (`ks` for `n`) is within
+    `ZERO_WITHIN` standard errors of 0 (but not 0 itself: `_through_zero`), with a
+    reason. The standard errors are the uncertainty's: clustered by target for
+    photographs, where the residuals are misfit more than noise."""
+    errors = dict(zip(uncertainty.labels, uncertainty.standard_errors, strict=True))
+    names = {p.key: p.name for p in problem.spec.parameters}
+    values = problem.packing.unflatten(x)
+    how = (f"clustered over {uncertainty.clusters} targets" if uncertainty.method == "clustered"
+           else "from the residuals' variance")
+    out = {}
+    for p in problem.spec.parameters:
+        owner, bsdf, leaf = _property(problem, p.key)
+        coefficient = names.get(f"{bsdf}.{_acts_through(owner, leaf)}")
+        lobe = protocol.shaped_by(owner, leaf)
+        if lobe is not None and f"{bsdf}.{lobe.fresnel}" in names:
+            continue  # the lobe's weight is ks F(eta): ks's error is the trade-off's
+        error = errors.get(coefficient)
+        if error is None or np.ndim(values[coefficient]) != 0:
+            continue
+        value = float(values[coefficient])
+        if abs(value) < ZERO_WITHIN * error:
+            out[p.name] = (f"{p.name} unidentifiable: {coefficient} = {value:.3g} ± {error:.2g} "
+                           f"is within {ZERO_WITHIN:g} standard errors of 0 ({how})")
+    return out
+
+
+# A parameter whose column of the Jacobian lives on fewer pixels than this (its
+# participation ratio, `(sum J^2)^2 / sum J^4`, over the channels) is not resolved by the
+# image: a highlight smaller than a pixel, caught by a sample or two. A fit then stops
+# where it started, or anywhere, and calls it converged.
+MIN_PIXELS = 1.25
+
+
+def _unresolved(problem: Problem, x) -> dict[str, float]:
+    """The components of a highlight's parameters whose (nonzero) Jacobian column covers
+    fewer than `MIN_PIXELS` pixels, with the number it covers. Uses the Jacobian at `x`
+    (cached by the fit)."""
+    squares = np.square(problem.jacobian_of_residuals(x).astype(np.float64))
+    total, fourth = squares.sum(axis=0), np.square(squares).sum(axis=0)
+    # Over all targets together: each view's pixels add to what the fit sees.
+    ratio = np.divide(total * total, fourth, out=np.zeros_like(total), where=fourth > 0)
+    pixels = ratio / problem.targets.shape[-1]
+    # The parameters of a highlight, which the test is for (eta's refraction, say, may
+    # rightly live on a few rim pixels).
+    highlight = []
+    for p, size in zip(problem.spec.parameters, problem.packing.sizes, strict=True):
+        owner, _, leaf = _property(problem, p.key)
+        highlight += [leaf in protocol.highlight_parameters(owner)] * size
+    return {label: float(k) for label, flagged, k in zip(problem.labels, highlight, pixels,
+                                                          strict=True)
+            if flagged and 0 < k < MIN_PIXELS}
+
+
+def _misfit(problem: Problem, x) -> str | None:
+    """Where every target is synthetic and rendered with the fit's own samples, the
+    residual at the truth is exactly the targets' noise: a residual well above it means
+    the fit stopped elsewhere (a local minimum, a start outside the basin)."""
+    spec = problem.spec
+    if (not all(t.synthetic for t in spec.targets) or spec.render.reseed
+            or spec.render.target_spp is not None or spec.render.target_seed is not None):
+        return None
+    residuals = problem.residual_numpy(x)
+    if residuals.size == 0:
+        return None
+    rms = float(np.sqrt(np.mean(np.square(residuals))))
+    scale = float(np.sqrt(np.mean(np.square(problem.targets[problem.masks]))))
+    noise = max(t.noise for t in spec.targets)
+    if rms > max(3.0 * noise, 1e-4 * scale):
+        return (f"a local minimum: the residuals' RMS is {rms:.3g} ({rms / scale:.2g} of the "
+                f"targets'), but the synthetic targets' noise is {noise:g}; start nearer")
+    return None
+
+
+def _target_trouble(problem: Problem) -> tuple[str, str] | None:
+    """A target image (read from a file) the model cannot render: constant (all black,
+    say), or clipped (many pixel values at exactly its maximum)."""
+    for i, t in enumerate(problem.spec.targets):
+        if t.synthetic:
+            continue
+        values = problem.targets[i][problem.masks[i]]
+        if values.size == 0:
+            continue
+        top = float(values.max())
+        if top == float(values.min()):
+            return "constant_target", (f"target {i} is constant ({top:g} everywhere): it "
+                                       f"shows no shading, so the fitted values do not "
+                                       f"describe the material")
+        count = int(np.count_nonzero(values == top))
+        if top > 0 and count >= max(8, 0.002 * values.size):
+            return "clipped_target", (f"target {i} has {count} pixel values at exactly its "
+                                      f"maximum {top:g}, as if clipped: the fit is biased; "
+                                      f"mask them out")
+    return None
+
+
+def disclaim(uncertainty, names):
+    """`uncertainty` with the parameters `names` (or their components) unidentifiable
+    too: no standard error, no correlations."""
+    labels = uncertainty.labels
+    drop = {i for i, label in enumerate(labels) if label in names or label.split("[")[0] in names}
+    extra = tuple(labels[i] for i in sorted(drop) if labels[i] not in uncertainty.unidentifiable)
+    if not extra:
+        return uncertainty
+    return dataclasses.replace(
+        uncertainty, unidentifiable=tuple(uncertainty.unidentifiable) + extra,
+        standard_errors=tuple(None if i in drop else se
+                              for i, se in enumerate(uncertainty.standard_errors)),
+        correlations=tuple(tuple(None if i in drop or j in drop else c
+                                 for j, c in enumerate(row))
+                           for i, row in enumerate(uncertainty.correlations)))
+
+
+def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, list[str]]:
+    """The fit's status, a sentence saying why, and the parameters it names
+    unidentifiable, where the solver's own status would claim more than the targets
+    support.
+
+    A solver can report `successful` on a parameter the targets say nothing about (it
+    stopped moving because nothing moves it): that fit is `unidentifiable`, naming
+    the parameters and, where lumo knows it, the reason ("n unidentifiable: ks is 0",
+    also when `ks` ends at 0 and the Jacobian still has a sliver of `n`, or when `ks`
+    is within `ZERO_WITHIN` standard errors of 0 in a converged fit, which for
+    photographs are clustered by target (`lumo.fitting.uncertainty`); "the highlight
+    covers no pixel" where a parameter's column of the Jacobian spans under
+    `MIN_PIXELS` pixels, a highlight smaller than a pixel). A nearly
+    singular Jacobian makes it `ill_conditioned`. A target image that the model cannot
+    render makes it `constant_target` (an image with one value everywhere, all black
+    included) or `clipped_target` (many values at exactly the image's maximum); the
+    reasons for unidentifiable parameters follow. A `successful` fit to noise-free
+    synthetic targets that ends with residuals above their noise is a `local_minimum`.
+    """
+    through_zero = _through_zero(problem, x)
+    unresolved = _unresolved(problem, x)
+    # The covariance describes the estimate at a minimum only: a fit stopped short
+    # has residuals, and standard errors, that say where it stopped.
+    near_zero = _consistent_with_zero(problem, x, uncertainty) \
+        if status == "successful" else {}
+    names = list(uncertainty.unidentifiable)
+    names += [name for name in [*through_zero, *unresolved, *near_zero] if name not in names]
+    reasons = []
+    for name in names:
+        p = next(p for p in problem.spec.parameters if name.split("[")[0] == p.name)
+        owner, bsdf, leaf = _property(problem, p.key)
+        # The lobe this parameter weights, and the Fresnel index that multiplies it.
+        lobe = protocol.weighted_by(owner, leaf)
+        fresnel = None if lobe is None or lobe.fresnel is None else lobe.fresnel
+        eta = None if fresnel is None else _scene_value(problem, x, f"{bsdf}.{fresnel}")
+        if p.name in through_zero:
+            reasons.append(through_zero[p.name])
+        elif p.name in near_zero:
+            reasons.append(near_zero[p.name])
+        elif name in unresolved:
+            reasons.append(f"{name} unidentifiable: the targets see it in about "
+                           f"{unresolved[name]:.1f} pixels (the highlight covers no pixel); "
+                           f"raise the resolution or spp")
+        elif _acts_through(owner, leaf) is not None:
+            reasons.append(f"{name} unidentifiable: the highlight covers no pixel, or "
+                           f"the targets do not depend on it")
+        elif eta is not None and abs(eta - 1) < 1e-3:
+            reasons.append(f"{name} unidentifiable: eta is 1, so Fresnel reflects nothing")
+        else:
+            reasons.append(f"{name} unidentifiable: the targets do not depend on it")
+    reasons = list(dict.fromkeys(reasons))  # one sentence may name two parameters
+    trouble = _target_trouble(problem)
+    if trouble is not None:
+        return trouble[0], "; ".join([trouble[1]] + reasons), names
+    if names:
+        return "unidentifiable", "; ".join(reasons), names
+    misfit = _misfit(problem, x) if status == "successful" else None
+    if misfit is not None:
+        return "local_minimum", misfit, names
+    if uncertainty.condition > ILL_CONDITIONED:
+        return "ill_conditioned", (f"ill-conditioned: the Jacobian's condition number is "
+                                   f"{uncertainty.condition:.2g}"), names
+    messages = {
+        "successful": "converged within the solver's tolerance",
+        "max_steps_reached": "stopped at max_steps before converging",
+        "nonlinear_divergence": "the solver diverged",
+        "nonfinite": "non-finite values appeared during the solve",
+    }
+    return status, messages.get(status, status), names

@@ -1,0 +1,187 @@
+"""One fit's problem: the scenes, the renderer, the targets and the packing.
+
+Residuals are `sqrt(weight) * (render - target)` over the masked pixels of every
+target, concatenated; the loss is half their sum of squares. Where the renderer traces
+once, the pixels that no fitted material covers are left out of the masks: no
+parameter moves them.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from lumo.errors import SpecError
+from lumo.fitting.params import Packing
+from lumo.fitting.photometric import read_mask, read_target
+from lumo.fitting.reference import render_reference
+from lumo.fitting.spec import FitSpec
+from lumo.fitting.uncertainty import covariance
+from lumo.io import read_exr
+from lumo.render.renderer import Renderer
+from lumo.render.scene import load_scene
+
+
+class Problem:
+    """The scenes, the renderer, the targets and the packing of one fit."""
+
+    def __init__(self, spec: FitSpec):
+        self.spec = spec
+        self.packing = Packing(spec.parameters)
+        scenes = [load_scene(spec.scene, {**spec.scene_set, **t.set}) for t in spec.targets]
+        self.renderer = Renderer(scenes, self.packing.keys, spp=spec.render.spp,
+                                 seed=spec.render.seed, resolution=spec.render.resolution,
+                                 reseed=spec.render.reseed, specialise=spec.render.specialise,
+                                 source=spec.source)
+        if self.renderer.size != sum(self.packing.sizes):
+            for p in spec.parameters:
+                width = 3 if any(c.key == p.key and c.channel is not None
+                                 for c in self.renderer.components) else 1
+                if width != len(np.atleast_1d(p.init)):
+                    raise SpecError(
+                        f"'{p.key}' has {width} components, init has "
+                        f"{len(np.atleast_1d(p.init))}", file=spec.source,
+                        field=f"parameters.{p.name}.init")
+        scene_values = self.renderer.current_values()
+        truth = []
+        i = 0
+        for p, size in zip(spec.parameters, self.packing.sizes, strict=True):
+            truth.append(scene_values[i:i + size] if p.truth is None else p.truth)
+            i += size
+        self.x_truth = self.packing.flatten(truth)
+        self.x_init = self.packing.flatten([p.init for p in spec.parameters])
+        self.targets, self.masks = self._targets()
+        # Pixels that no fitted material reaches are constant in every parameter: they
+        # leave the residual and the Jacobian (only when the scenes are traced once).
+        coverage = self.renderer.coverage()
+        if coverage is not None:
+            self.masks = self.masks & coverage
+        self.sqrt_w = np.array([np.sqrt(t.weight) for t in spec.targets])
+        self.renderer.renders = 0  # the targets' renders are not the fit's
+
+    def _targets(self):
+        spec = self.spec
+        synthetic = None
+        # The render at the start gives the shape, and is the one that
+        # `plain_render_seconds` (and the solver's first step) would make anyway.
+        shape = self.renderer.render(self.x_init).shape[1:]
+        images, masks = [], []
+        for i, t in enumerate(spec.targets):
+            unclipped = None  # a photograph's pixels that are not clipped
+            if t.synthetic:
+                if synthetic is None:
+                    synthetic = self._synthetic()
+                image = synthetic[i]
+                if t.noise > 0:
+                    rng = np.random.default_rng(t.noise_seed)
+                    image = image + rng.normal(0.0, t.noise, image.shape).astype(np.float32)
+                images.append(image)
+            elif t.reference is not None:
+                images.append(render_reference(spec, t, shape, field=f"targets[{i}].reference"))
+            elif t.image.suffix.lower() == ".png":
+                # A photograph: linear, normalised by its light's intensity; clipped
+                # pixels take no part (lumo.fitting.photometric).
+                image, unclipped = read_target(t.image, shape=shape,
+                                               field=f"targets[{i}].image")
+                images.append(image)
+            else:
+                images.append(read_exr(t.image, shape=shape, field=f"targets[{i}].image"))
+            if t.mask is not None:
+                if t.mask.suffix.lower() == ".png":
+                    mask = read_mask(t.mask)
+                else:
+                    mask = read_exr(t.mask, field=f"targets[{i}].mask")[..., 0] > 0
+                if mask.shape != shape[:2]:
+                    raise SpecError(f"mask is {mask.shape[1]}x{mask.shape[0]}, the sensor "
+                                    f"{shape[1]}x{shape[0]}", file=t.mask,
+                                    field=f"targets[{i}].mask")
+                masks.append(np.broadcast_to(mask[..., None], shape))
+            else:
+                masks.append(np.ones(shape, dtype=bool))
+            if unclipped is not None:
+                masks[-1] = masks[-1] & unclipped[..., None]
+        return np.stack(images).astype(np.float64), np.stack(masks)
+
+    def _synthetic(self) -> np.ndarray:
+        """The targets rendered at the truth, with `target_spp` and `target_seed`."""
+        r, render = self.renderer, self.spec.render
+        r.values.assign_vector(self.x_truth)
+        return r.render_all(spp=render.target_spp or r.spp,
+                            seed=r.seed if render.target_seed is None else render.target_seed)
+
+    def residual_numpy(self, x) -> np.ndarray:
+        images = self.renderer.render(x).astype(np.float64)
+        r = self.sqrt_w[:, None, None, None] * (images - self.targets)
+        return r[self.masks]
+
+    def loss(self, x) -> float:
+        r = self.residual_numpy(x)
+        return float(0.5 * np.sum(r * r))
+
+    @property
+    def labels(self) -> list[str]:
+        """A name per component: the parameter's, with `[r]`, `[g]`, `[b]` for RGB."""
+        labels = []
+        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
+            labels += [p.name] if size == 1 else [f"{p.name}[{c}]" for c in "rgb"]
+        return labels
+
+    def relative_errors(self, x) -> dict[str, float] | None:
+        """Per parameter, `max |x - truth| / |truth|` over its components; None if any
+        truth is unknown."""
+        if any(p.truth is None for p in self.spec.parameters):
+            return None
+        values, truths = self.packing.unflatten(x), self.packing.unflatten(self.x_truth)
+        return {name: float(np.max(np.abs(np.subtract(values[name], truths[name]))
+                                   / np.maximum(np.abs(truths[name]), 1e-30)))
+                for name in values}
+
+    def plain_render_seconds(self, repeats: int = 3) -> float:
+        """The time of one plain render of every target at the initial values (the
+        unit of render equivalents); measured here, not counted as the fit's."""
+        renders = self.renderer.renders
+        self.renderer.render(self.x_init)  # compiled already by `_targets`: a cache hit
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            self.renderer.render_all()
+            times.append(time.perf_counter() - t)
+        self.renderer.renders = renders
+        return min(times)
+
+    def jacobian_of_residuals(self, x) -> np.ndarray:
+        """`d r / d x` (m, p) in physical units."""
+        _, jac = self.renderer.render_with_jacobian(x)
+        return (self.sqrt_w[:, None, None, None, None] * jac)[self.masks]
+
+    def uncertainty(self, x):
+        scales = []
+        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
+            lo, hi = p.bounds
+            scales += [hi - lo if np.isfinite(hi - lo) else 1.0] * size
+        # Residuals against photographs or another model's renders are misfit more than
+        # noise, correlated within each image: the covariance is clustered by target.
+        clusters = None
+        if not any(t.synthetic for t in self.spec.targets):
+            index = np.arange(len(self.spec.targets))[:, None, None, None]
+            clusters = np.broadcast_to(index, self.masks.shape)[self.masks]
+        return covariance(self.jacobian_of_residuals(x), self.residual_numpy(x), self.labels,
+                          scales=scales, clusters=clusters)
+
+    def parameters_json(self, x, uncertainty=None) -> dict:
+        values = self.packing.unflatten(x)
+        inits = self.packing.unflatten(self.x_init)
+        out = {}
+        i = 0
+        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
+            truth = None if p.truth is None else (list(p.truth) if isinstance(p.truth, tuple)
+                                                 else p.truth)
+            se = None
+            if uncertainty is not None:
+                chunk = list(uncertainty.standard_errors[i:i + size])
+                se = None if any(s is None for s in chunk) else (chunk[0] if size == 1 else chunk)
+            i += size
+            out[p.name] = {"value": values[p.name], "init": inits[p.name], "truth": truth,
+                           "standard_error": se, "key": p.key}
+        return out

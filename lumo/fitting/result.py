@@ -1,0 +1,103 @@
+"""`FitResult`: what a fit found, how it ended, and what it cost."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from lumo.io import write_exr, write_json
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """The outcome of one fit.
+
+    Attributes:
+        status: how the fit ended (`successful`, `max_steps_reached`,
+            `unidentifiable`, `ill_conditioned`, or optimistix's name for another
+            outcome); never an exception. reason: a sentence saying why.
+        steps: solver steps taken; renders: primal renders plus forward/reverse passes.
+        seconds: wall-clock time of the solve (scene loading and targets excluded).
+        parameters: per name, `{"value", "init", "truth"}` in physical units (a float,
+            or a list for RGB); `truth` is None where unknown.
+        history: per step, `{"step", "seconds", "renders", "loss", "values"}`.
+        method: the solver's name; loss: the final `0.5 * sum(r^2)`.
+        render_seconds: one plain render of every target, the unit of render
+            equivalents (`seconds / render_seconds`).
+        uncertainty: standard errors, correlations and unidentifiable parameters
+            from the Jacobian at the solution (`lumo.fitting.uncertainty`).
+        settings: `spp`, `resolution` `[w, h]`, `seed` and the number of `targets`.
+        residual_count: the number of residuals (image RMSE = `sqrt(2 loss / count)`).
+        images, targets: the final renders and the targets, `(targets, h, w, c)`.
+        analysis: what the scene needs and what the fit left out (`lumo inspect`'s
+            lines for the first target's scene).
+    """
+
+    status: str
+    steps: int
+    renders: int
+    seconds: float
+    parameters: dict[str, dict[str, Any]]
+    history: list[dict[str, Any]]
+    method: str
+    loss: float
+    reason: str = ""
+    render_seconds: float | None = None
+    settings: dict[str, Any] | None = None
+    residual_count: int | None = None
+    uncertainty: dict[str, Any] | None = None
+    images: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    targets: np.ndarray | None = dataclasses.field(default=None, repr=False)
+    source: str | None = None
+    analysis: tuple[str, ...] = ()
+
+    @property
+    def values(self) -> dict[str, Any]:
+        return {name: p["value"] for name, p in self.parameters.items()}
+
+    def relative_errors(self) -> dict[str, float | None]:
+        """`max |value - truth| / |truth|` per parameter, None where truth is unknown."""
+        errors: dict[str, float | None] = {}
+        for name, p in self.parameters.items():
+            if p["truth"] is None:
+                errors[name] = None
+                continue
+            value, truth = np.atleast_1d(p["value"]), np.atleast_1d(p["truth"])
+            errors[name] = float(np.max(np.abs(value - truth) / np.maximum(np.abs(truth), 1e-30)))
+        return errors
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "method": self.method,
+            "steps": self.steps,
+            "renders": self.renders,
+            "seconds": self.seconds,
+            "render_seconds": self.render_seconds,
+            "render_equivalents": (None if not self.render_seconds
+                                   else self.seconds / self.render_seconds),
+            "loss": self.loss,
+            "residual_count": self.residual_count,
+            "settings": self.settings,
+            "parameters": self.parameters,
+            "relative_errors": self.relative_errors(),
+            "uncertainty": self.uncertainty,
+            "history": self.history,
+            "source": self.source,
+            "analysis": list(self.analysis),
+        }
+
+    def save(self, directory) -> pathlib.Path:
+        """Write `result.json` and the final renders and residuals (EXR) to `directory`."""
+        directory = pathlib.Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        if self.images is not None:
+            for i, image in enumerate(self.images):
+                write_exr(directory / f"render_{i}.exr", image)
+                if self.targets is not None:
+                    write_exr(directory / f"residual_{i}.exr", image - self.targets[i])
+        return write_json(directory / "result.json", self.to_json())

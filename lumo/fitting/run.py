@@ -1,0 +1,213 @@
+"""`fit()`: a fit definition in, a `FitResult` out.
+
+The data flow: `FitSpec` -> one scene per target (the target's `set` values applied)
+-> a `Renderer` over the fitted keys -> the targets (rendered at the truth, or read
+from EXR) -> the parameters packed into an unconstrained `u` -> the solver -> the
+physical values, status, history and final renders.
+
+The problem and its residuals are `lumo.fitting.problem`'s; the checks of the status
+`lumo.fitting.diagnosis`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+import time
+from collections.abc import Callable
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from lumo.errors import SpecError
+from lumo.fitting.diagnosis import diagnose, disclaim
+from lumo.fitting.problem import Problem
+from lumo.fitting.result import FitResult
+from lumo.fitting.solvers import METHODS, Solution, solve_adam
+from lumo.fitting.spec import FitSpec, load_spec, validate_spec
+from lumo.render import backend
+from lumo.render.analysis import analyse
+from lumo.render.arrays import aligned
+
+
+def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
+        max_steps: int | None = None, variant: str | None = None,
+        on_step: Callable[[dict], None] | None = None) -> FitResult:
+    """Recover the parameters of `spec` from its targets.
+
+    Arguments:
+        spec: a `FitSpec`, or the path of a fit file (TOML).
+        method: overrides `[solver] method` (`lm` or `adam`).
+        max_steps: overrides `[solver] max_steps`.
+        variant: the Mitsuba variant (default: the active one, else `LUMO_VARIANT`).
+        on_step: called after every step with its history entry (for progress).
+
+    Returns:
+        A `FitResult`; a fit that does not converge says so in its `status`.
+
+    Raises:
+        SpecError, SceneError, ImageError: bad input, named by file, field and value.
+    """
+    if not isinstance(spec, FitSpec):
+        spec = load_spec(spec)
+    else:
+        validate_spec(spec)  # built in Python: the checks a fit file gets
+    if method is not None or max_steps is not None:
+        solver = spec.solver
+        spec = spec.replace(solver=dataclasses.replace(
+            solver, method=method or solver.method, max_steps=max_steps or solver.max_steps))
+    if spec.solver.method not in METHODS:
+        raise SpecError(f"unknown method {spec.solver.method!r}", file=spec.source,
+                        field="solver.method")
+    if variant is not None:
+        backend.set_variant(variant)
+    else:
+        backend.ensure_variant()
+    with _one_blas_thread():
+        return _fit(spec, on_step)
+
+
+def _one_blas_thread():
+    """The BLAS libraries (NumPy's, and SciPy's under JAX's LAPACK calls) on one thread
+    while a fit runs: its matrices have a few rows or columns, and an OpenBLAS worker
+    that ran spins for a while after, taking a core from Dr.Jit's kernels on a machine
+    with few cores (`benchmarks/specialise.py --part 5` measures fits both ways). A
+    library loaded during a fit (SciPy's, at JAX's first LAPACK call) is held from the
+    next fit on."""
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def _fit(spec: FitSpec, on_step) -> FitResult:
+    problem = Problem(spec)
+    renderer, packing = problem.renderer, problem.packing
+    u0 = packing.to_unconstrained(problem.x_init)
+    render_seconds = problem.plain_render_seconds()
+    # The trace done once (when the problem found the covered pixels) is the fit's.
+    start = time.perf_counter() - renderer.trace_seconds
+
+    def physical(u) -> np.ndarray:
+        return np.array([float(v) for v in packing.to_physical(list(u), np)])
+
+    def record(u, loss=None, x=None, at=None) -> dict:
+        """The history entry at `u` (or `x`), as of now or of `at` (a time and the
+        renders then)."""
+        now, renders = (time.perf_counter(), renderer.renders) if at is None else at
+        seconds = now - start
+        x = physical(u) if x is None else np.asarray(x, dtype=np.float64)
+        return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
+                "renders": renders,
+                "loss": problem.loss(x) if loss is None else float(loss),
+                "values": packing.unflatten(x),
+                "errors": problem.relative_errors(x)}
+
+    if spec.solver.method == "adam":
+        solution = _adam(problem, u0, record, on_step)
+    else:
+        solution = _optimistix(problem, u0, record, on_step)
+    seconds = time.perf_counter() - start
+
+    x = physical(solution.u)
+    images = renderer.render(x)
+    renders = renderer.renders
+    # The analysis at the solution costs one Jacobian; it is not part of the solve's
+    # seconds and renders.
+    uncertainty = problem.uncertainty(x)
+    status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
+    # What the diagnosis names unidentifiable gets no standard error either.
+    uncertainty = disclaim(uncertainty, unidentifiable)
+    return FitResult(
+        status=status,
+        reason=reason,
+        steps=solution.steps,
+        renders=renders,
+        seconds=seconds,
+        render_seconds=render_seconds,
+        settings={"spp": spec.render.spp, "seed": spec.render.seed,
+                  "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
+                  "targets": len(spec.targets)},
+        residual_count=int(problem.masks.sum()),
+        parameters=problem.parameters_json(x, uncertainty),
+        uncertainty=uncertainty.to_json(),
+        history=solution.history,
+        method=spec.solver.method,
+        loss=problem.loss(x),
+        images=images,
+        targets=problem.targets.astype(np.float32),
+        source=None if spec.source is None else str(spec.source),
+        analysis=tuple(analyse(renderer.scenes[0], packing.keys).lines()),
+    )
+
+
+def _optimistix(problem: Problem, u0, record, on_step):
+    from lumo.fitting import bridge
+    from lumo.fitting.solvers import solve_optimistix
+
+    history: list[dict] = []
+    steps: list[tuple] = []  # (x, loss, (time, renders)) of the steps not recorded yet
+
+    def hook(x, loss):
+        # Once per Jacobian, i.e. once per solver step, at the point it evaluates. The
+        # entries are made after the solve, unless a caller watches the steps.
+        steps.append((np.array(x, dtype=np.float64), loss,
+                      (time.perf_counter(), problem.renderer.renders)))
+        if on_step:
+            entries()
+            on_step(history[-1])
+
+    def entries():
+        for x, loss, at in steps:
+            history.append(record(None, loss, x=x, at=at))
+            history[-1]["step"] = len(history) - 1
+        steps.clear()
+
+    codes, lo, hi = problem.packing.arrays()
+    rid = bridge.register(bridge.Residuals(problem.renderer, problem.targets, problem.sqrt_w,
+                                           problem.masks, hook))
+    try:
+        # NumPy arrays: the compiled solve takes them as they are (each `jnp.asarray`
+        # dispatched a conversion of its own).
+        args = (np.asarray(rid, dtype=np.int32), np.asarray(codes), np.asarray(lo),
+                np.asarray(hi))
+        spec = problem.spec.solver
+        u, status, count = solve_optimistix(u0, args, method=spec.method,
+                                            max_steps=spec.max_steps, rtol=spec.rtol,
+                                            atol=spec.atol)
+    finally:
+        bridge.unregister(rid)
+    entries()
+    return Solution(u, status, count, history)
+
+
+def _adam(problem: Problem, u0, record, on_step):
+    renderer, packing = problem.renderer, problem.packing
+    targets = [aligned(t.astype(np.float32), mi.TensorXf) for t in problem.targets]
+    weights = [aligned((w * w * m).astype(np.float32), mi.TensorXf)
+               for w, m in zip(problem.sqrt_w, problem.masks, strict=True)]
+
+    name = problem.spec.solver.adam_integrator
+    try:
+        # Mitsuba's usual workflow renders with its own integrator (`prb`).
+        integrator = None if name is None else mi.load_dict({"type": name})
+    except RuntimeError as exc:
+        raise SpecError(f"Mitsuba has no integrator {name!r}", file=problem.spec.source,
+                        field="solver.adam_integrator") from exc
+
+    def loss_and_backward(u):
+        components = [dr.gather(mi.Float, u, i) for i in range(renderer.size)]
+        renderer.assign(packing.to_physical(components, dr))
+        loss = mi.Float(0.0)
+        seed = renderer.next_seed()
+        for scene, params, target, weight in zip(renderer.scenes, renderer.params, targets,
+                                                 weights, strict=True):
+            image = mi.render(scene, params, spp=renderer.spp, seed=seed, integrator=integrator)
+            loss += 0.5 * dr.sum(weight * dr.square(image - target), axis=None)
+        dr.backward(loss)
+        renderer.renders += 2 * len(renderer.scenes)  # a primal and a reverse pass each
+        return float(np.asarray(loss).reshape(-1)[0])
+
+    spec = problem.spec.solver
+    return solve_adam(loss_and_backward, u0, max_steps=spec.max_steps,
+                      learning_rate=spec.learning_rate, rtol=spec.rtol, atol=spec.atol,
+                      record=record, on_step=on_step)

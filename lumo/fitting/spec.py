@@ -1,0 +1,436 @@
+"""Fit definitions: a TOML file (or Python values) becomes one validated, frozen `FitSpec`.
+
+The format (paths are relative to the fit file):
+
+    [scene]
+    file = "../scenes/phong_sphere.xml"     # a Mitsuba XML scene
+    [scene.set]                             # values for the scene's $name parameters
+    resolution = 64
+
+    [[targets]]                             # one or more
+    image = "target.exr"                    #   an EXR image (or a PNG photograph,
+                                            #   lumo.fitting.photometric.read_target), or
+    synthetic = true                        #   rendered at each parameter's truth, or
+    reference = "measured.xml"              #   another scene's render (values < 0
+    reference_set = { material = "x" }      #   clamped to 0), with its own values
+    set = { light_x = -3 }                  #   optional $name values for this target
+    mask = "mask.exr"                       #   optional: pixels > 0 take part
+    weight = 1.0                            #   optional weight of its residuals
+    noise = 0.01                            #   optional: Gaussian noise of this sigma
+    noise_seed = 0                          #   added to a synthetic target
+
+    [parameters.ks]                         # one table per fitted parameter
+    key = "mat.ks"                          #   a mi.traverse key
+    init = 0.2
+    bounds = [0.0, 1.0]
+    truth = 0.4                             #   optional
+    transform = "fold"                      #   optional: bounded | fold | log | identity
+
+    [solver]
+    method = "lm"                           # lm | gn | dogleg | bfgs | adam
+    max_steps = 50
+    rtol = 1e-8                             # optional: stop when, between steps,
+    atol = 1e-8                             #   u and |residual| change < atol + rtol|.|
+    learning_rate = 0.05                    # optional, adam only
+    adam_integrator = "prb"                 # optional, adam only: render with this
+                                            #   Mitsuba integrator (default the scene's)
+
+    [render]
+    spp = 4
+    seed = 0
+    resolution = [64, 64]                   # optional: overrides the film's size
+    reseed = false                          # optional: new samples at every evaluation
+    specialise = true                       # optional: trace once where the scene allows
+    target_spp = 256                        # optional: spp and seed of synthetic
+    target_seed = 1                         #   targets (default: the fit's own)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+import tomllib
+from importlib import resources
+from typing import Any
+
+from lumo.errors import SpecError, did_you_mean
+from lumo.fitting.params import TRANSFORMS
+from lumo.fitting.solvers import METHODS
+
+Scalar = float | tuple[float, ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class TargetSpec:
+    image: pathlib.Path | None = None
+    synthetic: bool = False
+    set: dict[str, Any] = dataclasses.field(default_factory=dict)
+    mask: pathlib.Path | None = None
+    weight: float = 1.0
+    noise: float = 0.0
+    noise_seed: int = 0
+    reference: pathlib.Path | None = None
+    reference_set: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class ParameterSpec:
+    name: str
+    key: str
+    init: Scalar
+    bounds: tuple[float, float]
+    truth: Scalar | None = None
+    transform: str = "bounded"
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverSpec:
+    method: str = "lm"
+    max_steps: int = 100
+    rtol: float = 1e-8
+    atol: float = 1e-8
+    learning_rate: float = 0.05
+    adam_integrator: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderSpec:
+    spp: int = 4
+    seed: int = 0
+    resolution: tuple[int, int] | None = None
+    reseed: bool = False
+    target_spp: int | None = None
+    specialise: bool = True
+    target_seed: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class FitSpec:
+    scene: pathlib.Path
+    targets: tuple[TargetSpec, ...]
+    parameters: tuple[ParameterSpec, ...]
+    scene_set: dict[str, Any] = dataclasses.field(default_factory=dict)
+    solver: SolverSpec = SolverSpec()
+    render: RenderSpec = RenderSpec()
+    source: pathlib.Path | None = None
+
+    def replace(self, **changes) -> FitSpec:
+        return dataclasses.replace(self, **changes)
+
+
+def default_transform(bounds: tuple[float, float]) -> str:
+    """`log` for a positive range spanning two decades or more (an exponent `n`),
+    `fold` for a finite range from 0 (a coefficient such as `ks` in [0, 1], which a fit
+    must be able to end on exactly 0: the sigmoid of `bounded` reaches its bounds only
+    at infinity), `bounded` for any other finite range, else `identity`."""
+    lo, hi = bounds
+    if lo > 0 and math.isfinite(hi) and hi / lo >= 100:
+        return "log"
+    if lo == 0 and math.isfinite(hi):
+        return "fold"
+    if math.isfinite(lo) and math.isfinite(hi):
+        return "bounded"
+    return "identity"
+
+
+# --------------------------------------------------------------------------------------
+# Reading and validation
+# --------------------------------------------------------------------------------------
+
+_TOP = {"scene", "targets", "parameters", "solver", "render"}
+_SCENE = {"file", "set"}
+_TARGET = {"image", "synthetic", "set", "mask", "weight", "noise", "noise_seed", "reference",
+           "reference_set"}
+_PARAMETER = {"key", "init", "bounds", "truth", "transform"}
+_SOLVER = {f.name for f in dataclasses.fields(SolverSpec)}
+_RENDER = {f.name for f in dataclasses.fields(RenderSpec)}
+
+
+class _Reader:
+    """Typed access to a parsed TOML table, naming file and field in every error."""
+
+    def __init__(self, file: pathlib.Path | None):
+        self.file = file
+
+    def fail(self, field: str, message: str):
+        raise SpecError(message, file=self.file, field=field)
+
+    def keys(self, table: dict, allowed: set[str], field: str) -> None:
+        for key in table:
+            if key not in allowed:
+                where = f"{field}.{key}" if field else key
+                self.fail(where, f"unknown key '{key}'{did_you_mean(key, allowed)}")
+
+    def table(self, data: dict, key: str, field: str, required: bool = False) -> dict:
+        if key not in data:
+            if required:
+                self.fail(field, "missing")
+            return {}
+        value = data[key]
+        if not isinstance(value, dict):
+            self.fail(field, f"expected a table, got {value!r}")
+        return value
+
+    def number(self, value: Any, field: str) -> float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            self.fail(field, f"expected a number, got {value!r}")
+        if not math.isfinite(value):
+            self.fail(field, f"expected a finite number, got {value!r}")
+        return float(value)
+
+    def scalar_or_vector(self, value: Any, field: str) -> Scalar:
+        if isinstance(value, list):
+            if len(value) not in (1, 3):
+                self.fail(field, f"expected a number or 3 numbers (RGB), got {value!r}")
+            return tuple(self.number(v, field) for v in value)
+        return self.number(value, field)
+
+    def integer(self, value: Any, field: str, minimum: int) -> int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            self.fail(field, f"expected an integer, got {value!r}")
+        if value < minimum:
+            self.fail(field, f"must be >= {minimum}, got {value}")
+        return value
+
+    def path(self, value: Any, field: str) -> pathlib.Path:
+        if not isinstance(value, str) or not value:
+            self.fail(field, f"expected a file name, got {value!r}")
+        path = pathlib.Path(value)
+        if not path.is_absolute() and self.file is not None:
+            path = self.file.parent / path
+        return path
+
+
+def _components(value: Scalar) -> tuple[float, ...]:
+    return value if isinstance(value, tuple) else (value,)
+
+
+def _optional_name(r: _Reader, table: dict, key: str, field: str) -> str | None:
+    """A plugin name (a non-empty string), or None where the key is absent."""
+    value = table.get(key)
+    if value is not None and (not isinstance(value, str) or not value):
+        r.fail(f"{field}.{key}", f"expected a Mitsuba plugin name, got {value!r}")
+    return value
+
+
+def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
+    """Validate a parsed fit definition (a dict as TOML gives it).
+
+    Raises:
+        SpecError: an unknown key, a wrong type, bounds with lo >= hi, an initial value
+            or truth outside the bounds, an unknown method or transform.
+    """
+    r = _Reader(file)
+    if not isinstance(data, dict):
+        r.fail("", f"expected a table at the top, got {data!r}")
+    if "suite" in data:
+        r.fail("suite", "this is a suite of fits, not one fit: run it with `lumo batch`")
+    r.keys(data, _TOP, "")
+
+    scene = r.table(data, "scene", "scene", required=True)
+    r.keys(scene, _SCENE, "scene")
+    if "file" not in scene:
+        r.fail("scene.file", "missing")
+    scene_file = r.path(scene["file"], "scene.file")
+    scene_set = r.table(scene, "set", "scene.set")
+
+    targets_data = data.get("targets")
+    if not isinstance(targets_data, list) or not targets_data:
+        r.fail("targets", "expected one or more [[targets]] tables")
+    targets = []
+    for i, t in enumerate(targets_data):
+        field = f"targets[{i}]"
+        if not isinstance(t, dict):
+            r.fail(field, f"expected a table, got {t!r}")
+        r.keys(t, _TARGET, field)
+        synthetic = t.get("synthetic", False)
+        if not isinstance(synthetic, bool):
+            r.fail(f"{field}.synthetic", f"expected true or false, got {synthetic!r}")
+        has_image = "image" in t
+        if synthetic + has_image + ("reference" in t) != 1:
+            r.fail(field, "give exactly one of `image = \"...\"`, `synthetic = true` and "
+                          "`reference = \"...\"`")
+        if "reference_set" in t and "reference" not in t:
+            r.fail(f"{field}.reference_set", "values for a reference scene: give `reference`")
+        weight = r.number(t.get("weight", 1.0), f"{field}.weight")
+        if weight <= 0:
+            r.fail(f"{field}.weight", f"must be > 0, got {weight}")
+        noise = r.number(t.get("noise", 0.0), f"{field}.noise")
+        if noise < 0:
+            r.fail(f"{field}.noise", f"must be >= 0, got {noise}")
+        if noise > 0 and not synthetic:
+            r.fail(f"{field}.noise", "noise is added to synthetic targets only")
+        targets.append(
+            TargetSpec(
+                image=r.path(t["image"], f"{field}.image") if has_image else None,
+                synthetic=synthetic,
+                set=r.table(t, "set", f"{field}.set"),
+                mask=r.path(t["mask"], f"{field}.mask") if "mask" in t else None,
+                weight=weight,
+                noise=noise,
+                noise_seed=r.integer(t.get("noise_seed", 0), f"{field}.noise_seed", 0),
+                reference=(r.path(t["reference"], f"{field}.reference") if "reference" in t
+                           else None),
+                reference_set=r.table(t, "reference_set", f"{field}.reference_set"),
+            )
+        )
+
+    parameters_data = r.table(data, "parameters", "parameters", required=True)
+    if not parameters_data:
+        r.fail("parameters", "no parameter to fit")
+    parameters = []
+    for name, p in parameters_data.items():
+        field = f"parameters.{name}"
+        if not isinstance(p, dict):
+            r.fail(field, f"expected a table, got {p!r}")
+        r.keys(p, _PARAMETER, field)
+        for required in ("key", "init", "bounds"):
+            if required not in p:
+                r.fail(f"{field}.{required}", "missing")
+        if not isinstance(p["key"], str) or not p["key"]:
+            r.fail(f"{field}.key", f"expected a mi.traverse key, got {p['key']!r}")
+        bounds = p["bounds"]
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            r.fail(f"{field}.bounds", f"expected [lo, hi], got {bounds!r}")
+        lo, hi = (r.number(b, f"{field}.bounds") for b in bounds)
+        if not lo < hi:
+            r.fail(f"{field}.bounds", f"lo must be < hi, got [{lo}, {hi}]")
+        init = r.scalar_or_vector(p["init"], f"{field}.init")
+        truth = r.scalar_or_vector(p["truth"], f"{field}.truth") if "truth" in p else None
+        for label, value in (("init", init), ("truth", truth)):
+            if value is None:
+                continue
+            for v in _components(value):
+                if not lo <= v <= hi:
+                    r.fail(f"{field}.{label}", f"{v} lies outside the bounds [{lo}, {hi}]")
+        if truth is not None and len(_components(truth)) != len(_components(init)):
+            r.fail(f"{field}.truth", "must have as many components as init")
+        transform = p.get("transform", default_transform((lo, hi)))
+        if transform not in TRANSFORMS:
+            r.fail(
+                f"{field}.transform",
+                f"unknown transform {transform!r}{did_you_mean(str(transform), TRANSFORMS)}",
+            )
+        if transform == "log" and lo <= 0:
+            r.fail(f"{field}.transform", f"log needs bounds above 0, got [{lo}, {hi}]")
+        if transform in ("bounded", "fold") and not (math.isfinite(lo) and math.isfinite(hi)):
+            r.fail(f"{field}.transform", f"{transform} needs finite bounds")
+        parameters.append(ParameterSpec(name, p["key"], init, (lo, hi), truth, transform))
+
+    solver_data = r.table(data, "solver", "solver")
+    r.keys(solver_data, _SOLVER, "solver")
+    method = solver_data.get("method", "lm")
+    if method not in METHODS:
+        r.fail("solver.method", f"unknown method {method!r}{did_you_mean(str(method), METHODS)}")
+    solver = SolverSpec(
+        method=method,
+        max_steps=r.integer(solver_data.get("max_steps", 100), "solver.max_steps", 1),
+        rtol=r.number(solver_data.get("rtol", 1e-8), "solver.rtol"),
+        atol=r.number(solver_data.get("atol", 1e-8), "solver.atol"),
+        learning_rate=r.number(solver_data.get("learning_rate", 0.05), "solver.learning_rate"),
+        adam_integrator=_optional_name(r, solver_data, "adam_integrator", "solver"),
+    )
+
+    render_data = r.table(data, "render", "render")
+    r.keys(render_data, _RENDER, "render")
+    resolution = render_data.get("resolution")
+    if resolution is not None:
+        if isinstance(resolution, int):
+            resolution = [resolution, resolution]
+        if not isinstance(resolution, list) or len(resolution) != 2:
+            r.fail("render.resolution", f"expected [width, height], got {resolution!r}")
+        resolution = tuple(r.integer(v, "render.resolution", 1) for v in resolution)
+    reseed = render_data.get("reseed", False)
+    if not isinstance(reseed, bool):
+        r.fail("render.reseed", f"expected true or false, got {reseed!r}")
+    specialise = render_data.get("specialise", True)
+    if not isinstance(specialise, bool):
+        r.fail("render.specialise", f"expected true or false, got {specialise!r}")
+    render = RenderSpec(
+        specialise=specialise,
+        spp=r.integer(render_data.get("spp", 4), "render.spp", 1),
+        seed=r.integer(render_data.get("seed", 0), "render.seed", 0),
+        resolution=resolution,
+        reseed=reseed,
+        target_spp=(None if "target_spp" not in render_data
+                    else r.integer(render_data["target_spp"], "render.target_spp", 1)),
+        target_seed=(None if "target_seed" not in render_data
+                     else r.integer(render_data["target_seed"], "render.target_seed", 0)),
+    )
+    return FitSpec(
+        scene=scene_file,
+        targets=tuple(targets),
+        parameters=tuple(parameters),
+        scene_set=dict(scene_set),
+        solver=solver,
+        render=render,
+        source=file,
+    )
+
+
+def validate_spec(spec: FitSpec) -> FitSpec:
+    """Check a `FitSpec` built in Python (not read by `parse_spec`) as a file would be.
+
+    Raises:
+        SpecError: the same errors `parse_spec` raises for the same values.
+    """
+    parse_spec(spec_data(spec), spec.source)
+    return spec
+
+
+def spec_data(spec: FitSpec) -> dict[str, Any]:
+    """The fit file's tables for `spec`, as `tomllib` reads them: `parse_spec`'s
+    inverse."""
+    data: dict[str, Any] = {
+        "scene": {"file": str(spec.scene), "set": dict(spec.scene_set)},
+        "targets": [],
+        "parameters": {},
+        "solver": dataclasses.asdict(spec.solver),
+        "render": {k: v for k, v in dataclasses.asdict(spec.render).items() if v is not None},
+    }
+    for t in spec.targets:
+        target = {"synthetic": t.synthetic, "set": dict(t.set), "weight": t.weight,
+                  "noise": t.noise, "noise_seed": t.noise_seed}
+        if t.image is not None:
+            target["image"] = str(t.image)
+            del target["synthetic"]
+        if t.reference is not None:
+            target["reference"] = str(t.reference)
+            target["reference_set"] = dict(t.reference_set)
+            del target["synthetic"]
+        if t.mask is not None:
+            target["mask"] = str(t.mask)
+        data["targets"].append(target)
+    for p in spec.parameters:
+        entry: dict[str, Any] = {"key": p.key, "bounds": list(p.bounds),
+                                 "transform": p.transform}
+        for name in ("init", "truth"):
+            value = getattr(p, name)
+            if value is not None:
+                entry[name] = list(value) if isinstance(value, tuple) else value
+        data["parameters"][p.name] = entry
+    if isinstance(data["render"].get("resolution"), tuple):
+        data["render"]["resolution"] = list(data["render"]["resolution"])
+    return data
+
+
+def load_spec(path) -> FitSpec:
+    """Read and validate a fit file (TOML).
+
+    Raises:
+        SpecError: the file is missing, is not valid TOML, or fails validation.
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise SpecError("no such fit file", file=path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SpecError(f"not valid TOML: {exc}", file=path) from exc
+    return parse_spec(data, path)
+
+
+def default_spec_path() -> pathlib.Path:
+    """The embedded default fit, `fits/phong_sphere.toml`."""
+    return pathlib.Path(str(resources.files("lumo.fits") / "phong_sphere.toml"))

@@ -1,0 +1,190 @@
+"""What a scene and a fit need: `lumo inspect SCENE [FIT.toml]`.
+
+For each material: its plugin, the lobes it uses (those its BSDF declares,
+`lumo.plugins.protocol.Lobe`; a lobe whose weight is zero and that no fitted parameter
+touches is not needed), and the fitted parameters that belong to
+it; for the scene: whether reflection or refraction recursion is needed (a delta or
+transmissive BSDF), whether an occluder can exist (shadow rays), which share of the
+pixels each material covers (traced at the pixel centres), whether a fit traces once
+and keeps its sums in Dr.Jit, and whether shading calls the one material seen directly
+(judged at the pixel centres; `lumo_whitted` decides from the camera samples).
+
+Importing this module imports no JAX.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lumo.plugins.protocol import TraceOnce, lobes
+from lumo.plugins.scene import local_only, occluders, scene_bsdfs, scene_flags
+
+
+@dataclasses.dataclass(frozen=True)
+class Material:
+    id: str
+    plugin: str
+    lobes: tuple[str, ...]
+    unused_lobes: tuple[str, ...]
+    fitted: tuple[str, ...]
+    transmissive: bool
+    delta: bool
+    coverage: float  # share of the pixels whose centre ray sees this material first
+
+
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    materials: tuple[Material, ...]
+    recursion: bool
+    shadows: bool
+    emitters: tuple[str, ...]
+    integrator: str
+    resolution: tuple[int, int]
+    fitted_coverage: float  # share of the pixels that some fitted material covers
+    depth: int | None  # the ray depth the scene needs: 1 without secondary rays; None
+    # where the integrator's is unbounded or unknown
+    trace_once: str | None  # why a fit cannot trace once and reuse it; None if it can
+    sums: str | None  # why a fit's step cannot keep its sums in Dr.Jit; None if it can
+
+    def lines(self) -> list[str]:
+        w, h = self.resolution
+        depth = ("1 (camera rays and their direct light)" if self.depth == 1
+                 else "unbounded or unknown (the integrator's)" if self.depth is None
+                 else f"up to {self.depth} (the integrator's max_depth, {self.depth + 1})")
+        out = [f"integrator {self.integrator}, film {w}x{h}",
+               f"emitters: {', '.join(self.emitters) or 'none'}",
+               "recursion (mirror/refraction rays): "
+               + ("needed" if self.recursion else "not needed") + f"; ray depth {depth}",
+               f"shadow rays: {'needed' if self.shadows else 'not needed (no occluder)'}",
+               "trace once, shade each step: "
+               + (f"no ({self.trace_once})" if self.trace_once is not None
+                  else "yes" if not self.recursion else
+                  "the first hits and their shadow rays; mirror and refracted rays anew")]
+        out.append("a fit's step: " + (
+            "its sums in Dr.Jit (|r|^2, J^T r, J^T J; no image or Jacobian to the host)"
+            if self.sums is None else f"images and Jacobians to the host ({self.sums})"))
+        seen = [m.id for m in self.materials if m.coverage > 0]
+        if len(seen) == 1:
+            out.append(f"shading: calls {seen[0]} directly (the only material seen)")
+        elif seen:
+            out.append(f"shading: calls the BSDFs through per-sample pointers ({len(seen)} "
+                       "materials seen)")
+        for m in self.materials:
+            unused = f"; not needed: {', '.join(m.unused_lobes)}" if m.unused_lobes else ""
+            fitted = f"; fitted: {', '.join(m.fitted)}" if m.fitted else ""
+            out.append(f"material {m.id} ({m.plugin}): lobes {', '.join(m.lobes) or 'none'}"
+                       f"{unused}{fitted}; covers {100 * m.coverage:.1f}% of the pixels")
+        if any(m.fitted for m in self.materials):
+            out.append(f"pixels covered by fitted materials: {100 * self.fitted_coverage:.1f}%")
+        return out
+
+
+def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
+    """Why a fit of `fitted_keys` cannot trace `scene` once and shade the cached hits
+    at every step, or None if it can: the integrator must split trace from shade
+    (`lumo_whitted`, which then traces the mirror and refracted rays anew each time),
+    and every fitted key must belong to a BSDF. `params`: the scene's `mi.traverse`,
+    where the caller has it."""
+    integrator = scene.integrator()
+    if not isinstance(integrator, TraceOnce):
+        return f"the integrator {_kind(integrator)} cannot split trace from shade"
+    params = mi.traverse(scene) if params is None else params
+    for key in fitted_keys:
+        if key in params and not isinstance(params.properties[key][2], mi.BSDF):
+            return f"'{key}' is not a BSDF's parameter: it can move rays or lights"
+    return None
+
+
+def pixel_means(scene: mi.Scene) -> str | None:
+    """Why the scene's pixels are not the means of their own camera samples (which a
+    fit's sums in Dr.Jit assume), or None if they are: an RGB film with a box filter."""
+    film = scene.sensors()[0].film()
+    if not film.rfilter().is_box_filter():
+        return (f"the film's filter is {_kind(film.rfilter())}, not a box: a pixel is not "
+                "the mean of its own samples")
+    if not mi.is_rgb or mi.has_flag(film.flags(), mi.FilmFlags.Special):
+        return f"the film is not an RGB one of variant {mi.variant()}"
+    return None
+
+
+def _sums(scene: mi.Scene, trace: str | None) -> str | None:
+    """Why a fit's step cannot keep its sums in Dr.Jit (`lumo.render.sums.ResidualSums`)."""
+    if trace is not None:
+        return "the fit does not trace once"
+    if scene_flags(scene)[0]:
+        return "mirror and refracted rays are traced each step"
+    return pixel_means(scene)
+
+
+def _coverage(scene: mi.Scene, bsdfs) -> tuple[list[float], tuple[int, int]]:
+    """Per BSDF, the share of the pixel-centre rays whose first hit has it."""
+    sensor = scene.sensors()[0]
+    w, h = (int(v) for v in sensor.film().size())
+    j, i = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
+    film = mi.Point2f(((i + 0.5) / w).ravel(), ((j + 0.5) / h).ravel())
+    with dr.suspend_grad():
+        ray, _ = sensor.sample_ray(0.0, 0.5, film, mi.Point2f(0.5))
+        si = scene.ray_intersect(ray)
+        hits = si.bsdf()
+        # Opaque: a pointer as a literal would compile a kernel per instance.
+        shares = [float(dr.count(si.is_valid() & (hits == dr.opaque(mi.BSDFPtr, b)))[0])
+                  / (w * h) for b in bsdfs]
+    return shares, (w, h)
+
+
+def _kind(obj) -> str:
+    """A plugin object's class name as Mitsuba prints it (`PointLight`, ...)."""
+    return str(obj).split("[", 1)[0].strip() or type(obj).__name__
+
+
+def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
+    """Analyse `scene`; `fitted_keys` are the `mi.traverse` keys a fit changes."""
+    params = mi.traverse(scene)
+    fitted_keys = tuple(fitted_keys)
+    bsdfs = scene_bsdfs(scene)
+    shares, resolution = _coverage(scene, bsdfs)
+    materials = []
+    for bsdf, share in zip(bsdfs, shares, strict=True):
+        shape = next(s for s in scene.shapes() if s.bsdf() is bsdf)
+        name = bsdf.id() or shape.id()
+        plugin = type(bsdf).__name__
+        prefix = f"{name}."
+        fitted = tuple(k[len(prefix):] for k in fitted_keys if k.startswith(prefix))
+        used, unused = [], []
+        for lobe in lobes(bsdf):
+            weights = lobe.weights
+            values = [np.asarray(params[prefix + w]) for w in weights if prefix + w in params]
+            active = any(w in fitted for w in weights) or any(np.any(v != 0) for v in values)
+            (used if active else unused).append(lobe.name)
+        flags = bsdf.flags()
+        materials.append(Material(
+            id=name, plugin=plugin, lobes=tuple(used), unused_lobes=tuple(unused),
+            fitted=fitted,
+            transmissive=mi.has_flag(flags, mi.BSDFFlags.Transmission),
+            delta=mi.has_flag(flags, mi.BSDFFlags.Delta),
+            coverage=share,
+        ))
+    shadows = occluders(scene)
+    fitted_coverage = sum(m.coverage for m in materials if m.fitted)
+    recursion = not local_only(scene)
+    # Mitsuba stores an unbounded max_depth (-1) as 0xFFFFFFFF; a C++ integrator has none.
+    max_depth = getattr(scene.integrator(), "max_depth", None)
+    depth = 1 if not recursion else (
+        None if max_depth is None or int(max_depth) >= 0xFFFFFFFF else int(max_depth) - 1)
+    trace = trace_once(scene, fitted_keys, params)
+    return Analysis(
+        materials=tuple(materials),
+        recursion=recursion,
+        depth=depth,
+        trace_once=trace,
+        sums=_sums(scene, trace),
+        shadows=shadows,
+        emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),
+        integrator=_kind(scene.integrator()),
+        resolution=resolution,
+        fitted_coverage=fitted_coverage,
+    )

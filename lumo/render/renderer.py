@@ -1,0 +1,340 @@
+"""Images and their Jacobians from Dr.Jit, for a set of fitted scene parameters.
+
+A `Renderer` holds one or more scenes (one per target: the same scene under other
+lights or views) and a list of `mi.traverse` keys. It maps a flat vector `x` of
+*physical* parameter values (a Color3f key takes three entries) to the stacked images
+`(targets, height, width, channels)`, and in forward mode to their Jacobian
+`(targets, height, width, channels, len(x))`: one pass per target that traces the
+radiance once and runs forward mode once per entry of `x` over the kept graph.
+
+Parameter values reach the kernels as opaque variables (`dr.opaque`), never as
+literals, so a new `x` reuses the kernels compiled for the first one: a fit compiles
+on its first step only (tested with Dr.Jit's kernel history).
+
+Trace once (`specialise`, the default): where the scene's integrator splits tracing
+from shading (`lumo_whitted`) and every fitted key is a BSDF's, the camera samples,
+their first hits, the light directions and the shadow rays' blockers are traced once
+per seed, and every later render or Jacobian evaluates the BSDFs there (and traces
+anew only the mirror and refracted rays, which `eta` moves): the same images, from
+the same sampler draws. `coverage()` gives the pixels a fitted material reaches where
+pixels depend on their first hits alone; the others are constant in every parameter.
+Without mirror or refracted rays, the pass that shades the trace and gives the
+Jacobian is frozen (`dr.freeze`, `freeze`) where it calls the BSDFs through pointers:
+recorded on its first calls, then replayed without tracing its Python or traversing
+its derivative graph. A fit's sums (`lumo.render.sums.ResidualSums`) are frozen wherever they apply.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from collections.abc import Sequence
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lumo.errors import SceneError
+from lumo.plugins.scene import local_only
+from lumo.render.analysis import trace_once
+from lumo.render.arrays import frozen_call, new_scope
+from lumo.render.film import develop, develop_with_tangents, split_channels
+from lumo.render.scene import set_resolution
+from lumo.render.sums import ResidualSums
+from lumo.render.values import Component, SceneValues
+
+__all__ = ["Component", "Renderer", "Traces"]
+
+
+class Traces:
+    """The cached traces of a fit's scenes (`lumo.plugins.protocol.TraceOnce`), per
+    scene, seed and spp; `seconds` is the time spent tracing."""
+
+    def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool]):
+        self.scenes = scenes
+        self.traceable = traceable
+        self._cache: dict[tuple[int, int, int], object] = {}
+        self.seconds = 0.0
+
+    def get(self, i: int, seed: int, spp: int):
+        """Scene `i`'s trace for `seed` and `spp`, traced now if not yet: with every
+        other traceable scene not traced yet, evaluated together in one kernel."""
+        key = (i, seed, spp)
+        if key not in self._cache:
+            start = time.perf_counter()
+            pending = {}
+            for j, scene in enumerate(self.scenes):
+                if (self.traceable[j] or j == i) and (j, seed, spp) not in self._cache:
+                    pending[j] = scene.integrator().schedule_trace(
+                        scene, scene.sensors()[0], seed, spp)
+            dr.eval()
+            for j, traced in pending.items():
+                self._cache[j, seed, spp] = self.scenes[j].integrator().finish_trace(
+                    self.scenes[j], traced)
+            self.seconds += time.perf_counter() - start
+        return self._cache[key]
+
+    def clear(self) -> None:
+        """Forget every trace: the next `get` traces again."""
+        self._cache.clear()
+
+
+class Renderer:
+    """Render scenes at given values of their fitted parameters, with Jacobians.
+
+    Arguments:
+        scenes: the scenes (`mi.Scene`), all with the same film size.
+        keys: `mi.traverse` keys of Float or Color3f parameters, present in every scene.
+        spp: samples per pixel; seed: the sampler's seed (the same every render, so
+            that successive renders differ only through the parameters).
+        reseed: draw new samples for every new parameter vector instead (the seed
+            goes up by one each time, as an opaque value, so nothing recompiles).
+        specialise: trace what no fitted parameter moves once and reuse it (see the
+            module's docstring; a scene that does not allow it is rendered in full).
+        freeze: record a traced-once scene's Jacobian pass (`dr.freeze`) and replay
+            its kernels at every later parameter vector, without tracing its Python or
+            traversing its derivative graph again (where its BSDFs are called through
+            pointers; not for a scene with mirror or refracted rays, whose ray tree
+            changes size with `eta`), and a fit's sums (`ResidualSums`).
+    """
+
+    def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
+                 spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
+                 reseed: bool = False, specialise: bool = True, freeze: bool = True,
+                 source=None):
+        self.scenes = [scenes] if isinstance(scenes, mi.Scene) else list(scenes)
+        if not self.scenes:
+            raise ValueError("Renderer needs at least one scene")
+        self.keys = list(keys)
+        self.spp = int(spp)
+        self.seed = int(seed)
+        self.reseed = bool(reseed)
+        self._evaluations = 0
+        self.values = SceneValues(self.scenes, self.keys, source)
+        if resolution is not None:
+            for params in self.params:
+                set_resolution(params, resolution, source)
+        sizes = {tuple(s.sensors()[0].film().size()) for s in self.scenes}
+        if len(sizes) != 1:
+            raise SceneError(f"the targets' scenes have different film sizes: {sorted(sizes)}",
+                             file=source)
+        self.traceable = [specialise and not self.reseed
+                          and trace_once(s, self.keys, p) is None
+                          for s, p in zip(self.scenes, self.params, strict=True)]
+        # The fitted values opaque from the start, as every pass leaves them: a literal
+        # there at a frozen pass's first call and an array at the next would record it
+        # again.
+        self.values.assign([dr.opaque(mi.Float, v) for v in self.values.current()])
+        self.freeze = bool(freeze)
+        self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
+        self.traces = Traces(self.scenes, self.traceable)
+        # Passes through the integrator, per target: a primal render, a reverse pass, or
+        # a forward pass that gives the image and every tangent at once; shading cached
+        # hits counts as one too.
+        self.renders = 0
+        self._cache_x: np.ndarray | None = None
+        self._cache_images: np.ndarray | None = None
+        self._cache_jacobian: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ the parameters
+    @property
+    def params(self) -> list[mi.SceneParameters]:
+        """Each scene's `mi.traverse`."""
+        return self.values.params
+
+    @property
+    def components(self) -> list[Component]:
+        return self.values.components
+
+    @property
+    def size(self) -> int:
+        """The length of the parameter vector."""
+        return self.values.size
+
+    def current_values(self) -> np.ndarray:
+        """The parameter vector as the (first) scene holds it now."""
+        return self.values.current()
+
+    def assign(self, values, only: int | None = None) -> None:
+        """Write Dr.Jit `mi.Float` values (one per component) into every scene (or
+        into scene `only`)."""
+        self.values.assign(values, only)
+
+    def next_seed(self):
+        """The seed of the next evaluation: fixed, or (reseed) a new opaque one."""
+        if not self.reseed:
+            return self.seed
+        self._evaluations += 1
+        return dr.opaque(mi.UInt32, self.seed + self._evaluations)
+
+    # -------------------------------------------------------------------- the traces
+    @property
+    def trace_seconds(self) -> float:
+        """The time spent tracing once."""
+        return self.traces.seconds
+
+    def traced(self, i: int):
+        """The cached trace of scene `i` for the current seed and spp (traced now if
+        not yet)."""
+        return self.traces.get(i, self.seed, self.spp)
+
+    def coverage(self) -> np.ndarray | None:
+        """Per target, the pixels `(targets, height, width, channels)` that some camera
+        sample reaches through a fitted material's first hit: the only pixels any
+        fitted parameter moves. None unless every scene is traced once and its pixels
+        depend on their first hits alone (`lumo.plugins.scene.local_only`)."""
+        if not all(self.traceable) or not all(local_only(s) for s in self.scenes):
+            return None
+        masks = []
+        for i, (scene, params) in enumerate(zip(self.scenes, self.params, strict=True)):
+            traced = self.traced(i)
+            fitted = [params.properties[key][2] for key in self.keys]
+            with dr.suspend_grad():
+                hits = mi.Bool(False)
+                for bsdf in fitted:
+                    hits |= traced.valid & (traced.bsdf == dr.opaque(mi.BSDFPtr, bsdf))
+                value = dr.select(hits, mi.Spectrum(1.0), mi.Spectrum(0.0))
+                image = develop(scene, value, traced)
+            masks.append(np.asarray(image) > 0)
+        return np.stack(masks)
+
+    # --------------------------------------------------------------------- rendering
+    def render_all(self, *, specialised: bool = False, spp: int | None = None,
+                   seed: int | None = None) -> np.ndarray:
+        """Every target's image at the values assigned: in full (`mi.render`), or,
+        `specialised`, by shading the cached trace where there is one. `spp` and `seed`
+        render in full with those samples instead of the renderer's own."""
+        self.values.write_back()
+        seed = self.next_seed() if seed is None else seed
+        images = []
+        for i, scene in enumerate(self.scenes):
+            if specialised and self.traceable[i]:
+                traced = self.traced(i)
+                with dr.suspend_grad():
+                    image = develop(scene, scene.integrator().shade(scene, traced), traced)
+            else:
+                image = mi.render(scene, spp=self.spp if spp is None else spp, seed=seed)
+            images.append(np.asarray(image, dtype=np.float32))
+        self.renders += len(self.scenes)
+        return np.stack(images)
+
+    def render(self, x) -> np.ndarray:
+        """The images `(targets, height, width, channels)` at parameter values `x`."""
+        new_scope()
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if self._cache_x is not None and np.array_equal(x, self._cache_x):
+            return self._cache_images
+        self.values.assign_vector(x)
+        images = self.render_all(specialised=True)
+        self._cache_x, self._cache_images, self._cache_jacobian = x.copy(), images, None
+        return images
+
+    def forget(self) -> None:
+        """Drop the last point's images and Jacobian: the next call renders."""
+        self._cache_x = None
+
+    def render_with_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The images and their Jacobian `(targets, height, width, channels, len(x))`.
+
+        One pass through the integrator per target gives the image and every tangent:
+        the radiance is traced once with all parameters attached, forward mode runs
+        once per parameter over the kept graph (edges are not cleared), the radiance
+        and its tangents are splatted together as the channels of one film, and one
+        `dr.eval` launches the lot. A traced-once scene whose shading calls its BSDFs
+        through pointers has its pass frozen (`freeze`): from the second step on, its
+        recorded kernels are replayed. Where one BSDF is called directly, tracing the
+        pass costs less than traversing a frozen pass's inputs (the scene and the
+        trace) at every call, and it is traced.
+        """
+        new_scope()
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if (self._cache_x is not None and np.array_equal(x, self._cache_x)
+                and self._cache_jacobian is not None):
+            return self._cache_images, self._cache_jacobian
+        self.values.write_back()  # a frozen pass's scene is one of its inputs
+        images, jacobians = [], []
+        seed = self.next_seed()
+        for i, scene in enumerate(self.scenes):
+            values = [dr.opaque(mi.Float, float(v)) for v in x]
+            traced = self.traced(i) if self.traceable[i] else None
+            if (traced is not None and self.freeze and traced.sampler is None
+                    and not isinstance(traced.shader, mi.BSDF)):
+                developed = frozen_call(self._frozen_pass(i), values, traced.packed(),
+                                        scene, keep=self.values.replaced(i))
+            else:
+                leaves = self.values.attach(values, i)
+                if traced is not None:
+                    developed = _shade_forward(scene, traced, leaves)
+                else:
+                    developed = _forward_pass(scene, leaves, seed, self.spp)
+                del leaves
+            # The scene keeps plain values (a frozen pass left those of its recording).
+            self.values.assign(values, only=i)
+            image, jacobian = split_channels(developed, self.size)
+            images.append(image)
+            jacobians.append(jacobian)
+        self.renders += len(self.scenes)
+        self._cache_x = x.copy()
+        self._cache_images = np.stack(images)
+        self._cache_jacobian = np.stack(jacobians)
+        return self._cache_images, self._cache_jacobian
+
+    def _frozen_pass(self, i: int):
+        """Scene `i`'s Jacobian pass from its cached trace, frozen: `(values, traced
+        fields, scene) -> developed` (`develop_with_tangents`). The scene is an input,
+        so that the BSDFs' other parameters are read, not baked in; the leaves are made
+        inside, so that the fitted ones are derived from the values."""
+        if i not in self._frozen:
+            # Held weakly: a cycle renderer -> frozen function -> renderer would keep the
+            # scenes alive past the fit, and a BSDF call traces every live BSDF.
+            values, traced = weakref.ref(self.values), type(self.traced(i))
+
+            def jacobian(x, fields, scene):
+                leaves = values().attach(x, i)
+                return _shade_forward(scene, traced.unpacked(fields), leaves)
+
+            self._frozen[i] = dr.freeze(jacobian)
+        return self._frozen[i]
+
+    def residual_sums(self, targets: np.ndarray, scale: np.ndarray):
+        """A fit's sums over its residual `r = scale (image - targets)` and their
+        Jacobian, computed in Dr.Jit (`lumo.render.sums.ResidualSums`); None unless
+        every scene allows it."""
+        if targets.shape[-1] != 3 or not all(ResidualSums.allowed(self, i)
+                                             for i in range(len(self.scenes))):
+            return None
+        return ResidualSums(self, targets, scale)
+
+
+def _shade_forward(scene: mi.Scene, traced, leaves):
+    """`develop_with_tangents` from the cached trace: the BSDFs alone, attached."""
+    with dr.resume_grad():
+        L = scene.integrator().shade(scene, traced)
+        return develop_with_tangents(scene.sensors()[0].film(), L, leaves, traced.valid,
+                                     traced.weight, traced.pos, traced.wavelengths,
+                                     traced.spp)
+
+
+def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int):
+    """`develop_with_tangents` of a full render of `scene`.
+
+    The steps of Mitsuba's `ADIntegrator.render_forward`, once for all leaves: the
+    rays are generated without gradients, the integrator's `sample` runs with the
+    leaves attached, one forward traversal per leaf (keeping the graph's edges) gives
+    the samples' `d L / d leaf`, and one splat develops the radiance and the tangents.
+    """
+    from mitsuba.python.ad.integrators.common import ADIntegrator
+
+    integrator = scene.integrator()
+    if not isinstance(integrator, ADIntegrator):
+        raise SceneError(f"lumo fits need a differentiable integrator (lumo_whitted, prb); "
+                         f"the scene has {type(integrator).__name__}")
+    sensor = scene.sensors()[0]
+    with dr.suspend_grad():
+        sampler, spp = integrator.prepare(sensor, seed, spp, integrator.aov_names())
+        ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
+    with dr.resume_grad():
+        L, valid, _, _ = integrator.sample(mode=dr.ADMode.Forward, scene=scene,
+                                           sampler=sampler, ray=ray, active=mi.Bool(True))
+        return develop_with_tangents(sensor.film(), L, leaves, valid, weight, pos,
+                                     ray.wavelengths, spp)

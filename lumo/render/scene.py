@@ -1,0 +1,68 @@
+"""Loading Mitsuba scenes that use lumo's plugins, and finding their parameters."""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+import mitsuba as mi
+
+from lumo.errors import SceneError, did_you_mean
+from lumo.render import backend
+
+
+def _xml_value(value: Any) -> str:
+    """A Python value as the string Mitsuba's `$name` substitution expects."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple):
+        return ", ".join(str(v) for v in value)
+    return str(value)
+
+
+def load_scene(path, values: dict[str, Any] | None = None) -> mi.Scene:
+    """Load a Mitsuba XML scene, substituting `$name` parameters from `values`.
+
+    The active variant is set first (the default one if none is), so the plugins
+    are registered.
+
+    Raises:
+        SceneError: the file is missing, or Mitsuba cannot load it (the message is
+            Mitsuba's, with the file named).
+    """
+    backend.ensure_variant()
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise SceneError("no such scene file", file=path)
+    kwargs = {name: _xml_value(v) for name, v in (values or {}).items()}
+    try:
+        return mi.load_file(str(path), **kwargs)
+    except RuntimeError as exc:
+        message = str(exc).strip().splitlines()
+        raise SceneError(f"Mitsuba cannot load the scene: {message[-1] if message else exc}",
+                         file=path) from exc
+
+
+def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None) -> None:
+    """Raise a `SceneError` naming the keys that exist if `key` is not one of them."""
+    if key in params.keys():
+        return
+    differentiable = [k for k in params.keys()
+                      if params.flags(k) & mi.ParamFlags.NonDifferentiable.value == 0]
+    raise SceneError(
+        f"the scene has no parameter '{key}'{did_you_mean(key, params.keys())}; "
+        f"its differentiable parameters are: {', '.join(differentiable)}",
+        file=file,
+        field=field,
+    )
+
+
+def set_resolution(params: mi.SceneParameters, resolution, source=None) -> None:
+    """Give the scene's one film the size `resolution` (width, height)."""
+    # The film's key carries the sensor's id (`object_<address>` without one).
+    sizes = [k for k in params.keys() if k.endswith("film.size")]
+    if len(sizes) != 1:
+        raise SceneError(f"cannot set the resolution: the scene has {len(sizes)} films",
+                         file=source)
+    params[sizes[0]] = mi.ScalarVector2u(*resolution)
+    params.update()

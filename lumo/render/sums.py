@@ -1,0 +1,261 @@
+"""A fit's sums in Dr.Jit: `|r|^2`, `J^T r` and `J^T J` of the weighted residual,
+from the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit."""
+
+from __future__ import annotations
+
+import dataclasses
+import weakref
+from typing import TYPE_CHECKING
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lumo.render.analysis import pixel_means
+from lumo.render.arrays import aligned, frozen_call, new_scope
+from lumo.render.film import tangents
+
+if TYPE_CHECKING:
+    from lumo.render.renderer import Renderer
+
+
+@dataclasses.dataclass(frozen=True)
+class _Group:
+    """The targets one frozen pass shades, and that pass's inputs."""
+
+    scenes: list[int]  # the targets, the first one's integrator and BSDF shade them all
+    scale: list  # the residual's weight per pixel (Float64, one array per channel)
+    target: list  # the targets times their weight, likewise
+    index: object  # the camera samples of the pixels kept (UInt32), or None: all
+    fields: tuple  # the joined trace as the pass's input (`ResidualSums._inputs`)
+    direct: bool  # whether shading calls one BSDF directly
+    owner: object  # `() ->` the values the pass reads of what holds the BSDFs
+    passed: object  # the frozen pass
+
+
+class ResidualSums:
+    """`|r|^2`, `g = J^T r` and `J^T J` of a fit's weighted residual `r = scale (image -
+    targets)` (per target, pixel and channel; a scale of 0 leaves a pixel out), from
+    the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit.
+
+    One frozen pass (`dr.freeze`, recorded on its first call) for all targets where
+    they shade alike (`_shading_groups`: the same BSDF parameters, called directly, and the same
+    integrator; their traces joined end to end), else one per target: the BSDFs at the
+    cached hits and forward mode per parameter give each camera sample's radiance and
+    tangents; each pixel's value is the mean of its samples (the film's, with a box
+    filter: a camera sample's pixel is the one it falls in, and the samples of a pixel
+    are consecutive); then every sum's terms per pixel, in Float64, and their sums per
+    image row. The host adds the rows (NumPy), so that the sums do not depend on
+    Dr.Jit's thread count (its reductions over long blocks do). Pixels that no weight
+    keeps (masked, or reached by no fitted material) are left out with their samples,
+    which the pass gathers from the trace as it shades them.
+    """
+
+    def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
+        self.renderer = renderer
+        self.width = int(targets.shape[2])
+        data = []
+        for scenes in _shading_groups(renderer):
+            integrator = renderer.scenes[scenes[0]].integrator()
+            traces = [renderer.traced(i) for i in scenes]
+            traced = integrator.join(traces) if len(traces) > 1 else traces[0]
+            # (pixels, channels), the group's targets end to end, built channel by
+            # channel (NumPy's operations along rows of three are slow).
+            weight = np.concatenate([scale[i].reshape(-1, 3) for i in scenes])
+            target = np.concatenate([targets[i].reshape(-1, 3) for i in scenes])
+            target *= weight
+            # A pixel that no weight keeps (masked, or reached by no fitted material) adds
+            # nothing to any sum: it leaves, with its samples, which stay consecutive.
+            keep = weight[:, 0] != 0
+            keep |= weight[:, 1] != 0
+            keep |= weight[:, 2] != 0
+            kept = np.flatnonzero(keep)
+            if 0 < len(kept) < len(weight) and not traced.filters[0]:
+                # Padded with weightless copies of a kept pixel to whole rows (the sums
+                # are per row).
+                padding = (-len(kept)) % self.width
+                weight = np.concatenate([weight.take(kept, axis=0), np.zeros((padding, 3))])
+                target = np.concatenate([target.take(kept, axis=0), np.zeros((padding, 3))])
+                kept = np.concatenate([kept, np.full(padding, kept[0])]).astype(np.uint32)
+                spp = traced.spp
+                samples = (np.repeat(kept * np.uint32(spp), spp)
+                           + np.tile(np.arange(spp, dtype=np.uint32), len(kept)))
+                index = aligned(samples, mi.UInt32)
+            else:
+                index = None
+            data.append((scenes, [aligned(weight[:, c]) for c in range(3)],
+                         [aligned(target[:, c]) for c in range(3)], index,
+                         self._inputs(traced), isinstance(traced.shader, mi.BSDF)))
+        owners = [self._owner(scenes[0]) for scenes, *_ in data]
+        passes = [self._pass(scenes[0]) for scenes, *_ in data]
+        self._groups = [_Group(scenes, scale, target, index, fields, direct, owner, passed)
+                       for (scenes, scale, target, index, fields, direct), owner, passed
+                       in zip(data, owners, passes, strict=True)]
+        self._upper = np.triu_indices(renderer.size)
+
+    @property
+    def groups(self) -> list[list[int]]:
+        """The targets each pass shades."""
+        return [group.scenes for group in self._groups]
+
+    @property
+    def passes(self) -> list:
+        """The frozen pass of each group (`dr.freeze`)."""
+        return [group.passed for group in self._groups]
+
+    @staticmethod
+    def allowed(renderer: Renderer, i: int) -> bool:
+        """Whether scene `i` is traced once, frozen, without mirror or refracted rays,
+        and developed by an RGB film with a box filter whose pixels get their samples
+        in order."""
+        if not (renderer.traceable[i] and renderer.freeze):
+            return False
+        film = renderer.scenes[i].sensors()[0].film()
+        if pixel_means(renderer.scenes[i]) is not None:
+            return False
+        traced = renderer.traced(i)
+        if traced.sampler is not None:
+            return False
+        with dr.suspend_grad():
+            width = film.crop_size()[0]
+            pixel = dr.arange(mi.UInt32, dr.width(traced.pos)) // traced.spp
+            expected = mi.Vector2i(mi.Int32(pixel % width), mi.Int32(pixel // width))
+            at = mi.Vector2i(dr.floor(traced.pos)) - mi.Vector2i(film.crop_offset())
+            return bool(dr.all((at.x == expected.x) & (at.y == expected.y)))
+
+    def _pass(self, i: int):
+        """The frozen pass of the group whose first scene is `i` (it is shaded with
+        that scene's integrator and BSDF)."""
+        renderer = weakref.ref(self.renderer)
+        traced, width = type(self.renderer.traced(i)), self.width
+
+        def sums(values, fields, owner, scale, target, index):
+            scene = renderer().scenes[i]
+            leaves = renderer().values.attach(values, i)
+            with dr.resume_grad():
+                cached = traced.unpacked(fields)
+                if cached.shader is None:  # the BSDF called directly (`_inputs`)
+                    cached = cached._replace(shader=renderer().traced(i).shader)
+                if index is not None:  # the samples of the pixels kept
+                    cached = scene.integrator().select(cached, index)
+                L = scene.integrator().shade(scene, cached)
+                grads = tangents(L, leaves)
+            with dr.suspend_grad():
+                return _normal_sums(dr.detach(L), grads, cached.weight, cached.spp,
+                                    scale, target, width)
+
+        return dr.freeze(sums)
+
+    @staticmethod
+    def _inputs(traced) -> tuple:
+        """The trace as its pass's input (`Traced.packed`), less the BSDF called
+        directly and the pointers, which shading does not use then: as inputs, they
+        would be traversed at every call, and the BSDF's fitted values with them,
+        which are the recording's leaves after a replay (see `_owner`)."""
+        if isinstance(traced.shader, mi.BSDF):
+            traced = traced._replace(shader=None, bsdf=None)
+        return traced.packed()
+
+    def _owner(self, i: int):
+        """`() ->` what holds scene `i`'s BSDF parameters that are not fitted, an input
+        of its pass so that they are read at each call, not baked in: the values of the
+        BSDF called directly (the BSDF itself is no input, `_inputs`, and the pass
+        replaces its fitted values), else the scene."""
+        shader = self.renderer.traced(i).shader
+        if not isinstance(shader, mi.BSDF):
+            renderer = weakref.ref(self.renderer)
+            return lambda: renderer().scenes[i]
+        params = mi.traverse(shader)  # assignments change its values in place
+        scene = self.renderer.params[i]
+        fitted = {key.rsplit(".", 1)[-1] for key in self.renderer.keys
+                  if scene.properties[key][2] is shader}
+        others = [key for key in params.keys() if key not in fitted]
+
+        def values():
+            values = [params[key] for key in others]
+            dr.eval(values)  # a frozen function's inputs must be evaluated (or literals)
+            return values
+
+        return values
+
+    def __call__(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+        """`(|r|^2, g, J^T J)` at the parameter values `x`."""
+        new_scope()
+        r = self.renderer
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        values = [dr.opaque(mi.Float, float(v)) for v in x]
+        p = r.size
+        terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
+        total = 0.0
+        for group in self._groups:
+            first = group.scenes[0]
+            rows = frozen_call(group.passed, values, group.fields, group.owner(), group.scale,
+                               group.target, group.index, keep=r.values.replaced(first))
+            total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
+            # The scene a pass assigns holds its recording's leaves after a replay. Where
+            # the scene is the pass's input (shading through pointers), it gets its
+            # values back now, or the next call would see another layout and record
+            # again; else when it is next read. The other scenes are not read before a
+            # render assigns them anew.
+            if group.direct:
+                r.values.defer(first, values)
+            else:
+                r.values.assign(values, only=first)
+        r.renders += len(r.scenes)
+        g = total[1:1 + p]
+        gram = np.empty((p, p))
+        gram[self._upper] = gram.T[self._upper] = total[1 + p:]
+        return float(total[0]), g, gram
+
+
+def _shading_groups(renderer: Renderer) -> list[list[int]]:
+    """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
+    directly, with the same type and parameter values, under the same integrator,
+    without filtered shadow rays; else each alone."""
+    def shading(i):
+        traced = renderer.traced(i)
+        if not isinstance(traced.shader, mi.BSDF) or traced.filters[0]:
+            return None
+        params = mi.traverse(traced.shader)
+        values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())
+        return (type(traced.shader), str(traced.shader),
+                str(renderer.scenes[i].integrator()), values)
+
+    count = len(renderer.scenes)
+    first = shading(0)
+    if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):
+        return [list(range(count))]
+    return [[i] for i in range(count)]
+
+
+def _normal_sums(L, tangents, weight, spp, scale, target, width):
+    """Per image row, the sums of `r^2`, `r u_k` and `u_j u_k` (j <= k) over its pixels
+    and channels, `r = scale P - target` and `u_k = scale D_k`, with `P` and `D_k` the
+    pixel means of the samples' radiance `L` and tangents (times the sensor's weight)."""
+    samples = [L[c] * weight[c] for c in range(3)]
+    samples += [t[c] * weight[c] for t in tangents for c in range(3)]
+    dr.eval(samples)
+    pixels = dr.width(samples[0]) // spp
+    first = dr.arange(mi.UInt32, pixels) * spp
+
+    def mean(v):  # accumulated in float32, as the film does
+        total = dr.gather(mi.Float, v, first)
+        for k in range(1, spp):
+            total += dr.gather(mi.Float, v, first + k)
+        return mi.Float64(total) * (1.0 / spp)
+
+    r = [scale[c] * mean(samples[c]) - target[c] for c in range(3)]
+    u = [[scale[c] * mean(samples[3 + 3 * k + c]) for c in range(3)]
+         for k in range(len(tangents))]
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    terms = [dot(r, r)] + [dot(r, uk) for uk in u]
+    terms += [dot(u[j], u[k]) for j in range(len(u)) for k in range(j, len(u))]
+    # One array, one read on the host, filled in the kernel that computes the means.
+    rows = dr.block_sum(dr.concat(terms), width)
+    dr.eval(rows)
+    return rows
+
+

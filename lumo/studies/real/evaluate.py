@@ -1,0 +1,148 @@
+"""How well the fitted models render the photographs: image errors over the fitted
+pixels, the ball's held-out lights (`heldout_spec`), and the gray sphere's loss profile
+over the Blinn-Phong exponent (`gray_profile`)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import pathlib
+from typing import Any
+
+import numpy as np
+
+from lumo.studies.real.data import DEFAULT_DATA, ball_lights, light_set
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageFit:
+    """An RMSE over the fitted pixels, and the same over the targets' RMS value."""
+
+    rmse: float
+    relative: float
+    per_target: tuple[float, ...] = ()
+
+
+def started_at(spec, values: dict[str, Any]) -> tuple:
+    """The parameters of `spec` started at `values` (name -> value), clipped to their
+    bounds: the fit's problem built there renders the fitted model."""
+    return tuple(dataclasses.replace(p, init=_clip(values[p.name], p.bounds))
+                 for p in spec.parameters)
+
+
+def _clip(value, bounds):
+    lo, hi = bounds
+    if isinstance(value, list):
+        return tuple(min(max(v, lo), hi) for v in value)
+    return min(max(value, lo), hi)
+
+
+def image_error(spec, values: dict[str, Any], *, chunk: int = 20) -> ImageFit:
+    """The RMSE of the render at `values` against the targets of `spec` over their
+    fitted pixels (the masks, less clipped pixels), by chunks of `chunk` targets."""
+    from lumo.fitting.problem import Problem
+
+    squares = total = count = 0.0
+    per_target = []
+    for start in range(0, len(spec.targets), chunk):
+        part = spec.targets[start:start + chunk]
+        problem = Problem(spec.replace(targets=part, parameters=started_at(spec, values)))
+        images = problem.renderer.render(problem.x_init).astype(np.float64)
+        for i in range(len(part)):
+            mask = problem.masks[i]
+            r = (images[i] - problem.targets[i])[mask]
+            per_target.append(float(np.sqrt(np.mean(r * r))) if r.size else math.nan)
+            squares += float(r @ r)
+            total += float(np.sum(problem.targets[i][mask] ** 2))
+            count += r.size
+    return ImageFit(math.sqrt(squares / count), math.sqrt(squares / total),
+                    tuple(per_target))
+
+
+def heldout_spec(case_spec, data_root=DEFAULT_DATA):
+    """The ball case's fit with its targets replaced by the held-out lights.
+
+    Returns:
+        The spec and the held-out lights (0-based indices).
+    """
+    from lumo.fitting.photometric import load_set
+    from lumo.fitting.spec import TargetSpec
+
+    data = load_set(pathlib.Path(data_root) / "diligent_ball")
+    _, held = ball_lights(len(data))
+    targets = tuple(TargetSpec(image=data.images[i], mask=data.mask,
+                               set=light_set(data.directions[i])) for i in held)
+    return case_spec.replace(targets=targets), held
+
+
+# --------------------------------------------------------------------------------------
+# The gray sphere's loss profile
+# --------------------------------------------------------------------------------------
+
+
+def _gray_pixels(data_root):
+    """Per light of the gray sphere: the valid pixels' values (mean of the channels),
+    `max(N.L, 0)` and the Blinn-Phong lobe's base `max(N.H, 0)` (0 where `N.L <= 0`),
+    on the ideal sphere's normals from the mask (`N.z > 0`), under the lights the mirror
+    ball gives (as in `fits/real_gray.toml`)."""
+    from lumo.fitting.photometric import load_set, mirror_ball_lights, sphere_from_mask
+
+    folder = pathlib.Path(data_root) / "uw_spheres" / "gray"
+    data = load_set(folder)
+    lights = mirror_ball_lights(load_set(folder.parent / "chrome"))
+    mask = data.object_mask()
+    normals = sphere_from_mask(mask).normals(*mask.shape)
+    out = []
+    for i, light in enumerate(lights):
+        image, valid = data.image(i)
+        use = mask & valid & (normals[..., 2] > 0)
+        half = (light + [0.0, 0.0, 1.0]) / np.linalg.norm(light + [0.0, 0.0, 1.0])
+        shade = np.clip(normals[use] @ light, 0.0, None)
+        out.append((image[use].mean(axis=-1), shade,
+                    np.where(shade > 0, np.clip(normals[use] @ half, 0.0, None), 0.0)))
+    return out
+
+
+def _lobe_fit(pixels, n):
+    """The best `E` and `E ks >= 0` for `I = E (max(N.L, 0) + ks max(N.H, 0)^n)` over
+    `pixels` (`_gray_pixels`' tuples), by linear least squares; `n` None: Lambert."""
+    value, shade, lobe = (np.concatenate(parts) for parts in zip(*pixels, strict=True))
+    lambert = ((value @ shade) / (shade @ shade), 0.0)
+    if n is None:
+        return lambert
+    e, eks = np.linalg.lstsq(np.stack([shade, lobe ** n], axis=1), value, rcond=None)[0]
+    return lambert if eks < 0 else (e, eks)  # ks >= 0: at the bound, Lambert's
+
+
+def _squares(pixels, n, coefficients) -> float:
+    e, eks = coefficients
+    total = 0.0
+    for value, shade, lobe in pixels:
+        r = value - e * shade - (eks * lobe ** n if n is not None else 0.0)
+        total += float(r @ r)
+    return total
+
+
+def gray_profile(data_root=DEFAULT_DATA, exponents=None) -> list[dict[str, float]]:
+    """The gray sphere's Blinn-Phong loss profile over `n`, fitted and on held-out
+    lights: for each exponent, the best `exposure` and `ks >= 0`
+    (`I = E (max(N.L, 0) + ks max(N.H, 0)^n)`, on the pixels of `_gray_pixels`), by
+    linear least squares, and the sum of squares relative to Lambert's (`ks = 0`):
+    `loss_over_lambert` over all 12 lights, and `heldout_over_lambert` over each light
+    predicted by the fit to the other 11 (leave one light out, Lambert refitted the
+    same way). A flat profile is an exponent the photographs do not pin down; a
+    held-out ratio below 1 is a lobe that predicts lights it was not fitted to."""
+    pixels = _gray_pixels(data_root)
+    base = _squares(pixels, None, _lobe_fit(pixels, None))
+    rest = [[p for j, p in enumerate(pixels) if j != i] for i in range(len(pixels))]
+    lambert_held = sum(_squares([p], None, _lobe_fit(others, None))
+                       for p, others in zip(pixels, rest, strict=True))
+    rows = []
+    for n in exponents if exponents is not None else np.geomspace(1, 1e4, 13):
+        e, eks = _lobe_fit(pixels, n)
+        held = sum(_squares([p], n, _lobe_fit(others, n))
+                   for p, others in zip(pixels, rest, strict=True))
+        rows.append({"n": float(n), "exposure": float(e), "ks": float(eks / e),
+                     "loss_over_lambert": _squares(pixels, n, (e, eks)) / base,
+                     "heldout_over_lambert": held / lambert_held})
+    return rows

@@ -1,0 +1,152 @@
+"""The real-data report's text: `report.md` (`report_text`) and the CSV tables
+(`write_table`), from the rows `lumo.studies.real.run` gathers."""
+
+from __future__ import annotations
+
+import pathlib
+
+from lumo.io import write_text
+from lumo.studies.real.data import BALL_STRIDE, MEASURED_SETUPS, ball_lights
+from lumo.studies.real.evaluate import gray_profile
+from lumo.studies.report import csv_text, fmt, markdown_table
+
+
+def strongest_correlation(uncertainty: dict) -> str:
+    """The pair of fitted components most correlated at the solution, as
+    `a~b -0.9999`, or '' with fewer than two."""
+    labels = uncertainty.get("labels") or []
+    matrix = uncertainty.get("correlations") or []
+    best = None
+    for i in range(len(labels)):
+        for j in range(i + 1, len(labels)):
+            c = matrix[i][j]
+            if c is not None and (best is None or abs(c) > abs(best[0])):
+                best = (c, labels[i], labels[j])
+    return "" if best is None else f"{best[1]}~{best[2]} {best[0]:+.7f}"
+
+
+def _with_se(row, name) -> str:
+    value, se = row.get(name), row.get(f"{name}_se")
+    if value is None:
+        return "-"
+    labels = row.get("unidentifiable", "").split()
+    if any(label == name or label.startswith(f"{name}[") for label in labels):
+        return f"{fmt(value)} (unidentifiable)"
+    if se is None or (isinstance(se, list) and None in se):
+        return fmt(value)
+    if isinstance(value, list):
+        return "(" + ", ".join(f"{v:.4g} ± {s:.2g}" for v, s in zip(value, se, strict=True)) + ")"
+    return f"{value:.4g} ± {se:.2g}"
+
+
+def write_table(rows, path) -> pathlib.Path:
+    """The rows as a CSV file at `path`."""
+    return write_text(path, csv_text(rows))
+
+
+def report_text(rows, batch, data_root) -> str:
+    """`report.md`: the rows of each suite (`ball`, `gray`, `measured`) as tables, with
+    the gray sphere's loss profile and the fits of `batch` that failed."""
+    parts = ["# lumo on real data\n\n",
+             "Written by `lumo real` from the fits of `fits/real_ball.toml`, "
+             "`fits/real_gray.toml` and `fits/real_measured.toml`, run by `lumo batch` "
+             f"(results in `batch/`). Data: `{data_root}`.\n\n",
+             "Errors: RMSE over the fitted pixels (inside the mask, clipped pixels left "
+             "out) in the images' units (normalised by light intensity, 1 = the depth's "
+             "maximum), and the relative RMSE (RMSE over the targets' RMS value). "
+             "Values are ± one standard error, clustered by target (the sandwich "
+             "covariance over the fit's photographs or renders, `lumo.fitting.uncertainty`): the "
+             "residuals are what the model misses, correlated across each image, not "
+             "independent pixel noise, and the residual variance times (J^T J)^-1 would "
+             "count every pixel as an independent draw.\n"]
+    if rows["ball"]:
+        fit, held = ball_lights()
+        parts += [f"\n## The DiLiGenT ball\n\nFitted on {len(fit)} lights (every "
+                  f"{BALL_STRIDE}th, from light 1), predicted on the other {len(held)}. "
+                  "`kd` is fixed to the Lambertian colour (largest channel 1); `exposure` "
+                  "scales the whole image.\n\n"]
+        header = ["model", "status", "fit RMSE", "fit rel.", "held-out RMSE", "held-out rel.",
+                  "exposure", "ks", "n / roughness", "eta", "strongest correlation"]
+        lines = []
+        for r in rows["ball"]:
+            width = "n" if "n" in r else "roughness"
+            lines.append([r["model"], r["status"], fmt(r["fit_rmse"]), fmt(r["fit_relative"]),
+                          fmt(r["heldout_rmse"]), fmt(r["heldout_relative"]),
+                          _with_se(r, "exposure"), _with_se(r, "ks"), _with_se(r, width),
+                          _with_se(r, "eta"), r.get("correlation", "")])
+        parts += [markdown_table(header, lines),
+                  "\n![fit and held-out errors](ball_errors.png)\n\n"
+                  "![held-out photographs and predictions](ball_heldout.png)\n"]
+    if rows["gray"]:
+        parts.append("\n## The UW gray sphere\n\n")
+        header = ["model", "status", "reason", "fit RMSE", "fit rel.", "exposure", "ks", "n"]
+        lines = [[r["model"], r["status"], r["reason"], fmt(r["fit_rmse"]),
+                  fmt(r["fit_relative"]), _with_se(r, "exposure"), _with_se(r, "ks"),
+                  _with_se(r, "n")] for r in rows["gray"]]
+        parts.append(markdown_table(header, lines))
+        parts.append(gray_verdict(rows["gray"]))
+        profile = gray_profile(data_root)
+        best = min(profile, key=lambda r: r["loss_over_lambert"])
+        held = min(profile, key=lambda r: r["heldout_over_lambert"])
+        better = sum(r["heldout_over_lambert"] < 1 for r in profile)
+        parts += ["\nThe loss profile over `n` (best `exposure` and `ks >= 0` at each `n`, "
+                  "by linear least squares on the ideal sphere; `lumo.studies.real.gray_profile`): "
+                  f"the lobe lowers the sum of squares by at most "
+                  f"{100 * (1 - best['loss_over_lambert']):.2g}% of Lambert's (at n = "
+                  f"{best['n']:.3g}, ks = {best['ks']:.2g}). Fitted to 11 lights and "
+                  "predicting the 12th, in turn: the held-out sum of squares falls by "
+                  f"at most {100 * (1 - held['heldout_over_lambert']):.2g}% of Lambert's "
+                  f"(n = {held['n']:.3g}), and falls at {better} of the {len(profile)} "
+                  "exponents.\n\n",
+                  markdown_table(["n", "ks", "loss / Lambert's", "held-out loss / Lambert's"],
+                                 [[f"{r['n']:.3g}", f"{r['ks']:.3g}",
+                                   f"{r['loss_over_lambert']:.4f}",
+                                   f"{r['heldout_over_lambert']:.4f}"] for r in profile])]
+    if rows["measured"]:
+        parts.append("\n## Measured materials (RGL-EPFL)\n\nRelative RMSE of each model's "
+                     f"fit to a sphere of the material under {len(MEASURED_SETUPS)} light "
+                     "and view directions (the measured render clamped at 0).\n\n")
+        models = sorted({r["model"] for r in rows["measured"]}, reverse=True)
+        table = {(r["material"], r["model"]): r for r in rows["measured"]}
+        header = ["material"] + [f"{m} rel. RMSE" for m in models] + \
+                 [f"{m} status" for m in models]
+        lines = []
+        for material in dict.fromkeys(r["material"] for r in rows["measured"]):
+            cells = [table.get((material, m)) for m in models]
+            lines.append([material] + [fmt(c["fit_relative"]) if c else "-" for c in cells]
+                         + [c["status"] if c else "-" for c in cells])
+        parts.append(markdown_table(header, lines))
+        header = ["material", "model", "kd", "ks", "n / roughness", "eta", "fit RMSE"]
+        lines = []
+        for r in rows["measured"]:
+            width = "n" if "n" in r else "roughness"
+            lines.append([r["material"], r["model"], _with_se(r, "kd"), _with_se(r, "ks"),
+                          _with_se(r, width), _with_se(r, "eta"), fmt(r["fit_rmse"])])
+        parts += ["\nFitted values:\n\n", markdown_table(header, lines),
+                  "\n![measured materials: relative RMSE](measured_errors.png)\n\n"
+                  "![each material beside its fits, light 45 degrees from the camera]"
+                  "(measured_images.png)\n"]
+    if batch.failed:
+        parts.append(f"\nFits that failed (see `batch/`): {', '.join(batch.failed)}\n")
+    return "".join(parts)
+
+
+def gray_verdict(rows) -> str:
+    """What the gray sphere's Blinn-Phong fit says about its lobe, from its diagnosis
+    (`lumo.fitting.diagnosis.diagnose`: `n` is named unidentifiable where `ks` is 0 or within
+    `ZERO_WITHIN` clustered standard errors of it)."""
+    from lumo.fitting.diagnosis import ZERO_WITHIN
+
+    phong = next((r for r in rows if r.get("ks") is not None and "n" in r), None)
+    if phong is None:
+        return ""
+    ks, se = phong["ks"], phong.get("ks_se")
+    if "n" in phong.get("unidentifiable", "").split():
+        return (f"\nThe lobe: {phong['reason']}. The photographs do not show it, and its "
+                "exponent is not reported.\n")
+    if se is None:
+        return ""
+    return (f"\nThe lobe: ks = {ks:.3g} ± {se:.2g}, {ks / se:.1f} standard errors (clustered "
+            f"over the lights) from 0, beyond the {ZERO_WITHIN:g} that would make `n` "
+            f"unidentifiable: the photographs show a weak lobe, and its exponent is "
+            f"{_with_se(phong, 'n')}.\n")

@@ -1,0 +1,147 @@
+"""The contracts between lumo's plugins and the rest of lumo, declared before they are
+implemented (the plugins implement them; `lumo.render` relies on them).
+
+A BSDF may declare, as class attributes:
+
+- `LOBES`: its lobes (`Lobe`), each with the properties that weight it and those that
+  shape it. The analysis (`lumo inspect`) and the fit's diagnosis derive from them
+  which lobes a scene uses and which parameters a zero weight leaves unidentified.
+- `INTERACTION`: the fields of a `mi.SurfaceInteraction3f` its methods read; a trace
+  keeps only those (`kept_interaction`). A BSDF that does not declare it is given the
+  whole interaction.
+
+An integrator that splits tracing from shading (`TraceOnce`, `lumo_whitted`) lets a fit
+trace what no BSDF parameter moves once (`Traced`) and shade it at every step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple, Protocol, runtime_checkable
+
+import drjit as dr
+import mitsuba as mi
+
+
+@dataclasses.dataclass(frozen=True)
+class Lobe:
+    """One lobe of a BSDF, as the analysis and the diagnosis see it.
+
+    Arguments:
+        name: the lobe's name in `lumo inspect` (`specular`, `mirror ray`, ...).
+        weights: the properties that weight it; with all of them 0 it is off.
+        shape: the properties that shape it: they act on the image only through the
+            lobe, so with its weight at 0 they are unidentifiable.
+        fresnel: a property whose Fresnel factor `F(eta)` multiplies the weight (the
+            image shows `ks F(eta)`), or None.
+        highlight: whether the lobe is a highlight, which a target resolves only where
+            it covers pixels.
+    """
+
+    name: str
+    weights: tuple[str, ...]
+    shape: tuple[str, ...] = ()
+    fresnel: str | None = None
+    highlight: bool = False
+
+    @property
+    def weight(self) -> str:
+        """The lobe's first weight, the coefficient its shape acts through."""
+        return self.weights[0]
+
+
+def lobes(bsdf) -> tuple[Lobe, ...]:
+    """The lobes `bsdf` declares (`LOBES`); none for a BSDF that declares nothing."""
+    return tuple(getattr(bsdf, "LOBES", ()))
+
+
+def shaped_by(bsdf, name: str) -> Lobe | None:
+    """The lobe of `bsdf` that the property `name` shapes, or None."""
+    return next((lobe for lobe in lobes(bsdf) if name in lobe.shape), None)
+
+
+def fresnel_of(bsdf, name: str) -> Lobe | None:
+    """The lobe of `bsdf` whose weight the property `name` multiplies through Fresnel."""
+    return next((lobe for lobe in lobes(bsdf) if lobe.fresnel == name), None)
+
+
+def weighted_by(bsdf, name: str) -> Lobe | None:
+    """The lobe of `bsdf` whose first weight is the property `name`, or None."""
+    return next((lobe for lobe in lobes(bsdf) if lobe.weight == name), None)
+
+
+def highlight_parameters(bsdf) -> tuple[str, ...]:
+    """The properties of `bsdf` that weight or shape a highlight."""
+    return tuple(name for lobe in lobes(bsdf) if lobe.highlight
+                 for name in (*lobe.weights, *lobe.shape))
+
+
+def interaction_fields(bsdf) -> tuple[str, ...] | None:
+    """The interaction's fields `bsdf` reads (`INTERACTION`), or None where it does not
+    declare them (all)."""
+    return getattr(bsdf, "INTERACTION", None)
+
+
+def kept_interaction(fields: dict) -> mi.SurfaceInteraction3f:
+    """An interaction holding `fields` (name -> value) and literal zeros for the rest:
+    what a trace keeps where its BSDFs read only those fields."""
+    kept = dr.zeros(mi.SurfaceInteraction3f)
+    for name, value in fields.items():
+        setattr(kept, name, value)
+    return kept
+
+
+class Traced(NamedTuple):
+    """The camera samples of one render and what no BSDF parameter moves at them."""
+
+    si: mi.SurfaceInteraction3f
+    bsdf: mi.BSDFPtr
+    shader: object  # what `shade` calls at the first hits: one BSDF, or the pointers
+    valid: mi.Bool
+    emitted: mi.Spectrum
+    lights: list  # per emitter that lights some sample: (wo, ok, radiance, crossings)
+    weight: mi.Spectrum
+    pos: mi.Vector2f
+    wavelengths: object
+    spp: int
+    sampler: object  # the sampler after the first hits' draws, for the tree; or None
+    filters: tuple  # (filtered, tested): filtered shadow rays, shadow rays at all
+    read: tuple | None  # the fields of `si` kept, the rest zeros; or None: all
+
+    def packed(self) -> tuple:
+        """The trace as a frozen pass's input: of an interaction kept in part, only the
+        fields kept (a frozen function traverses every leaf of its inputs at each call).
+        `unpacked` undoes it."""
+        if self.read is None:
+            return tuple(self)
+        return tuple(self._replace(si={name: getattr(self.si, name) for name in self.read}))
+
+    @classmethod
+    def unpacked(cls, fields) -> Traced:
+        traced = cls(*fields)
+        return traced if traced.read is None else traced._replace(si=kept_interaction(traced.si))
+
+
+@runtime_checkable
+class TraceOnce(Protocol):
+    """An integrator that splits a render into a trace of what no BSDF parameter moves
+    and the shading of that trace at the BSDFs' current parameters; `shade` gives the
+    image `mi.render` gives, from the same sampler draws."""
+
+    def schedule_trace(self, scene: mi.Scene, sensor: mi.Sensor, seed, spp: int) -> Traced:
+        """The trace of the camera samples of `seed`, scheduled (`dr.schedule`), not
+        evaluated: the traces of several scenes evaluated together (one `dr.eval()`)
+        are one kernel. Then `finish_trace` each."""
+
+    def finish_trace(self, scene: mi.Scene, traced: Traced) -> Traced:
+        """A scheduled trace, once evaluated, made ready to shade."""
+
+    def shade(self, scene: mi.Scene, traced: Traced) -> mi.Spectrum:
+        """The radiance of each camera sample of `traced`, attached to the BSDFs'
+        parameters."""
+
+    def join(self, traces: list[Traced]) -> Traced:
+        """Several traces' camera samples as one, end to end, for one `shade`."""
+
+    def select(self, traced: Traced, index: mi.UInt32) -> Traced:
+        """The camera samples `index` of a trace."""

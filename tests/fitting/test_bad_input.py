@@ -1,0 +1,95 @@
+"""Bad input gets a typed error naming the file, the field and the value; the readers
+of user files (TOML fit files, EXR images) raise nothing else, whatever the bytes."""
+
+import pathlib
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import lumo
+from lumo.fitting.spec import load_spec
+from lumo.io import read_exr, write_exr
+
+FUZZ = settings(max_examples=60, deadline=None,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
+
+
+@FUZZ
+@given(data=st.binary(max_size=400))
+def test_fit_file_reader_raises_only_spec_errors(tmp_path, data):
+    path = tmp_path / "fuzz.toml"
+    path.write_bytes(data)
+    try:
+        load_spec(path)
+    except lumo.SpecError as exc:
+        assert "fuzz.toml" in str(exc)
+
+
+TOML_PIECES = st.sampled_from([
+    "[scene]\n", 'file = "s.xml"\n', "[[targets]]\n", "synthetic = true\n", 'image = "t.exr"\n',
+    "[parameters.n]\n", 'key = "mat.n"\n', "init = 10\n", "init = -1\n", "bounds = [1, 100]\n",
+    "bounds = [100, 1]\n", 'bounds = ["a", 2]\n', "truth = 5\n", "[solver]\n", 'method = "lm"\n',
+    "max_steps = 0\n", "[render]\n", "spp = 4\n", "resolution = [8, 8]\n", "weight = 0\n",
+    'transform = "log"\n', "noise = -1\n",
+])
+
+
+@FUZZ
+@given(pieces=st.lists(TOML_PIECES, max_size=14))
+def test_structured_fit_files_raise_only_spec_errors(tmp_path, pieces):
+    path = tmp_path / "fit.toml"
+    path.write_text("".join(pieces))
+    try:
+        spec = load_spec(path)
+    except lumo.SpecError as exc:
+        assert "fit.toml" in str(exc)
+    else:
+        assert spec.parameters and spec.targets
+
+
+@FUZZ
+@given(data=st.binary(max_size=600))
+def test_exr_reader_raises_only_image_errors(tmp_path, data):
+    path = tmp_path / "fuzz.exr"
+    path.write_bytes(data)
+    with pytest.raises(lumo.ImageError, match="fuzz.exr"):
+        read_exr(path)
+
+
+@FUZZ
+@given(data=st.binary(min_size=1, max_size=64), offset=st.integers(0, 400))
+def test_corrupted_exr_files_raise_only_image_errors(tmp_path, data, offset):
+    path = tmp_path / "c.exr"
+    write_exr(path, np.ones((6, 5, 3), dtype=np.float32))
+    raw = bytearray(path.read_bytes())
+    raw[offset:offset + len(data)] = data
+    path.write_bytes(bytes(raw))
+    try:
+        image = read_exr(path, shape=(6, 5, 3))
+    except lumo.ImageError as exc:
+        assert "c.exr" in str(exc)
+    else:
+        assert image.shape == (6, 5, 3) and np.isfinite(image).all()
+
+
+def test_plugin_properties_are_checked(tmp_path):
+    xml = pathlib.Path(tmp_path / "s.xml")
+    xml.write_text('<scene version="3.0.0"><bsdf type="lumo_phong"><float name="n" value="-2"/>'
+                   "</bsdf></scene>")
+    with pytest.raises(lumo.SceneError, match=r"s\.xml.*'n' must be >= 0, got -2"):
+        lumo.load_scene(xml)
+    xml.write_text('<scene version="3.0.0"><bsdf type="lumo_phong"><string name="lobe" '
+                   'value="halfway"/></bsdf></scene>')
+    with pytest.raises(lumo.SceneError, match=r"'lobe' must be one of \('half', 'mirror'\)"):
+        lumo.load_scene(xml)
+
+
+def test_a_target_that_does_not_match_the_sensor(tmp_path, root):
+    write_exr(tmp_path / "t.exr", np.zeros((10, 12, 3)))
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    spec = spec.replace(targets=(lumo.TargetSpec(image=tmp_path / "t.exr"),),
+                        scene_set={"resolution": 16})
+    with pytest.raises(lumo.ImageError, match=r"t\.exr, field 'targets\[0\]\.image'.*12x10"):
+        lumo.fit(spec)

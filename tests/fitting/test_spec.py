@@ -1,0 +1,106 @@
+"""Fit files: the format of README's contract, and bad input named by file and field."""
+
+import pytest
+
+import lumo
+from lumo.fitting.spec import load_spec, parse_spec
+
+BASE = {
+    "scene": {"file": "scene.xml"},
+    "targets": [{"synthetic": True}],
+    "parameters": {"n": {"key": "mat.n", "init": 10.0, "bounds": [1.0, 1000.0]}},
+}
+
+
+def with_(path, value):
+    import copy
+
+    data = copy.deepcopy(BASE)
+    node = data
+    *head, last = path
+    for k in head:
+        node = node[k]
+    if value is DELETE:
+        del node[last]
+    else:
+        node[last] = value
+    return data
+
+
+DELETE = object()
+
+
+def test_defaults_and_transforms():
+    spec = parse_spec(BASE)
+    assert spec.solver.method == "lm" and spec.render.spp == 4
+    assert spec.parameters[0].transform == "log"  # a range of three decades
+    data = with_(["parameters", "n", "bounds"], [0.0, 1.0])
+    data["parameters"]["n"]["init"] = 0.5
+    spec = parse_spec(data)
+    assert spec.parameters[0].transform == "fold"  # a coefficient's range, from 0
+    data = with_(["parameters", "n", "bounds"], [0.5, 1.0])
+    data["parameters"]["n"]["init"] = 0.7
+    assert parse_spec(data).parameters[0].transform == "bounded"
+
+
+@pytest.mark.parametrize("path,value,message", [
+    (["scenery"], {}, "unknown key 'scenery' (did you mean 'scene'?)"),
+    (["suite"], {}, "run it with `lumo batch`"),
+    (["scene", "file"], DELETE, "field 'scene.file': missing"),
+    (["targets"], [], "field 'targets': expected one or more"),
+    (["targets", 0, "synthetic"], "yes", "field 'targets[0].synthetic': expected true or false"),
+    (["targets", 0, "image"], "t.exr", "give exactly one of"),
+    (["targets", 0, "weight"], -1.0, "field 'targets[0].weight': must be > 0"),
+    (["parameters", "n", "bound"], [1, 2], "unknown key 'bound' (did you mean 'bounds'?)"),
+    (["parameters", "n", "bounds"], [10.0, 1.0], "lo must be < hi, got [10.0, 1.0]"),
+    (["parameters", "n", "bounds"], [1.0], "expected [lo, hi]"),
+    (["parameters", "n", "init"], 5000.0, "field 'parameters.n.init': 5000.0 lies outside"),
+    (["parameters", "n", "init"], "ten", "expected a number, got 'ten'"),
+    (["parameters", "n", "truth"], 0.5, "field 'parameters.n.truth': 0.5 lies outside"),
+    (["parameters", "n", "key"], DELETE, "field 'parameters.n.key': missing"),
+    (["parameters", "n", "transform"], "logg", "unknown transform 'logg' (did you mean 'log'?)"),
+    (["solver"], {"method": "lmm"}, "unknown method 'lmm' (did you mean 'lm'?)"),
+    (["solver"], {"max_steps": 0}, "field 'solver.max_steps': must be >= 1"),
+    (["render"], {"spp": 2.5}, "field 'render.spp': expected an integer"),
+    (["render"], {"sp": 2}, "unknown key 'sp' (did you mean 'spp'?)"),
+])
+def test_bad_input_names_the_field(path, value, message):
+    with pytest.raises(lumo.SpecError) as info:
+        parse_spec(with_(path, value))
+    assert message in str(info.value)
+
+
+def test_errors_name_the_file(tmp_path):
+    path = tmp_path / "fit.toml"
+    path.write_text("[scene]\nfile = 3\n")
+    with pytest.raises(lumo.SpecError, match=r"fit\.toml, field 'scene\.file': expected a file"):
+        load_spec(path)
+    path.write_text("[scene\n")
+    with pytest.raises(lumo.SpecError, match=r"fit\.toml: not valid TOML"):
+        load_spec(path)
+
+
+def test_paths_are_relative_to_the_fit_file(tmp_path):
+    path = tmp_path / "sub" / "fit.toml"
+    path.parent.mkdir()
+    path.write_text(
+        '[scene]\nfile = "../s.xml"\n[[targets]]\nimage = "t.exr"\n'
+        '[parameters.ks]\nkey = "mat.ks"\ninit = 0.1\nbounds = [0, 1]\n'
+    )
+    spec = load_spec(path)
+    assert spec.scene == path.parent / "../s.xml"
+    assert spec.targets[0].image == path.parent / "t.exr"
+
+
+def test_a_spec_built_in_python_is_checked_too(root):
+    import dataclasses
+
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    bad = tuple(dataclasses.replace(p, bounds=(10.0, 1.0)) if p.name == "n" else p
+                for p in spec.parameters)
+    with pytest.raises(lumo.SpecError, match=r"parameters\.n\.bounds': lo must be < hi"):
+        lumo.fit(spec.replace(parameters=bad))
+    bad = tuple(dataclasses.replace(p, init=5000.0) if p.name == "n" else p
+                for p in spec.parameters)
+    with pytest.raises(lumo.SpecError, match=r"parameters\.n\.init': 5000.0 lies outside"):
+        lumo.fit(spec.replace(parameters=bad))

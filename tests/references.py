@@ -1,0 +1,109 @@
+"""float64 NumPy references of the models, written from MODELS.md independently of
+`lumo.models`: the oracles of the model, plugin and precision tests."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def ref_fresnel(c, eta):
+    """The notes' exact formula; 1 under total internal reflection."""
+    g2 = eta**2 + c**2 - 1
+    g = np.sqrt(np.where(g2 > 0, g2, 1.0))
+    f = (g - c) ** 2 / (2 * (g + c) ** 2) * (1 + (c * (g + c) - 1) ** 2 / (c * (g - c) + 1) ** 2)
+    # eta = 1 at grazing (g = c = 0) is no interface: 0, the limit along c.
+    return np.where(g2 > 0, f, np.where((g2 == 0) & (c == 0), 0.0, 1.0))
+
+
+def ref_fresnel_polarised(c, eta):
+    """The textbook s- and p-polarised amplitudes through Snell's law, averaged."""
+    sin2_t = (1 - c**2) / eta**2
+    cos_t = np.sqrt(np.maximum(1 - sin2_t, 0))
+    with np.errstate(invalid="ignore"):  # 0/0 for eta = 1 at grazing: no interface, F = 0
+        rs = (c - eta * cos_t) / (c + eta * cos_t)
+        rp = (eta * c - cos_t) / (eta * c + cos_t)
+    f = np.where(np.isnan(rs), 0.0, 0.5 * (rs**2 + rp**2))
+    return np.where((sin2_t < 1) | (eta == 1), f, 1.0)
+
+
+def ref_schlick(c, eta):
+    f0 = ((eta - 1) / (eta + 1)) ** 2
+    if eta < 1:
+        cos2_t = 1 - (1 - c**2) / eta**2
+        c = np.sqrt(np.maximum(cos2_t, 0))
+        return np.where(cos2_t > 0, f0 + (1 - f0) * (1 - c) ** 5, 1.0)
+    return f0 + (1 - f0) * (1 - c) ** 5
+
+
+def ref_d(cos_h, m, distribution, normalized=True):
+    c2 = cos_h**2
+    if distribution == "beckmann":
+        tan2 = (1 - c2) / c2
+        d_1982 = np.exp(-tan2 / m**2) / (m**2 * c2**2)
+        d = d_1982 / np.pi
+    else:
+        d = m**2 / (np.pi * (c2 * (m**2 - 1) + 1) ** 2)
+    d = np.where(cos_h > 0, d, 0.0)
+    return d if normalized else np.pi * d
+
+
+_erf = np.vectorize(math.erf)
+
+
+def ref_g1(cos_w, m, distribution):
+    """Smith's G1 of the distribution; Beckmann's exactly, through erf."""
+    sin_w = np.sqrt(1 - cos_w**2)
+    if distribution == "beckmann":
+        a = cos_w / (m * np.maximum(sin_w, 1e-300))
+        a = np.minimum(a, 30.0)  # Lambda(30) < 1e-390: G1 = 1 to float64 precision
+        lam = 0.5 * (_erf(a) - 1) + np.exp(-(a**2)) / (2 * np.sqrt(np.pi) * a)
+        return 1 / (1 + lam)
+    return 2 / (1 + np.sqrt(1 + m**2 * (sin_w / cos_w) ** 2))
+
+
+def ref_g(v, l, h, m, masking, distribution):
+    nh, nv, nl = h[:, 2], v[:, 2], l[:, 2]
+    vh = np.sum(v * h, axis=1)
+    if masking == "vcavity":
+        return np.minimum(1, np.minimum(2 * nh * nv / vh, 2 * nh * nl / vh))
+    return ref_g1(nv, m, distribution) * ref_g1(nl, m, distribution)
+
+
+def ref_cook_torrance(v, l, kd, ks, m, eta, convention, distribution, fresnel, masking):
+    """(K_d/pi + K_s R_s)(N.L), 0 where either direction is below the surface; (n, 3)."""
+    out = np.zeros((len(v), 3))
+    above = (v[:, 2] > 0) & (l[:, 2] > 0)
+    v, l = v[above], l[above]
+    h = v + l
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    c = np.sum(v * h, axis=1)
+    f = ref_fresnel(c, eta) if fresnel == "exact" else ref_schlick(c, eta)
+    g = ref_g(v, l, h, m, masking, distribution)
+    if convention == "cook1982":
+        r_s = ref_d(h[:, 2], m, distribution, normalized=False) * g * f / (
+            np.pi * l[:, 2] * v[:, 2])
+    else:
+        r_s = ref_d(h[:, 2], m, distribution) * g * f / (4 * l[:, 2] * v[:, 2])
+    out[above] = (kd[None, :] / np.pi + ks * r_s[:, None]) * l[:, 2:3]
+    return out
+
+
+def ref_hall(v, l, kd, ks, n, kdt, kt, nt, eta):
+    """The notes' simple reflection-transmission model's smooth part, float64: the
+    normal and the two media's indices taken on the viewer's side."""
+    side = np.where(v[2] < 0, -1.0, 1.0)
+    normal = np.stack([0 * side, 0 * side, side])
+    eta_1 = np.where(side > 0, 1.0, eta)  # the viewer's medium
+    eta_2 = np.where(side > 0, eta, 1.0)
+    n_l = np.sum(normal * l, axis=0)
+    h_s = (l + v) / np.linalg.norm(l + v, axis=0)
+    raw = eta_2 * l + eta_1 * v
+    h_t = np.sign(eta_1 - eta_2) * raw / np.linalg.norm(raw, axis=0)
+    n_hs = np.maximum(np.sum(normal * h_s, axis=0), 0)
+    n_ht = np.maximum(np.sum(normal * h_t, axis=0), 0)
+    kd, kdt = np.asarray(kd)[:, None], np.asarray(kdt)[:, None]
+    reflected = kd * n_l + ks * n_hs**n
+    transmitted = kdt * -n_l + kt * n_ht**nt
+    return np.where(n_l > 0, reflected, transmitted)

@@ -1,0 +1,79 @@
+"""`lumo inspect`: what a scene needs; and `lumo render`/`inspect` import no JAX."""
+
+import subprocess
+import sys
+
+import lumo
+from lumo.render.analysis import analyse
+
+
+def test_lobes_fitted_parameters_and_coverage(phong_scene_path):
+    scene = lumo.load_scene(phong_scene_path, {"resolution": 32, "ks": 0.0})
+    a = analyse(scene, ["mat.kd"])
+    (m,) = a.materials
+    assert (m.id, m.plugin, m.lobes, m.unused_lobes, m.fitted) == (
+        "mat", "PhongBSDF", ("diffuse",), ("specular",), ("kd",))
+    # The sphere of radius 1 in an orthographic view 2.4 wide: pi / 2.4^2 of the film.
+    assert abs(m.coverage - 3.14159 / 2.4**2) < 0.02
+    assert not a.recursion and not a.shadows
+    assert analyse(lumo.load_scene(phong_scene_path, {"resolution": 32}), []).materials[0].lobes \
+        == ("diffuse", "specular")
+
+
+def test_inspect_and_render_import_no_jax(tmp_path, phong_scene_path, root):
+    code = (
+        "import sys, time\n"
+        "t = time.perf_counter()\n"
+        "import lumo.cli\n"
+        "print(f'import lumo: {time.perf_counter() - t:.3f} s', file=sys.stderr)\n"
+        f"assert lumo.cli.main(['inspect', r'{phong_scene_path}', "
+        f"r'{root / 'fits' / 'phong_sphere.toml'}']) == 0\n"
+        f"assert lumo.cli.main(['render', r'{phong_scene_path}', '-o', r'{tmp_path / 'a.exr'}',"
+        " '--set', 'resolution=8']) == 0\n"
+        "assert 'jax' not in sys.modules, 'jax was imported'\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "fitted: ks, n" in proc.stdout
+    assert "import lumo:" in proc.stderr
+
+
+def test_depth_and_whether_a_fit_traces_once(root, phong_scene_path):
+    phong = lumo.load_scene(phong_scene_path, {"resolution": 8})
+    a = analyse(phong, ["mat.ks", "mat.n"])
+    assert a.depth == 1 and a.trace_once is None
+    assert "trace once, shade each step: yes" in a.lines()
+    moved = analyse(phong, ["light.intensity.value"]).trace_once
+    assert "'light.intensity.value' is not a BSDF's parameter" in moved
+    glass = lumo.load_scene(root / "scenes" / "hall_sphere.xml", {"resolution": 8})
+    g = analyse(glass, ["glass.eta"])
+    assert g.recursion and g.depth == glass.integrator().max_depth - 1
+    assert g.trace_once is None
+    assert ("trace once, shade each step: the first hits and their shadow rays; mirror and "
+            "refracted rays anew") in g.lines()
+
+
+def test_whether_a_fits_sums_stay_in_drjit_and_how_shading_calls(root, phong_scene_path,
+                                                                 tmp_path):
+    phong = analyse(lumo.load_scene(phong_scene_path, {"resolution": 8}), ["mat.ks"])
+    assert phong.sums is None
+    assert "shading: calls mat directly (the only material seen)" in phong.lines()
+    glass = analyse(lumo.load_scene(root / "scenes" / "hall_sphere.xml", {"resolution": 8}),
+                    ["glass.eta"])
+    assert "mirror and refracted rays are traced each step" in glass.sums
+    assert ("shading: calls the BSDFs through per-sample pointers (2 materials seen)"
+            in glass.lines())
+    gaussian = tmp_path / "gaussian.xml"
+    gaussian.write_text(phong_scene_path.read_text().replace('<rfilter type="box"/>',
+                                                             '<rfilter type="gaussian"/>'))
+    a = analyse(lumo.load_scene(gaussian, {"resolution": 8}), ["mat.ks"])
+    assert "not a box" in a.sums
+    assert f"a fit's step: images and Jacobians to the host ({a.sums})" in a.lines()
+
+
+def test_a_fit_logs_its_analysis(root):
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    result = lumo.fit(spec.replace(solver=spec.solver.__class__(method="lm", max_steps=2)))
+    assert "trace once, shade each step: yes" in result.analysis
+    assert result.to_json()["analysis"] == list(result.analysis)
