@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import mitsuba as mi
 
+from lumo.plugins.protocol import Domain
+
 
 def color(props, plugin: str, name: str, default):
     """An RGB property (a number means grey), every channel >= 0."""
@@ -27,16 +29,11 @@ def color(props, plugin: str, name: str, default):
     return mi.Color3f(*value)
 
 
-def number(props, plugin: str, name: str, default, *, low: float = 0.0,
-           high: float | None = None, open_low: bool = False):
-    """A float property within `[low, high]` (`(low, high]` with `open_low`)."""
+def number(props, plugin: str, name: str, default, domain: Domain):
+    """A float property within its `domain`."""
     value = float(props.get(name, default))
-    ok = (value > low if open_low else value >= low) and (high is None or value <= high)
-    if not ok:
-        bound = f"> {low:g}" if open_low else f">= {low:g}"
-        if high is not None:
-            bound = f"in [{low:g}, {high:g}]"
-        raise ValueError(f"{plugin}: property '{name}' must be {bound}, got {value}")
+    if not domain.contains(value):
+        raise ValueError(f"{plugin}: property '{name}' must be {domain}, got {value}")
     return mi.Float(value)
 
 

@@ -30,6 +30,7 @@ from lumo.models import blend as model
 from lumo.models import phong
 from lumo.plugins._mixture import INTERACTION, shares
 from lumo.plugins._properties import color, number
+from lumo.plugins.protocol import Domain
 
 _NAME = "lumo_blend"
 _SIDES = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
@@ -39,20 +40,31 @@ _LOBES = (mi.BSDFFlags.DiffuseReflection, mi.BSDFFlags.GlossyReflection,
 
 class BlendBSDF(mi.BSDF):
     INTERACTION = INTERACTION
+    # The values each property takes: the plugin refuses others, and so does a fit's
+    # bounds (every channel of a colour).
+    DOMAINS = {
+        "kd": Domain(),
+        "ks": Domain(),
+        "n": Domain(),
+        "ka": Domain(),
+        "t": Domain(high=1.0),
+        "t_min": Domain(high=1.0),
+        "t_max": Domain(high=1.0),
+    }
 
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
         self.kd = color(props, _NAME, "kd", 0.5)
-        self.ks = number(props, _NAME, "ks", 0.0)
-        self.n = number(props, _NAME, "n", 20.0)
+        self.ks = number(props, _NAME, "ks", 0.0, self.DOMAINS["ks"])
+        self.n = number(props, _NAME, "n", 20.0, self.DOMAINS["n"])
         self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
         self.blending = str(props.get("blending", "colour"))
         if self.blending not in model.BLENDINGS:
             raise ValueError(f"{_NAME}: property 'blending' must be one of {model.BLENDINGS}, "
                              f"got {self.blending!r}")
-        self.t = number(props, _NAME, "t", 0.5, high=1.0)
-        self.t_min = number(props, _NAME, "t_min", 0.1, high=1.0)
-        self.t_max = number(props, _NAME, "t_max", 0.9, high=1.0)
+        self.t = number(props, _NAME, "t", 0.5, self.DOMAINS["t"])
+        self.t_min = number(props, _NAME, "t_min", 0.1, self.DOMAINS["t_min"])
+        self.t_max = number(props, _NAME, "t_max", 0.9, self.DOMAINS["t_max"])
         self.m_components = [lobe | _SIDES for lobe in _LOBES]
         self.m_flags = self.m_components[0] | self.m_components[1] | self.m_components[2]
 

@@ -32,7 +32,7 @@ from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
 from lumo.plugins._mixture import base, shares
 from lumo.plugins._properties import choice, color, number
-from lumo.plugins.protocol import Lobe
+from lumo.plugins.protocol import Domain, Lobe
 
 _NAME = "lumo_cooktorrance"
 
@@ -41,13 +41,21 @@ class CookTorranceBSDF(base()):
     # The image shows the specular lobe's weight as `ks F(eta)`.
     LOBES = (Lobe("diffuse", ("kd",)),
              Lobe("specular", ("ks",), shape=("roughness",), fresnel="eta", highlight=True))
+    # The values each property takes: the plugin refuses others, and so does a fit's
+    # bounds (every channel of a colour).
+    DOMAINS = {
+        "kd": Domain(),
+        "ks": Domain(),
+        "roughness": Domain(open_low=True),
+        "eta": Domain(open_low=True),
+    }
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.kd = color(props, _NAME, "kd", 0.5)
-        self.ks = number(props, _NAME, "ks", 0.5)
-        self.roughness = number(props, _NAME, "roughness", 0.2, open_low=True)
-        self.eta = number(props, _NAME, "eta", 1.5, open_low=True)
+        self.ks = number(props, _NAME, "ks", 0.5, self.DOMAINS["ks"])
+        self.roughness = number(props, _NAME, "roughness", 0.2, self.DOMAINS["roughness"])
+        self.eta = number(props, _NAME, "eta", 1.5, self.DOMAINS["eta"])
         self.convention = choice(props, _NAME, "convention", "cook1982", model.CONVENTIONS)
         self.distribution = choice(props, _NAME, "distribution", "beckmann",
                                    microfacet.DISTRIBUTIONS)

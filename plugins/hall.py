@@ -35,7 +35,7 @@ from lumo.models import hall as model
 from lumo.models.phong import lobe_pdf, sample_lobe
 from lumo.plugins._mixture import INTERACTION, shares
 from lumo.plugins._properties import color, number
-from lumo.plugins.protocol import Lobe
+from lumo.plugins.protocol import Domain, Lobe
 
 _NAME = "lumo_hall"
 _SIDES = mi.BSDFFlags.FrontSide | mi.BSDFFlags.BackSide
@@ -59,18 +59,32 @@ class HallBSDF(mi.BSDF):
              Lobe("transmitted highlight", ("kt",), shape=("nt",), highlight=True),
              Lobe("mirror ray", ("ks_mirror",)),
              Lobe("refracted ray", ("kt_refract",)))
+    # The values each property takes: the plugin refuses others, and so does a fit's
+    # bounds (every channel of a colour).
+    DOMAINS = {
+        "kd": Domain(),
+        "ks": Domain(),
+        "n": Domain(),
+        "kdt": Domain(),
+        "kt": Domain(),
+        "nt": Domain(),
+        "ks_mirror": Domain(high=1.0),
+        "kt_refract": Domain(high=1.0),
+        "eta": Domain(open_low=True),
+        "ka": Domain(),
+    }
 
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
         self.kd = color(props, _NAME, "kd", 0.0)
-        self.ks = number(props, _NAME, "ks", 0.0)
-        self.n = number(props, _NAME, "n", 50.0)
+        self.ks = number(props, _NAME, "ks", 0.0, self.DOMAINS["ks"])
+        self.n = number(props, _NAME, "n", 50.0, self.DOMAINS["n"])
         self.kdt = color(props, _NAME, "kdt", 0.0)
-        self.kt = number(props, _NAME, "kt", 0.0)
-        self.nt = number(props, _NAME, "nt", 50.0)
-        self.ks_mirror = number(props, _NAME, "ks_mirror", 0.1, high=1.0)
-        self.kt_refract = number(props, _NAME, "kt_refract", 0.9, high=1.0)
-        self.eta = number(props, _NAME, "eta", 1.5, open_low=True)
+        self.kt = number(props, _NAME, "kt", 0.0, self.DOMAINS["kt"])
+        self.nt = number(props, _NAME, "nt", 50.0, self.DOMAINS["nt"])
+        self.ks_mirror = number(props, _NAME, "ks_mirror", 0.1, self.DOMAINS["ks_mirror"])
+        self.kt_refract = number(props, _NAME, "kt_refract", 0.9, self.DOMAINS["kt_refract"])
+        self.eta = number(props, _NAME, "eta", 1.5, self.DOMAINS["eta"])
         self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
         self.m_components = [lobe | _SIDES for lobe in _LOBES]
         flags = 0

@@ -22,7 +22,7 @@ import mitsuba as mi
 from lumo.models import phong as model
 from lumo.plugins._mixture import base, shares
 from lumo.plugins._properties import choice, color, number
-from lumo.plugins.protocol import Lobe
+from lumo.plugins.protocol import Domain, Lobe
 
 _NAME = "lumo_phong"
 
@@ -30,13 +30,21 @@ _NAME = "lumo_phong"
 class PhongBSDF(base()):
     LOBES = (Lobe("diffuse", ("kd",)),
              Lobe("specular", ("ks",), shape=("n",), highlight=True))
+    # The values each property takes: the plugin refuses others, and so does a fit's
+    # bounds (every channel of a colour).
+    DOMAINS = {
+        "kd": Domain(),
+        "ka": Domain(),
+        "ks": Domain(),
+        "n": Domain(),
+    }
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         self.kd = color(props, _NAME, "kd", 0.5)
         self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
-        self.ks = number(props, _NAME, "ks", 0.2)
-        self.n = number(props, _NAME, "n", 20.0)
+        self.ks = number(props, _NAME, "ks", 0.2, self.DOMAINS["ks"])
+        self.n = number(props, _NAME, "n", 20.0, self.DOMAINS["n"])
         self.lobe = choice(props, _NAME, "lobe", "half", model.LOBES)
         self.normalization = choice(props, _NAME, "normalization", "lecture",
                                     model.NORMALIZATIONS)

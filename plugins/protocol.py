@@ -6,6 +6,8 @@ A BSDF may declare, as class attributes:
 - `LOBES`: its lobes (`Lobe`), each with the properties that weight it and those that
   shape it. The analysis (`lumo inspect`) and the fit's diagnosis derive from them
   which lobes a scene uses and which parameters a zero weight leaves unidentified.
+- `DOMAINS`: the values each numeric or colour property takes (`Domain`); the plugin
+  refuses a scene property outside it, and a fit refuses bounds that leave it.
 - `INTERACTION`: the fields of a `mi.SurfaceInteraction3f` its methods read; a trace
   keeps only those (`kept_interaction`). A BSDF that does not declare it is given the
   whole interaction.
@@ -48,6 +50,30 @@ class Lobe:
     def weight(self) -> str:
         """The lobe's first weight, the coefficient its shape acts through."""
         return self.weights[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Domain:
+    """The values a property takes: `x >= low` (`x > low` where `open_low`), and
+    `x <= high` where `high` is given; every channel of a colour."""
+
+    low: float = 0.0
+    high: float | None = None
+    open_low: bool = False
+
+    def contains(self, value: float) -> bool:
+        above = value > self.low if self.open_low else value >= self.low
+        return above and (self.high is None or value <= self.high)
+
+    def __str__(self) -> str:
+        if self.high is not None:
+            return f"in [{self.low:g}, {self.high:g}]"
+        return f"> {self.low:g}" if self.open_low else f">= {self.low:g}"
+
+
+def domain(bsdf, name: str) -> Domain | None:
+    """The domain `bsdf` declares for its property `name` (`DOMAINS`), or None."""
+    return getattr(bsdf, "DOMAINS", {}).get(name)
 
 
 def lobes(bsdf) -> tuple[Lobe, ...]:

@@ -19,6 +19,7 @@ from lumo.fitting.reference import render_reference
 from lumo.fitting.spec import FitSpec
 from lumo.fitting.uncertainty import covariance
 from lumo.io import read_exr
+from lumo.plugins import protocol
 from lumo.render.renderer import Renderer
 from lumo.render.scene import load_scene
 
@@ -43,6 +44,7 @@ class Problem:
                         f"'{p.key}' has {width} components, init has "
                         f"{len(np.atleast_1d(p.init))}", file=spec.source,
                         field=f"parameters.{p.name}.init")
+        check_domains(spec, self.renderer.params[0])
         scene_values = self.renderer.current_values()
         truth = []
         i = 0
@@ -185,3 +187,21 @@ class Problem:
             out[p.name] = {"value": values[p.name], "init": inits[p.name], "truth": truth,
                            "standard_error": se, "key": p.key}
         return out
+
+
+def check_domains(spec: FitSpec, params) -> None:
+    """Refuse a fitted parameter whose bounds leave the domain its BSDF declares
+    (`lumo.plugins.protocol.Domain`: a negative exponent, a roughness or `eta` of 0):
+    every value a fit tries lies within the bounds, and so do its init and truth.
+
+    Raises:
+        SpecError: naming the file, the parameter's bounds and the domain.
+    """
+    for p in spec.parameters:
+        owner = params.properties[p.key][2]
+        name = p.key.rpartition(".")[2]
+        allowed = protocol.domain(owner, name)
+        lo, hi = p.bounds
+        if allowed is not None and not (allowed.contains(lo) and allowed.contains(hi)):
+            raise SpecError(f"[{lo:g}, {hi:g}] leaves the domain of '{p.key}': {name} must "
+                            f"be {allowed}", file=spec.source, field=f"parameters.{p.name}.bounds")
