@@ -279,8 +279,8 @@ def part2(args):
 
 
 def part3(args):
-    from lumo.fitting import bridge
     from lumo.fitting.problem import Problem
+    from lumo.fitting.residuals import Residuals
     from lumo.fitting.solvers import solve_optimistix
 
     problem = Problem(lumo.load_spec(ROOT / "fits" / "phong_sphere.toml"))
@@ -312,18 +312,16 @@ def part3(args):
 
             return sums
 
-    kinds, lo, hi = problem.packing.arrays()
+    codes, lo, hi = problem.packing.arrays()
     u0 = problem.packing.to_unconstrained(x0)
     print(f"\n## The solver alone (LM, fixed Jacobian, {problem.masks.sum()} residuals)\n")
     for name, renderer in (("the host reducing the images and Jacobian", Fixed()),
                            ("the sums handed over", FixedSums())):
-        rid = bridge.register(bridge.Residuals(renderer, problem.targets, problem.sqrt_w,
-                                               problem.masks))
-        solver_args = (np.asarray(rid, dtype=np.int32), kinds, lo, hi)
+        residuals = Residuals(renderer, problem.targets, problem.sqrt_w, problem.masks)
 
-        def solve(solver_args=solver_args):
-            return solve_optimistix(u0, solver_args, method="lm", max_steps=21, rtol=0.0,
-                                    atol=0.0)
+        def solve(residuals=residuals):
+            return solve_optimistix(u0, residuals.reduced, codes, lo, hi, method="lm",
+                                    max_steps=21, rtol=0.0, atol=0.0)
 
         solve()  # compiles
         times = []
@@ -331,7 +329,6 @@ def part3(args):
             t = time.perf_counter()
             _, _, steps = solve()
             times.append(time.perf_counter() - t)
-        bridge.unregister(rid)
         seconds = statistics.median(times)
         print(f"{name}: {steps} steps in {1e3 * seconds:.1f} ms, "
               f"{1e3 * seconds / steps:.2f} ms a step, "
@@ -340,8 +337,9 @@ def part3(args):
 
 def part4(args):
     """Where a whole fit's seconds go, median over `--repeats` fits after one untimed."""
-    from lumo.fitting import bridge, solvers
+    from lumo.fitting import run
     from lumo.fitting.problem import Problem
+    from lumo.fitting.residuals import Residuals
 
     spent: dict[str, list[float]] = {}
 
@@ -364,9 +362,9 @@ def part4(args):
 
     labels = ("Residuals (setup)", "the sums' first call (recording)", "the sums' other calls",
               "solve_optimistix")
-    originals = [timed(bridge.Residuals, "__init__", labels[0]),
+    originals = [timed(Residuals, "__init__", labels[0]),
                  timed(ResidualSums, "__call__", labels[2], first=labels[1]),
-                 timed(solvers, "solve_optimistix", labels[3])]
+                 timed(run, "solve_optimistix", labels[3])]
     print(f"\n## Where a fit's seconds go, medians of {args.repeats}, resolution "
           f"{args.resolution}, spp {args.spp} (ms)\n")
     print("The trace (done once, counted as the fit's; its kernels may finish in the first "
@@ -405,7 +403,7 @@ def part4(args):
             print(f"| {name} | {result.steps} | " + " | ".join(f"{v:.1f}" for v in medians)
                   + " |")
     finally:
-        bridge.Residuals.__init__, ResidualSums.__call__, solvers.solve_optimistix = originals
+        Residuals.__init__, ResidualSums.__call__, run.solve_optimistix = originals
 
 
 def part5(args):

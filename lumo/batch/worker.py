@@ -243,9 +243,12 @@ def serve(fd_in: int, fd_out: int, parent: int) -> None:
 
 
 def _setup(init: dict[str, Any]) -> None:
+    from lumo.fitting import solvers
     from lumo.render import backend
 
     backend.set_variant(init["variant"])
+    # A process of lumo's own: JAX keeps its compiled steps in lumo's cache.
+    solvers.use_compilation_cache()
     if init.get("threads"):
         import drjit as dr
 

@@ -16,6 +16,7 @@ import argparse
 import sys
 
 from lumo.cli import batch, fit, inspect, real, render, report, stress
+from lumo.fitting import solvers
 
 EXIT_BAD_INPUT = 2
 COMMANDS = (render, fit, batch, stress, real, inspect, report)
@@ -32,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # The command's process is lumo's own: JAX keeps its compiled steps in lumo's cache.
+    solvers.use_compilation_cache()
     try:
         from lumo.errors import LumoError
     except Exception:  # importing lumo activates the backend; report that cleanly too

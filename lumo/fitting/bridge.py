@@ -15,10 +15,9 @@ other direction itself. If this looks like word soup, here is what is going on:
 - Renderers are looked up by an integer id that travels as an ordinary (traced)
   argument, and the image shape is static: so one compiled JAX function serves every
   renderer of the same shape.
-- A fit hands the solver its residuals reduced to `P + 1` numbers (`Residuals`), with
-  the full problem's loss, gradient and Gauss-Newton matrix: the solver's work and the
-  data that cross the callback per step do not grow with the pixels, and a second fit
-  with as many parameters compiles nothing, whatever its images.
+- `reduced_residuals_by_id` is a registered `lumo.fitting.residuals.Residuals`'s
+  reduced residuals (`P + 1` numbers with the full problem's loss, gradient and
+  Gauss-Newton matrix) as a JAX function, for solvers of one's own.
 
 The renderer caches the last point, so repeated requests for the same Jacobian cost
 nothing. Importing this module enables float64 in JAX (`jax_enable_x64`): the
@@ -30,7 +29,6 @@ from __future__ import annotations
 import functools
 import itertools
 import weakref
-from collections.abc import Callable
 
 import jax
 
@@ -95,80 +93,6 @@ def _render_by_id_jvp(shape, primals, tangents):
     images, jac = jax.pure_callback(_host_images_and_jacobian, out, x, rid,
                                     vmap_method="expand_dims")
     return images, jnp.tensordot(jac, t, axes=1)
-
-
-class Residuals:
-    """A fit's weighted residuals `sqrt(w) (render(x) - targets)` at the masked pixels,
-    handed to the solver reduced to `P + 1` numbers.
-
-    At each `x` the residual `r` (m entries) and its Jacobian `J` (m x P) become the
-    `P + 1` numbers `(0, ..., 0, |r|)` and a `(P + 1) x P` matrix `[M; g^T / |r|]`, with
-    `g = J^T r` and `M` the symmetric square root of `J^T J - g g^T / |r|^2` (positive
-    semi-definite: `g^T (J^T J)^+ g` is the part of `|r|^2` in the columns of `J`). The
-    loss `|r|^2`, the gradient `g` and the Gauss-Newton matrix `J^T J` are the full
-    problem's, so a solver that uses only these (Gauss-Newton, Levenberg-Marquardt,
-    dogleg, BFGS on the loss) takes the same steps, while its linear algebra and the
-    data it moves no longer grow with the pixel count. The reduction is unique and
-    moves continuously with `x`, and its residual changes between two points only by
-    the change in `|r|`: the solver's test on successive residuals (`atol + rtol |r|`)
-    is a test on the residual's norm, not on every pixel, where the float32 rounding
-    of one bright pixel alone can exceed `atol`.
-
-    Arguments:
-        renderer: gives `render_with_jacobian(x)`.
-        targets: `(targets, height, width, channels)`; weights: `sqrt(w)` per target;
-        mask: the residual's pixels, the targets' shape.
-        hook: `hook(x, loss)` after each evaluation (the fit's history).
-    """
-
-    def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
-        self.renderer = renderer
-        self.hook = hook
-        targets = np.asarray(targets, dtype=np.float64)
-        scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
-                                targets.shape)
-        # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then
-        # neither the images nor the Jacobian reach the host. Else the masked pixels'
-        # weights and targets, for the host's sums.
-        sums = getattr(renderer, "residual_sums", None)
-        self.sums = None if sums is None else sums(targets, scale * mask)
-        if self.sums is None:
-            self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
-            self.scale = scale.reshape(-1)[self.index]
-            self.targets = self.scale * targets.reshape(-1)[self.index]
-
-    def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
-        """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""
-        images, jac = self.renderer.render_with_jacobian(x)
-        p = jac.shape[-1]
-        r = self.scale * images.reshape(-1).take(self.index) - self.targets
-        # One row per parameter: the sums below run along rows.
-        J = jac.reshape(-1, p).take(self.index, axis=0).T.astype(np.float64, order="C")
-        J *= self.scale
-        # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
-        # and a fit must land on the same bits wherever it runs; and in the solver's
-        # callback thread its worker spins after each call (see
-        # `lumo.fitting.run._one_blas_thread`).
-        return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
-                np.einsum("ji,ki->jk", J, J))
-
-    def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
-        squares, g, gram = self._host_sums(x) if self.sums is None else self.sums(x)
-        p = g.shape[0]
-        reduced = np.zeros(p + 1)
-        reduced_jac = np.zeros((p + 1, p))
-        if squares > 0:
-            norm = np.sqrt(squares)
-            reduced[p] = norm
-            reduced_jac[p] = g / norm
-            gram = gram - np.outer(g, g) / squares
-        lam, V = np.linalg.eigh(gram)
-        # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
-        reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)
-        if self.hook is not None:
-            self.hook(x, 0.5 * squares)
-        return reduced, reduced_jac
 
 
 def _host_reduced(xr):

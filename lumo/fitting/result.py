@@ -21,6 +21,8 @@ class FitResult:
             outcome); never an exception. reason: a sentence saying why.
         steps: solver steps taken; renders: primal renders plus forward/reverse passes.
         seconds: wall-clock time of the solve (scene loading and targets excluded).
+        setup_seconds: readying the solver before it (importing JAX, loading or
+            compiling its steps; once per process and configuration).
         parameters: per name, `{"value", "init", "truth"}` in physical units (a float,
             or a list for RGB); `truth` is None where unknown.
         history: per step, `{"step", "seconds", "renders", "loss", "values"}`.
@@ -53,6 +55,7 @@ class FitResult:
     targets: np.ndarray | None = dataclasses.field(default=None, repr=False)
     source: str | None = None
     analysis: tuple[str, ...] = ()
+    setup_seconds: float = 0.0
 
     @property
     def values(self) -> dict[str, Any]:
@@ -77,6 +80,7 @@ class FitResult:
             "steps": self.steps,
             "renders": self.renders,
             "seconds": self.seconds,
+            "setup_seconds": self.setup_seconds,
             "render_seconds": self.render_seconds,
             "render_equivalents": (None if not self.render_seconds
                                    else self.seconds / self.render_seconds),

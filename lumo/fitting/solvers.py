@@ -5,11 +5,15 @@ ended, how (`status`), and a per-step history. lumo configures these solvers; it
 not write its own.
 
 - `lm`, `gn`, `dogleg`: optimistix's `LevenbergMarquardt`, `GaussNewton` and `Dogleg`
-  on the residuals; `bfgs`: optimistix's `BFGS` on the loss `0.5 |r|^2` (its gradient
-  comes from reverse mode through the bridge). The whole loop is compiled by JAX
-  (`optx.least_squares`, `optx.minimise`); each step's time, renders and loss are
-  recorded by the residuals' callback (`lumo.fitting.bridge.Residuals`'s hook), once per
-  evaluation.
+  on the residuals; `bfgs`: optimistix's `BFGS` on the loss `0.5 |r|^2`. The solver is
+  stepped through its `init`, `step` and `terminate` as optimistix's own loop does,
+  each compiled by JAX; at each step the host evaluates the reduced residuals and their
+  Jacobian (`lumo.fitting.residuals.Residuals.reduced`) at the point the solver asks
+  for, and the step sees them as the residual function, linear in the physical values
+  and exact there (`r + J (x(u) - x)`: the value and Jacobian a callback would give).
+  The compiled steps hold no callback, so they are exported once per configuration
+  (`jax.export`, kept in `cache_dir()`) and a new process loads them instead of
+  tracing the solver again.
 - `adam`: `mi.ad.Adam` in Dr.Jit's reverse mode through `mi.render`, the usual
   Mitsuba workflow, as the baseline. The learning rate decays exponentially to 1% of
   its start over `max_steps`; it stops once every `u` moves less than
@@ -20,7 +24,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import hashlib
+import os
+import pathlib
+import pickle
+import platform
+import re
+import tempfile
 from collections.abc import Callable
+from importlib import metadata
 
 import drjit as dr
 import mitsuba as mi
@@ -66,15 +78,12 @@ class Solution:
     history: list[dict]
 
 
-def _status_name(result) -> str:
+def _results() -> dict[int, str]:
+    """optimistix's result names by code."""
     import optimistix as optx
 
-    # On the items' integer values: `result == item` dispatches a JAX comparison apiece.
-    value = int(np.asarray(result._value))
-    for name, item in optx.RESULTS._name_to_item.items():
-        if int(np.asarray(item._value)) == value:
-            return name
-    return "unknown"
+    return {int(np.asarray(item._value)): name
+            for name, item in optx.RESULTS._name_to_item.items()}
 
 
 def physical(u, codes, lo, hi):
@@ -84,62 +93,207 @@ def physical(u, codes, lo, hi):
     return coded_to_physical(u, codes, lo, hi, jnp)
 
 
-def residuals(u, args):
-    """The fit's residuals at `x(u)`, reduced (`lumo.fitting.bridge.Residuals`): `P + 1` numbers
-    with the loss, gradient and Gauss-Newton matrix of the full ones."""
-    from lumo.fitting.bridge import reduced_residuals_by_id
+def cache_dir() -> pathlib.Path:
+    """Where lumo keeps what it compiles once: `$LUMO_CACHE_DIR`, else
+    `$XDG_CACHE_HOME/lumo`, else `~/.cache/lumo`."""
+    if os.environ.get("LUMO_CACHE_DIR"):
+        return pathlib.Path(os.environ["LUMO_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or pathlib.Path.home() / ".cache"
+    return pathlib.Path(base) / "lumo"
 
-    rid, codes, lo, hi = args
-    return reduced_residuals_by_id(physical(u, codes, lo, hi), rid)
+
+_compilation_cache = False
 
 
-def _solve(u0, args, method, rtol, atol, max_steps):
+def use_compilation_cache() -> None:
+    """Let JAX keep its compiled programs in `cache_dir()/jax` from now on, unless the
+    process has a cache of its own. lumo's commands call this (in a process of their
+    own); a program that imports lumo decides for itself."""
+    global _compilation_cache
+    _compilation_cache = True
+
+
+def _configure_jax() -> None:
+    import jax
+
+    # The solvers work in float64 (the images stay float32 in Dr.Jit).
+    jax.config.update("jax_enable_x64", True)
+    if _compilation_cache and jax.config.jax_compilation_cache_dir is None:
+        jax.config.update("jax_compilation_cache_dir", str(cache_dir() / "jax"))
+        # The steps compile in a fraction of a second, under JAX's default threshold.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Steps:
+    """A method's compiled `init(u, codes, lo, hi)` and `step(u, leaves, r, J, x, codes,
+    lo, hi)`, each returning `(leaves, u_eval, x_eval, done, result)` (`step` the new
+    `u` first): the solver's state as its array leaves, the point whose residuals the
+    next step needs (unconstrained and physical), whether it terminates, and its
+    result's code."""
+
+    init: Callable
+    step: Callable
+    results: dict[int, str]  # optimistix's result names by code
+
+
+def _key(method: str, rtol: float, atol: float, size: int) -> str:
+    """The cache file's name: the configuration, and what the compiled steps depend on
+    (the libraries' versions, the platform, the code of this module and the
+    transforms')."""
+    import jax
+
+    from lumo.fitting import params
+
+    versions = [metadata.version(name) for name in
+                ("jax", "jaxlib", "optimistix", "equinox", "lineax")]
+    digest = hashlib.sha256()
+    for part in (*versions, platform.machine(),
+                 jax.devices()[0].device_kind, pathlib.Path(__file__).read_bytes(),
+                 pathlib.Path(params.__file__).read_bytes()):
+        digest.update(part if isinstance(part, bytes) else str(part).encode())
+    return f"solve-{method}-{size}-{float(rtol)!r}-{float(atol)!r}-{digest.hexdigest()[:16]}"
+
+
+def _export(function, *args):
+    """`jax.export` of `function` at `args`, allowing the custom calls it makes (LAPACK's,
+    which the cache key ties to this jaxlib)."""
+    import jax
+
+    checks = []
+    while True:
+        try:
+            return jax.export.export(jax.jit(function), disabled_checks=checks)(*args)
+        except ValueError as exc:
+            names = sorted(set(re.findall(r"custom_call @(\w+)", str(exc))))
+            if not names or any(jax.export.DisabledSafetyCheck.custom_call(n) in checks
+                                for n in names):
+                raise
+            checks += [jax.export.DisabledSafetyCheck.custom_call(n) for n in names]
+
+
+def _build(method: str, rtol: float, atol: float, size: int):
+    """The method's `init` and `step` exported (`jax.export.Exported`), and the result
+    names by code."""
+    import equinox as eqx
+    import jax
     import jax.numpy as jnp
+    import jax.tree_util as jtu
     import optimistix as optx
 
     solver = _optimistix_solver(method, rtol, atol)
-    if method in MINIMISER_METHODS:
-        def loss(y, a):
-            r = residuals(y, a)
-            return 0.5 * jnp.sum(r * r)
+    least_squares = method in LEAST_SQUARES_METHODS
+    tags = frozenset()
+    f_struct = jax.ShapeDtypeStruct((size + 1,) if least_squares else (), jnp.float64)
 
-        sol = optx.minimise(loss, solver, u0, args, max_steps=max_steps, throw=False)
-    else:
-        sol = optx.least_squares(residuals, solver, u0, args, max_steps=max_steps,
-                                 throw=False)
-    return sol.value, sol.result, sol.stats["num_steps"]
+    def model(u, args):
+        # The residuals near the point `x` they were evaluated at, as a function of `u`.
+        r, J, x, codes, lo, hi = args
+        m = r + J @ (physical(u, codes, lo, hi) - x)
+        return (m if least_squares else 0.5 * jnp.sum(m * m)), None
+
+    def fresh(u, args):
+        return solver.init(model, u, args, {}, f_struct, None, tags)
+
+    def judged(u, state, args):
+        # As optimistix's loop: termination judged with the step's input `u`, and a
+        # non-finite `u` is the result `nonfinite`.
+        done, result = solver.terminate(model, u, args, {}, state, tags)
+        result = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), result, optx.RESULTS.nonfinite)
+        dynamic, _ = eqx.partition(state, eqx.is_array)
+        codes, lo, hi = args[3:]
+        return (jtu.tree_leaves(dynamic), state.y_eval,
+                physical(state.y_eval, codes, lo, hi), done, result._value)
+
+    def init(u, codes, lo, hi):
+        args = (jnp.zeros(size + 1), jnp.zeros((size + 1, size)), jnp.zeros(size), codes,
+                lo, hi)
+        return judged(u, fresh(u, args), args)
+
+    def step(u, leaves, r, J, x, codes, lo, hi):
+        args = (r, J, x, codes, lo, hi)
+        dynamic, static = eqx.partition(fresh(u, args), eqx.is_array)
+        state = eqx.combine(jtu.tree_unflatten(jtu.tree_structure(dynamic), leaves), static)
+        new_u, state, _ = solver.step(model, u, args, {}, state, tags)
+        return (new_u, *judged(u, state, args))
+
+    u = jnp.zeros(size)
+    codes, bounds = jnp.zeros(size, dtype=jnp.int64), jnp.zeros(size)
+    leaves = jax.eval_shape(init, u, codes, bounds, bounds)[0]
+    leaves = [jnp.zeros(leaf.shape, leaf.dtype) for leaf in leaves]
+    return (_export(init, u, codes, bounds, bounds),
+            _export(step, u, leaves, jnp.zeros(size + 1), jnp.zeros((size + 1, size)), u,
+                    codes, bounds, bounds), _results())
 
 
 @functools.cache
-def _compiled_solve():
+def _steps(method: str, rtol: float, atol: float, size: int) -> _Steps:
+    """The method's compiled steps: loaded from `cache_dir()`, else built and kept there
+    (a cache that cannot be written or read is built again)."""
     import jax
 
-    # Module-level and keyed only by the static configuration and the number of
-    # parameters, so a second fit with as many reuses the compiled solver.
-    return jax.jit(_solve, static_argnums=(2, 3, 4, 5))
+    _configure_jax()
+    path = cache_dir() / "solve" / f"{_key(method, rtol, atol, size)}.bin"
+    try:
+        init, step, results = pickle.loads(path.read_bytes())
+        init, step = (jax.export.deserialize(bytearray(b)) for b in (init, step))
+    except Exception:  # absent, or unreadable: build it
+        init, step, results = _build(method, rtol, atol, size)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as tmp:
+                tmp.write(pickle.dumps((bytes(init.serialize()), bytes(step.serialize()),
+                                        results)))
+            os.replace(tmp.name, path)
+        except OSError:
+            pass
+    steps = _Steps(jax.jit(init.call), jax.jit(step.call), results)
+    # Compiled now: at a start, and at a step from there.
+    u, codes, bounds = np.zeros(size), np.zeros(size, dtype=np.int64), np.ones(size)
+    leaves, _, x, _, _ = steps.init(u, codes, bounds - 1.0, bounds)
+    steps.step(u, leaves, np.zeros(size + 1), np.zeros((size + 1, size)), x, codes,
+               bounds - 1.0, bounds)
+    return steps
 
 
-def solve_optimistix(u0: np.ndarray, args: tuple, *, method: str, max_steps: int,
-                     rtol: float, atol: float) -> tuple[np.ndarray, str, int]:
-    """Minimise `0.5 |residuals(u)|^2` with an optimistix solver (`lm`, `gn`, `dogleg`,
-    `bfgs`), the whole loop compiled by JAX.
+def prepare(method: str, rtol: float, atol: float, size: int) -> None:
+    """Ready the method for `size` parameters: import JAX and load (or build) its
+    compiled steps, so that the solve itself starts at once."""
+    if method not in LEAST_SQUARES_METHODS + MINIMISER_METHODS:
+        raise ValueError(f"unknown optimistix method {method!r}")
+    _steps(method, float(rtol), float(atol), int(size))
+
+
+def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method: str,
+                     max_steps: int, rtol: float, atol: float) -> tuple[np.ndarray, str, int]:
+    """Minimise `0.5 |r(x(u))|^2` with an optimistix solver (`lm`, `gn`, `dogleg`,
+    `bfgs`), stepped as optimistix's loop steps it.
 
     Arguments:
         u0: the start, unconstrained.
-        args: `(id, codes, lo, hi)` as NumPy (or JAX) arrays: the id of the fit's registered
-            `lumo.fitting.bridge.Residuals`, and the packing's transforms.
+        reduced: `x -> (r, J)`, the reduced residuals and their Jacobian in the
+            physical values (`lumo.fitting.residuals.Residuals.reduced`).
+        codes, lo, hi: the packing's transforms (`lumo.fitting.params.Packing.arrays`).
 
     Returns:
         The last accepted `u`, the status name, and the number of steps.
     """
-    if method not in LEAST_SQUARES_METHODS + MINIMISER_METHODS:
-        raise ValueError(f"unknown optimistix method {method!r}")
-    u, result, steps = _compiled_solve()(np.asarray(u0, dtype=np.float64), args, method,
-                                         float(rtol), float(atol), int(max_steps))
-    status = _status_name(result)
-    if status == "nonlinear_max_steps_reached":
+    prepare(method, rtol, atol, len(u0))
+    steps = _steps(method, float(rtol), float(atol), len(u0))
+    codes = np.asarray(codes, dtype=np.int64)
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    u = np.asarray(u0, dtype=np.float64)
+    leaves, _, x, done, result = steps.init(u, codes, lo, hi)
+    successful = next(code for code, name in steps.results.items() if name == "successful")
+    count = 0
+    while not bool(done) and int(result) == successful and count < max_steps:
+        r, J = reduced(np.asarray(x, dtype=np.float64))
+        u, leaves, _, x, done, result = steps.step(u, leaves, r, J, x, codes, lo, hi)
+        count += 1
+    status = steps.results.get(int(result), "unknown")
+    if status == "successful" and not bool(done):
         status = "max_steps_reached"
-    return np.asarray(u), status, int(steps)
+    return np.asarray(u), status, count
 
 
 def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_rate: float,

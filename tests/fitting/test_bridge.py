@@ -85,7 +85,7 @@ class _Linear:
 
 @pytest.mark.parametrize("case", ["full rank", "a zero column", "zero residual"])
 def test_reduced_residuals_keep_the_loss_gradient_and_gauss_newton_matrix(case):
-    from lumo.fitting.bridge import Residuals
+    from lumo.fitting.residuals import Residuals
 
     rng = np.random.default_rng(3)
     jac = rng.normal(size=(1, 4, 5, 3, 3)).astype(np.float32)
@@ -112,7 +112,8 @@ def test_reduced_residuals_through_jax_jit_jacfwd_and_vmap():
     """The reduced residuals from JAX (the id travels at the end of the callback's one
     array): under `jit` and `jacfwd` they are `Residuals.reduced`'s, and under `vmap`
     each row's, for rows of two registered fits."""
-    from lumo.fitting.bridge import Residuals, reduced_residuals_by_id, register, unregister
+    from lumo.fitting.bridge import reduced_residuals_by_id, register, unregister
+    from lumo.fitting.residuals import Residuals
 
     rng = np.random.default_rng(5)
     fits = []

@@ -1,0 +1,82 @@
+"""A fit's residuals reduced to `P + 1` numbers with the full problem's loss, gradient
+and Gauss-Newton matrix: what the solvers see of the images."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+
+class Residuals:
+    """A fit's weighted residuals `sqrt(w) (render(x) - targets)` at the masked pixels,
+    handed to the solver reduced to `P + 1` numbers.
+
+    At each `x` the residual `r` (m entries) and its Jacobian `J` (m x P) become the
+    `P + 1` numbers `(0, ..., 0, |r|)` and a `(P + 1) x P` matrix `[M; g^T / |r|]`, with
+    `g = J^T r` and `M` the symmetric square root of `J^T J - g g^T / |r|^2` (positive
+    semi-definite: `g^T (J^T J)^+ g` is the part of `|r|^2` in the columns of `J`). The
+    loss `|r|^2`, the gradient `g` and the Gauss-Newton matrix `J^T J` are the full
+    problem's, so a solver that uses only these (Gauss-Newton, Levenberg-Marquardt,
+    dogleg, BFGS on the loss) takes the same steps, while its linear algebra and the
+    data it moves no longer grow with the pixel count. The reduction is unique and
+    moves continuously with `x`, and its residual changes between two points only by
+    the change in `|r|`: the solver's test on successive residuals (`atol + rtol |r|`)
+    is a test on the residual's norm, not on every pixel, where the float32 rounding
+    of one bright pixel alone can exceed `atol`.
+
+    Arguments:
+        renderer: gives `render_with_jacobian(x)`.
+        targets: `(targets, height, width, channels)`; weights: `sqrt(w)` per target;
+        mask: the residual's pixels, the targets' shape.
+        hook: `hook(x, loss)` after each evaluation (the fit's history).
+    """
+
+    def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
+        self.renderer = renderer
+        self.hook = hook
+        targets = np.asarray(targets, dtype=np.float64)
+        scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
+                                targets.shape)
+        # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then
+        # neither the images nor the Jacobian reach the host. Else the masked pixels'
+        # weights and targets, for the host's sums.
+        sums = getattr(renderer, "residual_sums", None)
+        self.sums = None if sums is None else sums(targets, scale * mask)
+        if self.sums is None:
+            self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
+            self.scale = scale.reshape(-1)[self.index]
+            self.targets = self.scale * targets.reshape(-1)[self.index]
+
+    def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+        """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""
+        images, jac = self.renderer.render_with_jacobian(x)
+        p = jac.shape[-1]
+        r = self.scale * images.reshape(-1).take(self.index) - self.targets
+        # One row per parameter: the sums below run along rows.
+        J = jac.reshape(-1, p).take(self.index, axis=0).T.astype(np.float64, order="C")
+        J *= self.scale
+        # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
+        # and a fit must land on the same bits wherever it runs; and in the solver's
+        # callback thread its worker spins after each call (see
+        # `lumo.fitting.run._one_blas_thread`).
+        return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
+                np.einsum("ji,ki->jk", J, J))
+
+    def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
+        squares, g, gram = self._host_sums(x) if self.sums is None else self.sums(x)
+        p = g.shape[0]
+        reduced = np.zeros(p + 1)
+        reduced_jac = np.zeros((p + 1, p))
+        if squares > 0:
+            norm = np.sqrt(squares)
+            reduced[p] = norm
+            reduced_jac[p] = g / norm
+            gram = gram - np.outer(g, g) / squares
+        lam, V = np.linalg.eigh(gram)
+        # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
+        reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)
+        if self.hook is not None:
+            self.hook(x, 0.5 * squares)
+        return reduced, reduced_jac
