@@ -22,10 +22,11 @@ then `--repeats` times with `specialise` off and on (on: traced once, and the Ja
 pass frozen, and the sums in Dr.Jit where the scenes allow): steps, seconds, render
 equivalents (the fit's seconds over one plain
 render of all its targets, measured by the fit itself; the trace counts as the fit's),
-and how many of those were spent in the solver's callbacks (the Jacobians and their
-reduction to the solver's residuals) and by the renderer (the Jacobians and the trace)
-rather than by the solver. The fits: the default Phong fit, the Phong sphere with ks,
-n and kd, the Cook-Torrance sphere without and with kd; or `--fits` (then
+and how many of those were spent in the host's evaluations of the residuals (the
+Jacobians and their reduction to the solver's residuals) and by the renderer (the
+Jacobians and the trace) rather than by the solver. The fits: the default Phong fit,
+the Phong sphere with ks, n and kd, the Cook-Torrance sphere without and with kd; or
+`--fits` (then
 `--resolution` and `--spp` apply only where given, else each file's own).
 
 Part 3, the solver alone: optimistix's LM for 21 steps on the default fit's problem,
@@ -191,18 +192,18 @@ def part1(args):
 
 
 class Clock:
-    """Wall time of a fit's solve spent outside the solver: in the solver's callbacks
-    (the renderer's Jacobians, and their reduction to the solver's residuals), and of
-    that the renderer's (`render_with_jacobian` or the sums in Dr.Jit, `ResidualSums`,
-    within the callbacks, and `coverage`: the trace done once). Installed before the
-    first fit, so that the compiled solve calls the timed callbacks."""
+    """Wall time of a fit's solve spent outside the solver: in the host's evaluations of
+    the residuals the solver asks for (the renderer's Jacobians, and their reduction to
+    the solver's residuals, `Residuals.reduced`), and of that the renderer's
+    (`render_with_jacobian` or the sums in Dr.Jit, `ResidualSums`, within them, and
+    `coverage`: the trace done once)."""
 
     def __init__(self):
-        from lumo.fitting import bridge
+        from lumo.fitting.residuals import Residuals
 
         self.callbacks = self.renderer = 0.0
         self._inside = False
-        self._timed(bridge, "_host_reduced", "callbacks", always=True)
+        self._timed(Residuals, "reduced", "callbacks", always=True)
         self._timed(Renderer, "coverage", "renderer", always=True)
         self._timed(Renderer, "render_with_jacobian", "renderer", always=False)
         self._timed(ResidualSums, "__call__", "renderer", always=False)
