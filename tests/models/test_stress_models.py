@@ -1,4 +1,4 @@
-"""The pure models of `lumo.models` at the edges (issue 6's matrix), called directly:
+"""The pure models of `lumo.models` at the edges (the stress matrix), called directly:
 every function's value and its derivatives, forward from each parameter (and from the
 directions) and reverse from the sum, finite on a grid of parameters crossed with the
 degenerate directions of tests/plugins/test_stress_bsdfs.py (grazing cosines, `wi = -wo`, the

@@ -1,4 +1,4 @@
-"""float32 against float64 across issue 6's ranges: lumo's models (Dr.Jit, float32)
+"""float32 against float64 across the stress matrix's ranges: lumo's models (Dr.Jit, float32)
 against float64 NumPy references written from MODELS.md, at the same inputs (each
 direction and parameter rounded to float32 first, so that only the arithmetic differs).
 

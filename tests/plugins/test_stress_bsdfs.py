@@ -1,4 +1,4 @@
-"""lumo_cooktorrance, lumo_hall and lumo_blend at the edges (issue 6's matrix): eval,
+"""lumo_cooktorrance, lumo_hall and lumo_blend at the edges (the stress matrix): eval,
 pdf, sample and their forward and reverse derivatives stay finite, and non-negative
 where physical, over the whole domain (tests/plugins/test_stress_phong.py does lumo_phong).
 

@@ -1,6 +1,6 @@
 """lumo_phong at the edges: eval, pdf, sample and their derivatives stay finite and
 non-negative for exponents up to 1e5, grazing directions, wi = -wo and the mirror
-direction (issue 6's matrix, for the Phong model)."""
+direction (the stress matrix, for the Phong model)."""
 
 import drjit as dr
 import mitsuba as mi

@@ -1,4 +1,4 @@
-"""Trace once, shade many (issue 7): the specialised path gives the general path's
+"""Trace once, shade many: the specialised path gives the general path's
 images, Jacobians and fitted values, and does only what the scene needs."""
 
 import dataclasses

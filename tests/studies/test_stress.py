@@ -1,4 +1,4 @@
-"""`lumo stress` and what it rests on (issue 6).
+"""`lumo stress` and what it rests on.
 
 - the `fold` transform: `x = u` inside the bounds, reflected at them, reaching them at
   finite `u`; JAX's `lumo.fitting.solvers.physical` and `Packing.to_physical` (NumPy, Dr.Jit)
