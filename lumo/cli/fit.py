@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pathlib
 
-from lumo.cli.options import common
+from lumo.cli.options import at_least, common
 from lumo.fitting.solvers import METHODS
 
 
@@ -29,6 +29,7 @@ def run(args) -> int:
     from lumo.fitting.spec import default_spec_path, load_spec
     from lumo.render import backend
 
+    at_least(args.max_steps, 1, "--max-steps")
     backend.set_variant(args.variant)
     path = pathlib.Path(args.fit) if args.fit else default_spec_path()
     spec = load_spec(path)

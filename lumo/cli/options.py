@@ -16,6 +16,14 @@ def common(parser: argparse.ArgumentParser, *, variant: bool = True) -> None:
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
 
 
+def at_least(value, minimum, flag: str):
+    """`value` (None: not given) if it is `minimum` or more, else a `SpecError` naming
+    the option."""
+    if value is not None and value < minimum:
+        raise SpecError(f"must be >= {minimum:g}, got {value:g}", field=flag)
+    return value
+
+
 def parse_value(text: str):
     """A `--set` value: a Python literal (number, list, bool) if it is one, else text."""
     try:

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from lumo.cli.options import common, parse_sets
+import pathlib
+
+from lumo.cli.options import at_least, common, parse_sets
+from lumo.errors import SpecError
 
 
 def add_parser(commands) -> None:
@@ -11,7 +14,7 @@ def add_parser(commands) -> None:
     p.add_argument("-o", "--output", required=True, help="output EXR file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="a $name scene parameter, or a mi.traverse key (with a dot)")
-    p.add_argument("--spp", type=int, default=0, help="samples per pixel (default: the scene's)")
+    p.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
     p.add_argument("--seed", type=int, default=0)
     common(p)
     p.set_defaults(run=run)
@@ -26,6 +29,10 @@ def run(args) -> int:
     from lumo.render import backend
     from lumo.render.scene import check_key, load_scene
 
+    at_least(args.spp, 1, "--spp")
+    if pathlib.Path(args.output).suffix.lower() != ".exr":
+        raise SpecError(f"lumo render writes OpenEXR: name the file .exr, got "
+                        f"{args.output!r}", field="--output")
     backend.set_variant(args.variant)
     values = parse_sets(args.set)
     xml_values = {k: v for k, v in values.items() if "." not in k}

@@ -62,6 +62,23 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("args,message", [
+    (["fit", "--max-steps", "0"], "field '--max-steps': must be >= 1, got 0"),
+    (["fit", "--max-steps", "-5"], "field '--max-steps': must be >= 1, got -5"),
+    (["render", "{scene}", "-o", "x.exr", "--spp", "-3"], "field '--spp': must be >= 1, got -3"),
+    (["render", "{scene}", "-o", "x.exr", "--spp", "0"], "field '--spp': must be >= 1, got 0"),
+    (["render", "{scene}", "-o", "out.png"],
+     "field '--output': lumo render writes OpenEXR: name the file .exr, got 'out.png'"),
+])
+def test_numbers_and_formats_the_cli_cannot_use_are_refused(tmp_path, root, args, message):
+    args = [a.format(scene=root / "scenes" / "phong_sphere.xml") for a in args]
+    proc = run(args, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert message in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
 def test_bad_fit_file_names_the_field(tmp_path, root):
     text = (root / "fits" / "phong_sphere.toml").read_text()
     text = text.replace('file = "../scenes/phong_sphere.xml"',
