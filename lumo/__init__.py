@@ -43,7 +43,20 @@ __all__ = [
 
 
 def fit(spec, **kwargs):
-    """Fit a `FitSpec` (or the path of a fit file); see `lumo.fitting.run.fit`."""
+    """Recover the parameters of a fit from its targets.
+
+    Arguments:
+        spec: a `FitSpec`, or the path of a fit file (TOML).
+        method, max_steps: override `[solver] method` and `max_steps`.
+        variant: the Mitsuba variant (default: the active one, else `LUMO_VARIANT`).
+        on_step: called after every step with its history entry (for progress).
+
+    Returns:
+        A `FitResult`; a fit that does not converge says so in its `status`.
+
+    Raises:
+        SpecError, SceneError, ImageError: bad input, named by file, field and value.
+    """
     from lumo.fitting.run import fit as _fit
 
     return _fit(spec, **kwargs)
