@@ -81,7 +81,15 @@ class ParameterSpec:
     init: Scalar
     bounds: tuple[float, float]
     truth: Scalar | None = None
-    transform: str = "bounded"
+    transform: str | None = None  # None: `default_transform(bounds)`, as in a fit file
+
+    def __post_init__(self):
+        if self.transform is None:
+            try:
+                transform = default_transform(tuple(self.bounds))
+            except (TypeError, ValueError):  # bounds that validation refuses, by name
+                transform = "bounded"
+            object.__setattr__(self, "transform", transform)
 
 
 @dataclasses.dataclass(frozen=True)

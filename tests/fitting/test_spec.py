@@ -104,3 +104,16 @@ def test_a_spec_built_in_python_is_checked_too(root):
                 for p in spec.parameters)
     with pytest.raises(lumo.SpecError, match=r"parameters\.n\.init': 5000.0 lies outside"):
         lumo.fit(spec.replace(parameters=bad))
+
+
+def test_a_parameter_built_in_python_takes_a_fit_files_default_transform(tmp_path):
+    """The same parameter from TOML and from Python gets the same transform (`log` for
+    two decades or more, `fold` for a range from 0, else `bounded`)."""
+    for bounds, expected in (((0.0, 1.0), "fold"), ((1.0, 1000.0), "log"),
+                             ((1.01, 3.0), "bounded")):
+        (tmp_path / "f.toml").write_text(
+            '[scene]\nfile = "s.xml"\n[[targets]]\nsynthetic = true\n'
+            f'[parameters.p]\nkey = "mat.p"\ninit = {bounds[0]}\nbounds = {list(bounds)}\n')
+        from_file = load_spec(tmp_path / "f.toml").parameters[0].transform
+        built = lumo.ParameterSpec("p", "mat.p", bounds[0], bounds).transform
+        assert from_file == built == expected
