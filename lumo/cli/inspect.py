@@ -15,10 +15,12 @@ def add_parser(commands) -> None:
 
 
 def run(args) -> int:
+    import mitsuba as mi
+
     from lumo.fitting.spec import load_spec
     from lumo.render import backend
     from lumo.render.analysis import analyse
-    from lumo.render.scene import load_scene
+    from lumo.render.scene import check_key, load_scene
 
     backend.set_variant(args.variant)
     keys: list[str] = []
@@ -28,6 +30,10 @@ def run(args) -> int:
         keys = [p.key for p in spec.parameters]
         values = {**spec.scene_set, **values}
     scene = load_scene(args.scene, values)
+    if args.fit:  # the keys a fit names, checked as `lumo fit` checks them
+        params = mi.traverse(scene)
+        for p in spec.parameters:
+            check_key(params, p.key, file=args.fit, field=f"parameters.{p.name}.key")
     for line in analyse(scene, keys).lines():
         print(line)
     return 0

@@ -145,6 +145,9 @@ def jax_renderer(renderer: Renderer):
     rid = register(renderer)
 
     def render(x):
+        if jnp.shape(x) != (renderer.size,):  # as `Renderer.render` says it
+            raise ValueError(f"expected {renderer.size} parameter values, got shape "
+                             f"{jnp.shape(x)}")
         return render_by_id(x, jnp.asarray(rid, dtype=jnp.int32), shape)
 
     weakref.finalize(render, unregister, rid)

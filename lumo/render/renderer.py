@@ -26,6 +26,7 @@ its derivative graph. A fit's sums (`lumo.render.sums.ResidualSums`) are frozen 
 
 from __future__ import annotations
 
+import os
 import time
 import weakref
 from collections.abc import Sequence
@@ -39,7 +40,7 @@ from lumo.plugins.scene import local_only
 from lumo.render.analysis import trace_once
 from lumo.render.arrays import frozen_call, new_scope
 from lumo.render.film import develop, develop_with_tangents, split_channels
-from lumo.render.scene import set_resolution
+from lumo.render.scene import load_scene, set_resolution
 from lumo.render.sums import ResidualSums
 from lumo.render.values import Component, SceneValues
 
@@ -83,7 +84,8 @@ class Renderer:
     """Render scenes at given values of their fitted parameters, with Jacobians.
 
     Arguments:
-        scenes: the scenes (`mi.Scene`), all with the same film size.
+        scenes: the scenes (`mi.Scene`, or paths of scene files, loaded with
+            `lumo.load_scene`), all with the same film size.
         keys: `mi.traverse` keys of Float or Color3f parameters, present in every scene.
         spp: samples per pixel; seed: the sampler's seed (the same every render, so
             that successive renders differ only through the parameters).
@@ -102,9 +104,15 @@ class Renderer:
                  spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
                  reseed: bool = False, specialise: bool = True, freeze: bool = True,
                  source=None):
-        self.scenes = [scenes] if isinstance(scenes, mi.Scene) else list(scenes)
+        scenes = [scenes] if isinstance(scenes, mi.Scene | str | os.PathLike) else scenes
+        self.scenes = [load_scene(s) if isinstance(s, str | os.PathLike) else s
+                       for s in scenes]
         if not self.scenes:
             raise ValueError("Renderer needs at least one scene")
+        for s in self.scenes:
+            if not isinstance(s, mi.Scene):
+                raise TypeError(f"Renderer takes mi.Scene objects or scene file paths, "
+                                f"got {type(s).__name__}")
         self.keys = list(keys)
         self.spp = int(spp)
         self.seed = int(seed)

@@ -164,3 +164,13 @@ def test_a_fit_through_reduced_residuals_lands_where_the_full_ones_do(root):
     fitted = np.array([result.parameters[p.name]["value"] for p in spec.parameters])
     np.testing.assert_allclose(fitted, x, rtol=1e-6)
     np.testing.assert_allclose(fitted, problem.x_truth, rtol=1e-6)
+
+
+def test_a_wrong_length_input_is_a_clear_error(setup):
+    """Through `jax_renderer` as through `Renderer.render`: one line naming the length."""
+    renderer, render = setup
+    with pytest.raises(ValueError, match=rf"expected {renderer.size} parameter values, "
+                                         r"got shape \(1,\)"):
+        render(jnp.zeros(1))
+    with pytest.raises(ValueError, match=rf"expected {renderer.size} parameter values"):
+        jax.jit(render)(jnp.zeros(renderer.size + 1))

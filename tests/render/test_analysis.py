@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import pytest
+
 import lumo
 from lumo.render.analysis import analyse
 
@@ -77,3 +79,24 @@ def test_a_fit_logs_its_analysis(root):
     result = lumo.fit(spec.replace(solver=spec.solver.__class__(method="lm", max_steps=2)))
     assert "trace once, shade each step: yes" in result.analysis
     assert result.to_json()["analysis"] == list(result.analysis)
+
+
+def test_inspect_checks_a_fit_files_keys_as_fit_does(tmp_path, root):
+    text = (root / "fits" / "phong_sphere.toml").read_text()
+    text = text.replace('file = "../scenes/phong_sphere.xml"',
+                        f'file = "{root / "scenes" / "phong_sphere.xml"}"')
+    (tmp_path / "fit.toml").write_text(text.replace('key = "mat.n"', 'key = "mat.nn"'))
+    proc = subprocess.run([sys.executable, "-m", "lumo.cli", "inspect",
+                           str(root / "scenes" / "phong_sphere.xml"), "fit.toml"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    assert "fit.toml, field 'parameters.n.key': the scene has no parameter 'mat.nn' " \
+        "(did you mean 'mat.n'?)" in proc.stderr
+
+
+def test_a_renderer_takes_scene_paths(phong_scene_path):
+    renderer = lumo.Renderer(str(phong_scene_path), ["mat.ks"], spp=1)
+    assert renderer.size == 1 and len(renderer.scenes) == 1
+    with pytest.raises(TypeError, match="Renderer takes mi.Scene objects or scene file paths, "
+                                        "got int"):
+        lumo.Renderer([3], ["mat.ks"])
