@@ -63,7 +63,16 @@ def fit(spec, **kwargs):
 
 
 def jax_renderer(renderer):
-    """The renderer as a JAX function; see `lumo.fitting.bridge.jax_renderer`."""
+    """The renderer as a JAX function `render(x) -> images`.
+
+    Arguments:
+        renderer: a `lumo.Renderer`; `x` has shape `(renderer.size,)`, the images
+            `(targets, height, width, channels)`.
+
+    Returns:
+        A function that works under `jax.jit`, `jax.grad`, `jax.jacfwd`, `jax.jacrev`
+        and `jax.vmap`. Importing it turns on JAX's float64 (`jax_enable_x64`).
+    """
     from lumo.fitting.bridge import jax_renderer as _jax_renderer
 
     return _jax_renderer(renderer)

@@ -63,6 +63,17 @@ Scalar = float | tuple[float, ...]
 
 @dataclasses.dataclass(frozen=True)
 class TargetSpec:
+    """One target of a fit (`[[targets]]`): a synthetic render at the truth, an image
+    file (EXR, or a PNG photograph), or another scene's render (`reference`).
+
+    Attributes:
+        image: the target image; synthetic: render it at the parameters' truth instead;
+            reference: a scene whose render is the target, with `reference_set` values.
+        set: `$name` values of the fit's scene for this target (its light, its view).
+        mask: an image whose pixels > 0 take part; weight: the residuals' weight.
+        noise, noise_seed: Gaussian noise of this sigma added to a synthetic target.
+    """
+
     image: pathlib.Path | None = None
     synthetic: bool = False
     set: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -76,6 +87,16 @@ class TargetSpec:
 
 @dataclasses.dataclass(frozen=True)
 class ParameterSpec:
+    """One fitted parameter (`[parameters.NAME]`).
+
+    Attributes:
+        name: its name in results; key: the `mi.traverse` key (a Float or Color3f).
+        init: the start (a float, or three for a colour); bounds: `(lo, hi)`.
+        truth: the known answer, for synthetic targets and errors (None: unknown).
+        transform: `bounded`, `fold`, `log` or `identity` (`lumo.fitting.params`);
+            None takes `default_transform(bounds)`, as a fit file does.
+    """
+
     name: str
     key: str
     init: Scalar
@@ -94,6 +115,10 @@ class ParameterSpec:
 
 @dataclasses.dataclass(frozen=True)
 class SolverSpec:
+    """`[solver]`: the method (`lumo.fitting.solvers.METHODS`), its step limit and
+    tolerances, Adam's learning rate and the integrator Adam renders with (None: the
+    scene's)."""
+
     method: str = "lm"
     max_steps: int = 100
     rtol: float = 1e-8
@@ -104,6 +129,11 @@ class SolverSpec:
 
 @dataclasses.dataclass(frozen=True)
 class RenderSpec:
+    """`[render]`: samples per pixel and seed (the same every render of a fit), the
+    film's size, new samples per evaluation (`reseed`), the spp and seed of synthetic
+    targets (None: the fit's own), and whether to trace once where the scene allows
+    (`specialise`)."""
+
     spp: int = 4
     seed: int = 0
     resolution: tuple[int, int] | None = None
@@ -115,6 +145,11 @@ class RenderSpec:
 
 @dataclasses.dataclass(frozen=True)
 class FitSpec:
+    """One fit, as a fit file (TOML) describes it: the scene and its `$name` values,
+    the targets, the fitted parameters, the solver and the render settings.
+    `load_spec` reads and validates a file; `lumo.fit` validates one built in Python
+    the same way. `source` is the file it came from (named in errors)."""
+
     scene: pathlib.Path
     targets: tuple[TargetSpec, ...]
     parameters: tuple[ParameterSpec, ...]
