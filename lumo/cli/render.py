@@ -27,7 +27,7 @@ def run(args) -> int:
 
     from lumo import io
     from lumo.render import backend
-    from lumo.render.scene import check_key, load_scene
+    from lumo.render.scene import check_key, load_scene, outside_domain
 
     at_least(args.spp, 1, "--spp")
     if pathlib.Path(args.output).suffix.lower() != ".exr":
@@ -42,6 +42,9 @@ def run(args) -> int:
         if "." not in key:
             continue
         check_key(params, key, file=args.scene, field="--set")
+        why = outside_domain(params, key, value)
+        if why is not None:
+            raise SpecError(f"{key}={value}: {why}", file=args.scene, field="--set")
         current = params[key]
         params[key] = type(current)(value) if not isinstance(value, list) else type(current)(*value)
     params.update()

@@ -19,9 +19,8 @@ from lumo.fitting.reference import render_reference
 from lumo.fitting.spec import FitSpec
 from lumo.fitting.uncertainty import covariance
 from lumo.io import read_exr
-from lumo.plugins import protocol
 from lumo.render.renderer import Renderer
-from lumo.render.scene import load_scene
+from lumo.render.scene import load_scene, outside_domain
 
 
 class Problem:
@@ -198,10 +197,8 @@ def check_domains(spec: FitSpec, params) -> None:
         SpecError: naming the file, the parameter's bounds and the domain.
     """
     for p in spec.parameters:
-        owner = params.properties[p.key][2]
-        name = p.key.rpartition(".")[2]
-        allowed = protocol.domain(owner, name)
         lo, hi = p.bounds
-        if allowed is not None and not (allowed.contains(lo) and allowed.contains(hi)):
-            raise SpecError(f"[{lo:g}, {hi:g}] leaves the domain of '{p.key}': {name} must "
-                            f"be {allowed}", file=spec.source, field=f"parameters.{p.name}.bounds")
+        why = outside_domain(params, p.key, [lo, hi])
+        if why is not None:
+            raise SpecError(f"[{lo:g}, {hi:g}] leaves the domain of '{p.key}': {why}",
+                            file=spec.source, field=f"parameters.{p.name}.bounds")

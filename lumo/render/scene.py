@@ -8,6 +8,7 @@ from typing import Any
 import mitsuba as mi
 
 from lumo.errors import SceneError, did_you_mean
+from lumo.plugins import protocol
 from lumo.render import backend
 
 
@@ -55,6 +56,18 @@ def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None) ->
         file=file,
         field=field,
     )
+
+
+def outside_domain(params: mi.SceneParameters, key: str, values) -> str | None:
+    """Why `values` (a number, or a colour's channels) leave the domain that the BSDF
+    holding `key` declares for it (`lumo.plugins.protocol.Domain`), or None if they do
+    not (or it declares none)."""
+    name = key.rpartition(".")[2]
+    allowed = protocol.domain(params.properties[key][2], name)
+    values = list(values) if isinstance(values, list | tuple) else [values]
+    if allowed is None or all(allowed.contains(float(v)) for v in values):
+        return None
+    return f"{name} must be {allowed}"
 
 
 def set_resolution(params: mi.SceneParameters, resolution, source=None) -> None:

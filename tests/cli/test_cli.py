@@ -67,6 +67,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     (["fit", "--max-steps", "-5"], "field '--max-steps': must be >= 1, got -5"),
     (["render", "{scene}", "-o", "x.exr", "--spp", "-3"], "field '--spp': must be >= 1, got -3"),
     (["render", "{scene}", "-o", "x.exr", "--spp", "0"], "field '--spp': must be >= 1, got 0"),
+    (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=-1"],
+     "field '--set': mat.ks=-1: ks must be >= 0"),
+    (["render", "{scene}", "-o", "x.exr", "--set", "mat.kd=[0.5,-0.1,0.2]"],
+     "field '--set': mat.kd=[0.5, -0.1, 0.2]: kd must be >= 0"),
     (["render", "{scene}", "-o", "out.png"],
      "field '--output': lumo render writes OpenEXR: name the file .exr, got 'out.png'"),
 ])
