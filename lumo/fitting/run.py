@@ -120,10 +120,15 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
     renders = renderer.renders
     # The analysis at the solution costs one Jacobian; it is not part of the solve's
     # seconds and renders.
-    uncertainty = problem.uncertainty(x)
-    status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
-    # What the diagnosis names unidentifiable gets no standard error either.
-    uncertainty = disclaim(uncertainty, unidentifiable)
+    try:
+        uncertainty = problem.uncertainty(x)
+        status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
+        # What the diagnosis names unidentifiable gets no standard error either.
+        uncertainty = disclaim(uncertainty, unidentifiable)
+    except Exception as exc:  # the steps ran: their result is kept, and the failure named
+        uncertainty, status = None, solution.status
+        reason = (f"the fit ran ({solution.status}), but its standard errors and diagnosis "
+                  f"failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0]}")
     return FitResult(
         status=status,
         reason=reason,
@@ -137,7 +142,7 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
                   "targets": len(spec.targets)},
         residual_count=int(problem.masks.sum()),
         parameters=problem.parameters_json(x, uncertainty),
-        uncertainty=uncertainty.to_json(),
+        uncertainty=None if uncertainty is None else uncertainty.to_json(),
         history=solution.history,
         method=spec.solver.method,
         loss=problem.loss(x),
