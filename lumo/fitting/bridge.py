@@ -15,13 +15,11 @@ other direction itself. If this looks like word soup, here is what is going on:
 - Renderers are looked up by an integer id that travels as an ordinary (traced)
   argument, and the image shape is static: so one compiled JAX function serves every
   renderer of the same shape.
-- `reduced_residuals_by_id` is a registered `lumo.fitting.residuals.Residuals`'s
-  reduced residuals (`P + 1` numbers with the full problem's loss, gradient and
-  Gauss-Newton matrix) as a JAX function, for solvers of one's own.
 
 The renderer caches the last point, so repeated requests for the same Jacobian cost
-nothing. Importing this module enables float64 in JAX (`jax_enable_x64`): the
-solvers need it, the images stay float32 in Dr.Jit.
+nothing. Importing this module enables float64 in JAX (`jax_enable_x64`); the images
+stay float32 in Dr.Jit. A fit does not use this module: its solver steps see the host's
+residuals as arguments (`lumo.fitting.solvers`).
 """
 
 from __future__ import annotations
@@ -39,12 +37,12 @@ import numpy as np  # noqa: E402
 
 from lumo.render.renderer import Renderer  # noqa: E402
 
-_REGISTRY: dict[int, object] = {}  # id -> a Renderer, or the Residuals of a fit
+_REGISTRY: dict[int, Renderer] = {}  # id -> a renderer
 _ids = itertools.count()
 
 
 def register(renderer) -> int:
-    """Make a `Renderer` (or `Residuals`) callable from JAX by id."""
+    """Make a `Renderer` callable from JAX by id."""
     rid = next(_ids)
     _REGISTRY[rid] = renderer
     return rid
@@ -93,41 +91,6 @@ def _render_by_id_jvp(shape, primals, tangents):
     images, jac = jax.pure_callback(_host_images_and_jacobian, out, x, rid,
                                     vmap_method="expand_dims")
     return images, jnp.tensordot(jac, t, axes=1)
-
-
-def _host_reduced(xr):
-    """The reduced residuals of `xr`'s rows: the physical values, then the id of the
-    registered `Residuals` as the last entry (JAX puts each array it hands a callback
-    on its device, about 30 us an array: one array costs half of two)."""
-    xr = np.asarray(xr)
-    rows = xr.reshape(-1, xr.shape[-1])
-    out = [_REGISTRY[int(row[-1])].reduced(row[:-1]) for row in rows]
-    p, batch = xr.shape[-1] - 1, xr.shape[:-1]
-    return (np.stack([r for r, _ in out]).reshape(batch + (p + 1,)).astype(xr.dtype),
-            np.stack([j for _, j in out]).reshape(batch + (p + 1, p)).astype(xr.dtype))
-
-
-def _reduced_call(x, rid):
-    p = x.shape[-1]
-    out = (jax.ShapeDtypeStruct((p + 1,), x.dtype), jax.ShapeDtypeStruct((p + 1, p), x.dtype))
-    xr = jnp.concatenate([x, jnp.asarray(rid, x.dtype)[None]])
-    return jax.pure_callback(_host_reduced, out, xr, vmap_method="expand_dims")
-
-
-@jax.custom_jvp
-def reduced_residuals_by_id(x, rid):
-    """The reduced residual (`Residuals.reduced`) of the registered `Residuals` `rid` at
-    physical values `x`. The value alone costs a Jacobian too: the rotation is the
-    Jacobian's, so that value and derivative always agree."""
-    return _reduced_call(x, rid)[0]
-
-
-@reduced_residuals_by_id.defjvp
-def _reduced_jvp(primals, tangents):
-    x, rid = primals
-    t, _ = tangents
-    r, jac = _reduced_call(x, rid)
-    return r, jac @ t
 
 
 def jax_renderer(renderer: Renderer):

@@ -26,7 +26,7 @@ from lumo.fitting.diagnosis import diagnose, disclaim
 from lumo.fitting.problem import Problem
 from lumo.fitting.residuals import Residuals
 from lumo.fitting.result import FitResult
-from lumo.fitting.solvers import METHODS, Solution, prepare, solve_adam, solve_optimistix
+from lumo.fitting.solvers import Solution, prepare, solve_adam, solve_optimistix
 from lumo.fitting.spec import FitSpec, load_spec, validate_spec
 from lumo.render import backend
 from lumo.render.analysis import analyse
@@ -36,21 +36,7 @@ from lumo.render.arrays import aligned
 def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
         max_steps: int | None = None, variant: str | None = None,
         on_step: Callable[[dict], None] | None = None) -> FitResult:
-    """Recover the parameters of `spec` from its targets.
-
-    Arguments:
-        spec: a `FitSpec`, or the path of a fit file (TOML).
-        method: overrides `[solver] method` (`lm` or `adam`).
-        max_steps: overrides `[solver] max_steps`.
-        variant: the Mitsuba variant (default: the active one, else `LUMO_VARIANT`).
-        on_step: called after every step with its history entry (for progress).
-
-    Returns:
-        A `FitResult`; a fit that does not converge says so in its `status`.
-
-    Raises:
-        SpecError, SceneError, ImageError: bad input, named by file, field and value.
-    """
+    """`lumo.fit`: its docstring says what this takes, gives and raises."""
     if not isinstance(spec, FitSpec):
         spec = load_spec(spec)
     else:
@@ -58,10 +44,9 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     if method is not None or max_steps is not None:
         solver = spec.solver
         spec = spec.replace(solver=dataclasses.replace(
-            solver, method=method or solver.method, max_steps=max_steps or solver.max_steps))
-    if spec.solver.method not in METHODS:
-        raise SpecError(f"unknown method {spec.solver.method!r}", file=spec.source,
-                        field="solver.method")
+            solver, method=solver.method if method is None else method,
+            max_steps=solver.max_steps if max_steps is None else max_steps))
+        validate_spec(spec)  # the overrides checked as a file's values are
     if variant is not None:
         backend.set_variant(variant)
     else:

@@ -127,10 +127,9 @@ def _configure_jax() -> None:
 @dataclasses.dataclass(frozen=True)
 class _Steps:
     """A method's compiled `init(u, codes, lo, hi)` and `step(u, leaves, r, J, x, codes,
-    lo, hi)`, each returning `(leaves, u_eval, x_eval, done, result)` (`step` the new
-    `u` first): the solver's state as its array leaves, the point whose residuals the
-    next step needs (unconstrained and physical), whether it terminates, and its
-    result's code."""
+    lo, hi)`, each returning `(leaves, x, done, result)` (`step` the new `u` first):
+    the solver's state as its array leaves, the physical point whose residuals the next
+    step needs, whether it terminates, and its result's code."""
 
     init: Callable
     step: Callable
@@ -202,8 +201,8 @@ def _build(method: str, rtol: float, atol: float, size: int):
         result = optx.RESULTS.where(jnp.all(jnp.isfinite(u)), result, optx.RESULTS.nonfinite)
         dynamic, _ = eqx.partition(state, eqx.is_array)
         codes, lo, hi = args[3:]
-        return (jtu.tree_leaves(dynamic), state.y_eval,
-                physical(state.y_eval, codes, lo, hi), done, result._value)
+        return (jtu.tree_leaves(dynamic), physical(state.y_eval, codes, lo, hi), done,
+                result._value)
 
     def init(u, codes, lo, hi):
         args = (jnp.zeros(size + 1), jnp.zeros((size + 1, size)), jnp.zeros(size), codes,
@@ -250,18 +249,18 @@ def _steps(method: str, rtol: float, atol: float, size: int) -> _Steps:
     steps = _Steps(jax.jit(init.call), jax.jit(step.call), results)
     # Compiled now: at a start, and at a step from there.
     u, codes, bounds = np.zeros(size), np.zeros(size, dtype=np.int64), np.ones(size)
-    leaves, _, x, _, _ = steps.init(u, codes, bounds - 1.0, bounds)
+    leaves, x, _, _ = steps.init(u, codes, bounds - 1.0, bounds)
     steps.step(u, leaves, np.zeros(size + 1), np.zeros((size + 1, size)), x, codes,
                bounds - 1.0, bounds)
     return steps
 
 
-def prepare(method: str, rtol: float, atol: float, size: int) -> None:
+def prepare(method: str, rtol: float, atol: float, size: int) -> _Steps:
     """Ready the method for `size` parameters: import JAX and load (or build) its
     compiled steps, so that the solve itself starts at once."""
     if method not in LEAST_SQUARES_METHODS + MINIMISER_METHODS:
         raise ValueError(f"unknown optimistix method {method!r}")
-    _steps(method, float(rtol), float(atol), int(size))
+    return _steps(method, float(rtol), float(atol), int(size))
 
 
 def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method: str,
@@ -278,17 +277,16 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
     Returns:
         The last accepted `u`, the status name, and the number of steps.
     """
-    prepare(method, rtol, atol, len(u0))
-    steps = _steps(method, float(rtol), float(atol), len(u0))
+    steps = prepare(method, rtol, atol, len(u0))
     codes = np.asarray(codes, dtype=np.int64)
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     u = np.asarray(u0, dtype=np.float64)
-    leaves, _, x, done, result = steps.init(u, codes, lo, hi)
+    leaves, x, done, result = steps.init(u, codes, lo, hi)
     successful = next(code for code, name in steps.results.items() if name == "successful")
     count = 0
     while not bool(done) and int(result) == successful and count < max_steps:
         r, J = reduced(np.asarray(x, dtype=np.float64))
-        u, leaves, _, x, done, result = steps.step(u, leaves, r, J, x, codes, lo, hi)
+        u, leaves, x, done, result = steps.step(u, leaves, r, J, x, codes, lo, hi)
         count += 1
     status = steps.results.get(int(result), "unknown")
     if status == "successful" and not bool(done):

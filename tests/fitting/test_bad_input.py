@@ -93,3 +93,11 @@ def test_a_target_that_does_not_match_the_sensor(tmp_path, root):
                         scene_set={"resolution": 16})
     with pytest.raises(lumo.ImageError, match=r"t\.exr, field 'targets\[0\]\.image'.*12x10"):
         lumo.fit(spec)
+
+
+def test_fit_overrides_are_checked_as_a_fit_files_values_are(root):
+    path = root / "fits" / "phong_sphere.toml"
+    with pytest.raises(lumo.SpecError, match=r"field 'solver\.max_steps': must be >= 1, got 0"):
+        lumo.fit(path, max_steps=0)
+    with pytest.raises(lumo.SpecError, match=r"unknown method 'lmm' \(did you mean 'lm'\?\)"):
+        lumo.fit(path, method="lmm")

@@ -108,37 +108,6 @@ def test_reduced_residuals_keep_the_loss_gradient_and_gauss_newton_matrix(case):
     np.testing.assert_array_equal(r_red[:3], 0.0)
 
 
-def test_reduced_residuals_through_jax_jit_jacfwd_and_vmap():
-    """The reduced residuals from JAX (the id travels at the end of the callback's one
-    array): under `jit` and `jacfwd` they are `Residuals.reduced`'s, and under `vmap`
-    each row's, for rows of two registered fits."""
-    from lumo.fitting.bridge import reduced_residuals_by_id, register, unregister
-    from lumo.fitting.residuals import Residuals
-
-    rng = np.random.default_rng(5)
-    fits = []
-    for _ in range(2):
-        jac = rng.normal(size=(1, 4, 5, 3, 3)).astype(np.float32)
-        targets = rng.normal(size=(1, 4, 5, 3)).astype(np.float32)
-        fits.append(Residuals(_Linear(jac, np.zeros_like(targets)), targets, np.array([0.7]),
-                              np.ones(targets.shape, dtype=bool)))
-    ids = [register(f) for f in fits]
-    try:
-        xs = rng.normal(size=(2, 3))
-        for x, rid, f in zip(xs, ids, fits, strict=True):
-            r, j = f.reduced(x)
-            np.testing.assert_allclose(
-                jax.jit(reduced_residuals_by_id)(jnp.asarray(x), rid), r, rtol=1e-12)
-            np.testing.assert_allclose(
-                jax.jacfwd(reduced_residuals_by_id)(jnp.asarray(x), rid), j, rtol=1e-12)
-        batched = jax.vmap(reduced_residuals_by_id)(jnp.asarray(xs), jnp.asarray(ids))
-        for row, x, f in zip(np.asarray(batched), xs, fits, strict=True):
-            np.testing.assert_allclose(row, f.reduced(x)[0], rtol=1e-12)
-    finally:
-        for rid in ids:
-            unregister(rid)
-
-
 def test_a_fit_through_reduced_residuals_lands_where_the_full_ones_do(root):
     """optimistix's LM on the full residuals (through `lumo.jax_renderer`) and `lumo.fit`
     (reduced residuals) recover the same values of the default fit."""
