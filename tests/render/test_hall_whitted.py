@@ -14,7 +14,8 @@ test07  the penumbra of an area light behind a straight edge is as wide as the P
         estimate (d_receiver - d_blocker) w_light / d_blocker
 test08  a new eta compiles nothing (the value reaches the kernels as an opaque variable)
 test09  the forward-mode derivative of a refraction image in eta against central
-        differences, for the glass sphere, the glass mesh and the thin slab
+        differences, for the glass sphere, the glass mesh and the thin slab: 95% of the
+        pixels within 5%, and a median error that a derivative 0.5% off would exceed
 """
 
 from __future__ import annotations
@@ -494,11 +495,16 @@ def test08_new_eta_compiles_nothing(root):
 
 # The central differences' step: 2 h J must stand well clear of float32's rounding of
 # the image; the slab's shift moves the image 50 times less than a sphere's refraction.
-@pytest.mark.parametrize("name,eta,resolution,h", [("sphere", 1.5, 48, 1e-3),
-                                                   ("sphere", 2.2, 32, 1e-3),
-                                                   ("mesh", 1.4, 32, 1e-3),
-                                                   ("slab", 1.5, 32, 1e-2)])
-def test09_derivative_in_eta(root, name, eta, resolution, h):
+# The median's tolerance: about three times the median measured (llvm_ad_rgb), which
+# the images' rounding over 2 h sets (a fourth-order difference does no better), so
+# that a derivative 0.5% off (a median of 5e-3) fails.
+@pytest.mark.parametrize("name,eta,resolution,h,median", [
+    ("sphere", 1.5, 48, 1e-3, 6e-4),  # measured 2.0e-4
+    ("sphere", 2.2, 32, 1e-3, 1.5e-3),  # measured 5.2e-4
+    ("mesh", 1.4, 32, 1e-3, 3.5e-4),  # measured 1.1e-4
+    ("slab", 1.5, 32, 1e-2, 1.5e-3),  # measured 4.7e-4
+])
+def test09_derivative_in_eta(root, name, eta, resolution, h, median):
     if name == "mesh" and not (root.parent / "shared" / "data" / "meshes").is_dir():
         pytest.skip("the shared data (../shared/data/meshes) is absent")
     scene = lumo.load_scene(root / "scenes" / f"hall_{name}.xml", {"resolution": resolution})
@@ -507,14 +513,26 @@ def test09_derivative_in_eta(root, name, eta, resolution, h):
     forward = jacobian[..., 0]
     plus, minus = renderer.render(np.array([eta + h])), renderer.render(np.array([eta - h]))
     central = (plus - minus) / (2 * h)
-    # Where the derivative is not small next to the image's typical one. Pixels whose
-    # refracted rays change what they hit between eta - h and eta + h (the object's
-    # outline, the slab's edges, the onset of total internal reflection) have no local
-    # derivative; they are few, and the test allows for them: 95% must agree.
+    agree, error = _agreement(forward, central)
+    print(f"{name} eta {eta}: {agree:.4f} agree within 5%, median relative error {error:.2e}")
+    assert agree > 0.95, agree
+    assert error < median, error
+    # ... which a derivative 0.5% off would not meet.
+    assert _agreement(forward * (1 + 5e-3), central)[1] > median
+
+
+def _agreement(forward, central):
+    """Over the pixels where the derivative is not small next to the image's typical
+    one: the fraction where `forward` is within 5% of `central`, and the median relative
+    error.
+
+    Pixels whose refracted rays change what they hit between eta - h and eta + h (the
+    object's outline, the slab's edges, the onset of total internal reflection) have no
+    local derivative; they are few, and the fraction allows for them (measured 0.987 to
+    0.995 over test09's cases, where 0.95 must agree)."""
     scale = np.percentile(np.abs(forward), 90)
     assert scale > 1e-3
     significant = np.abs(forward) > 0.05 * scale
     assert significant.sum() > 0.1 * forward.size
     rel = np.abs(forward - central) / np.maximum(np.abs(central), 0.05 * scale)
-    assert np.mean(rel[significant] < 0.05) > 0.95, np.mean(rel[significant] < 0.05)
-    assert np.median(rel[significant]) < 2e-2
+    return np.mean(rel[significant] < 0.05), np.median(rel[significant])
