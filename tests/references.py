@@ -90,9 +90,34 @@ def ref_cook_torrance(v, l, kd, ks, m, eta, convention, distribution, fresnel, m
     return out
 
 
+def ref_phong(v, l, kd, ks, n, lobe, normalization):
+    """The notes' Phong (MODELS.md section 1), cosine weighted, float64: `v`, `l` rows
+    (count, 3) in the frame of the normal `+z`, `kd` RGB; (count, 3), 0 where either
+    direction is not above the surface."""
+    cos_l = l[:, 2]
+    if lobe == "half":
+        h = (v + l) / np.linalg.norm(v + l, axis=1, keepdims=True)
+        c = h[:, 2]
+    else:
+        r = 2 * cos_l[:, None] * np.array([0.0, 0.0, 1.0]) - l
+        c = np.sum(r * v, axis=1)
+    # The lobe is 0 wherever its cosine is not positive (also for n = 0).
+    lobe_value = np.where(c > 0, np.abs(c) ** n, 0.0)
+    if normalization == "lecture":
+        value = kd[None] * cos_l[:, None] + ks * lobe_value[:, None]
+    else:
+        scale = (n + 8) / (8 * np.pi) if lobe == "half" else (n + 2) / (2 * np.pi)
+        value = (kd[None] / np.pi + ks * scale * lobe_value[:, None]) * cos_l[:, None]
+    above = (v[:, 2] > 0) & (cos_l > 0)
+    return np.where(above[:, None], value, 0.0)
+
+
 def ref_hall(v, l, kd, ks, n, kdt, kt, nt, eta):
-    """The notes' simple reflection-transmission model's smooth part, float64: the
-    normal and the two media's indices taken on the viewer's side."""
+    """The notes' simple reflection-transmission model's smooth part, float64: `v`, `l`
+    columns (3, count), `kd`, `kdt` RGB; (3, count). The normal and the two media's
+    indices are taken on the viewer's side; a lobe is 0 wherever its cosine is not
+    positive (also for an exponent 0), and the value is 0 where `v` or `l` lies in the
+    surface's plane, on neither side."""
     side = np.where(v[2] < 0, -1.0, 1.0)
     normal = np.stack([0 * side, 0 * side, side])
     eta_1 = np.where(side > 0, 1.0, eta)  # the viewer's medium
@@ -101,9 +126,10 @@ def ref_hall(v, l, kd, ks, n, kdt, kt, nt, eta):
     h_s = (l + v) / np.linalg.norm(l + v, axis=0)
     raw = eta_2 * l + eta_1 * v
     h_t = np.sign(eta_1 - eta_2) * raw / np.linalg.norm(raw, axis=0)
-    n_hs = np.maximum(np.sum(normal * h_s, axis=0), 0)
-    n_ht = np.maximum(np.sum(normal * h_t, axis=0), 0)
+    n_hs = np.sum(normal * h_s, axis=0)
+    n_ht = np.sum(normal * h_t, axis=0)
     kd, kdt = np.asarray(kd)[:, None], np.asarray(kdt)[:, None]
-    reflected = kd * n_l + ks * n_hs**n
-    transmitted = kdt * -n_l + kt * n_ht**nt
-    return np.where(n_l > 0, reflected, transmitted)
+    reflected = kd * n_l + ks * np.where(n_hs > 0, np.abs(n_hs) ** n, 0.0)
+    transmitted = kdt * -n_l + kt * np.where(n_ht > 0, np.abs(n_ht) ** nt, 0.0)
+    value = np.where(n_l > 0, reflected, transmitted)
+    return np.where((v[2] != 0) & (n_l != 0), value, 0.0)

@@ -95,11 +95,12 @@ def test_render_matches_lecture_formula(lobe, ks, n):
     image = np.asarray(mi.render(scene, spp=1), dtype=np.float64).reshape(-1, 3)
     o, d = camera_rays(scene)
     expected, hit, disc = reference(o, d, lobe, ks, n)
-    # "Wholly on the sphere": the ray enters well inside the silhouette, so the
-    # pixel's footprint does not straddle the edge.
-    inside = hit & (disc > 0.05)
-    assert inside.sum() > 0.4 * W * H
-    rel = np.abs(image[inside] - expected[inside]) / np.maximum(np.abs(expected[inside]), 1e-6)
+    # Every pixel whose ray meets the sphere: its one sample, at the pixel's centre, is
+    # the only one the box filter gives it. The rim is among them: disc = (N.V)^2 for
+    # the unit sphere, and 40 pixels see it at N.V < 0.22 (down to 0.083).
+    assert hit.sum() > 0.4 * W * H and np.sum(hit & (disc < 0.05)) > 20
+    rel = np.abs(image[hit] - expected[hit]) / np.maximum(np.abs(expected[hit]), 1e-6)
+    # Measured: 1.9e-5 at most (the rim's), 2.1e-5 for the mirror lobe at n = 200.
     assert rel.max() < 1e-4, f"max relative error {rel.max():.3e}"
     # Background pixels see nothing.
     assert np.all(image[~hit] == 0)
