@@ -3,9 +3,10 @@
 - the `fold` transform: `x = u` inside the bounds, reflected at them, reaching them at
   finite `u`; JAX's `lumo.fitting.solvers.physical` and `Packing.to_physical` (NumPy, Dr.Jit)
   agree; it is the default for a range from 0;
-- the reduced stress matrix: every outcome is a pass or explained, the renders and
-  Jacobians are finite, `stress.md` and `stress.csv` are written (the full matrix is
-  `lumo stress --full`, slow);
+- the stress matrix: every case ends as the outcome and status `EXPECTED` gives it (a
+  pass that becomes a `local_minimum`, or an `unidentifiable` that becomes a pass,
+  fails), the renders and Jacobians are finite, `stress.md` and `stress.csv` are
+  written; the reduced matrix always, the full one (`lumo stress --full`) as slow;
 - `lumo stress` from the command line.
 """
 
@@ -81,31 +82,88 @@ def test_fold_is_the_default_for_a_range_from_zero():
 
 
 def test_case_names_are_unique_and_the_reduced_matrix_is_a_subset():
+    """Case names are unique, the reduced matrix's are among the full one's, every
+    group has cases, and `EXPECTED` gives an outcome for every case and no other."""
     full = [c.name for c in stress.cases(full=True)]
     reduced = [c.name for c in stress.cases(full=False)]
     assert len(set(full)) == len(full)
     assert set(reduced) <= set(full)
     assert {c.group for c in stress.cases(full=True)} == {"parameters", "geometry", "targets"}
+    assert set(full) == set(EXPECTED)
 
 
-# The reduced matrix: what each case must end as.
+# What each case of the full matrix ends as, `(outcome, status)`, recorded from its
+# runs: a fit's renders have a fixed seed and spp, so two runs give the same steps and
+# errors, and a case that changes class is a change in behaviour, made here on purpose.
 EXPECTED = {
+    # Parameters.
+    "phong/n=1": ("pass", "successful"),
+    "phong/n=10": ("pass", "successful"),
+    "phong/n=100": ("pass", "successful"),
     "phong/n=1000": ("pass", "successful"),
+    # At 24x24 the highlight covers about one pixel; at 64x64 it is resolved.
+    "phong/n=10000": ("explained", "unidentifiable"),
+    "phong/n=100000": ("explained", "unidentifiable"),
+    "phong/n=10000, 64x64": ("pass", "successful"),
     "phong/ks=0": ("explained", "unidentifiable"),
+    "phong/kd=0": ("pass", "successful"),
+    "phong/ks+kd=1": ("pass", "successful"),
+    "cooktorrance/roughness=0.001": ("explained", "unidentifiable"),
+    "cooktorrance/roughness=0.003": ("explained", "unidentifiable"),
+    "cooktorrance/roughness=0.01": ("explained", "unidentifiable"),
+    "cooktorrance/roughness=0.1": ("pass", "successful"),
+    "cooktorrance/roughness=0.5": ("pass", "successful"),
+    "cooktorrance/roughness=1": ("pass", "successful"),
+    # eta = 1 reflects nothing, so ks and eta trade off.
+    "cooktorrance/eta=1": ("explained", "unidentifiable"),
+    "cooktorrance/eta=1.0001": ("explained", "unidentifiable"),
+    "cooktorrance/eta=1.33": ("pass", "successful"),
+    "cooktorrance/eta=1.5": ("pass", "successful"),
+    "cooktorrance/eta=2.42": ("pass", "successful"),
+    "cooktorrance/eta=4": ("pass", "successful"),
+    "cooktorrance/eta=0.75": ("explained", "local_minimum"),
+    "cooktorrance/ks=0": ("explained", "unidentifiable"),
+    # Geometry.
     "phong/flipped normals": ("explained", "unidentifiable"),
+    "phong/grazing light": ("pass", "successful"),
+    "phong/back light": ("explained", "unidentifiable"),
+    "phong/light at the camera": ("pass", "successful"),
+    "hall/eta=1.0001": ("pass", "successful"),
+    "hall/eta=1.33": ("pass", "successful"),
+    "hall/eta=1.5": ("pass", "successful"),
+    "hall/eta=2.42": ("pass", "successful"),
+    # Targets.
     "targets/all black": ("explained", "constant_target"),
     "targets/clipped": ("explained", "clipped_target"),
+    "targets/clipped, masked": ("pass", "successful"),
+    "targets/half-float EXR": ("pass", "successful"),
+    "targets/bright HDR": ("pass", "successful"),
     "targets/constant": ("explained", "constant_target"),
 }
 
 
-def test_reduced_matrix(tmp_path):
-    selected = stress.cases(full=False)
-    assert {c.name for c in selected} == set(EXPECTED)
-    outcomes = stress.run(selected, tmp_path)
+def _misjudged(outcomes: list[stress.Verdict]) -> list[str]:
+    """A line per case whose `(outcome, status)` is not `EXPECTED`'s: the case, what it
+    should and does end as, and its figures."""
+    lines = []
     for o in outcomes:
-        assert (o.outcome, o.status) == EXPECTED[o.name], o
-        assert o.finite, o.name
+        if (o.outcome, o.status) != EXPECTED[o.name]:
+            error = "-" if o.error is None else f"{o.error:.3g}"
+            lines.append(f"{o.name}: expected {EXPECTED[o.name]}, got {(o.outcome, o.status)} "
+                         f"(error {error}, per parameter {o.errors}, {o.steps} steps, "
+                         f"finite {o.finite}; {o.reason})")
+    return lines
+
+
+def test_reduced_matrix(tmp_path):
+    """Every case of the reduced matrix ends as `EXPECTED` says, with finite renders
+    and Jacobians, the reasons name the cause, and `stress.md` and `stress.csv` hold a
+    row per case."""
+    selected = stress.cases(full=False)
+    outcomes = stress.run(selected, tmp_path)
+    misjudged = _misjudged(outcomes)
+    assert not misjudged, "\n".join(misjudged)
+    assert all(o.finite for o in outcomes), [o.name for o in outcomes if not o.finite]
     by_name = {o.name: o for o in outcomes}
     assert "n unidentifiable: ks is 0" in by_name["phong/ks=0"].reason
     assert by_name["phong/ks=0"].errors["ks"] < 1e-6  # fold lets ks reach 0
@@ -141,9 +199,12 @@ def test_a_converged_fit_with_residuals_left_is_a_local_minimum():
 
 @pytest.mark.slow
 def test_full_matrix(tmp_path):
+    """Every case of the full matrix ends as `EXPECTED` says, with finite renders and
+    Jacobians."""
     outcomes = stress.run(stress.cases(full=True), tmp_path)
-    unexplained = [o for o in outcomes if o.outcome == "UNEXPLAINED"]
-    assert not unexplained, unexplained
+    misjudged = _misjudged(outcomes)
+    assert not misjudged, "\n".join(misjudged)
+    assert all(o.finite for o in outcomes), [o.name for o in outcomes if not o.finite]
 
 
 def test_command_line(tmp_path, capsys):
