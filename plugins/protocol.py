@@ -148,16 +148,38 @@ class Traced(NamedTuple):
         return traced if traced.read is None else traced._replace(si=kept_interaction(traced.si))
 
 
+def seeded(sensor: mi.Sensor, seed, spp: int,
+           sampler: mi.Sampler | None = None) -> tuple[mi.Sampler, int]:
+    """The sampler of a render of `sensor` with `seed` and `spp`, and the spp it draws:
+    a copy of `sampler` (None: of the sensor's own) for one wavefront of `spp` samples
+    of every pixel of the film (and its border), seeded. A sampler may round `spp`
+    (`ldsampler` and `stratified` to a square). Mitsuba's `ADIntegrator.prepare`,
+    with the sampler given and the film left alone."""
+    sampler = (sensor.sampler() if sampler is None else sampler).clone()
+    if spp:
+        sampler.set_sample_count(spp)
+    spp = sampler.sample_count()
+    sampler.set_samples_per_wavefront(spp)
+    film = sensor.film()
+    size = film.crop_size()
+    if film.sample_border():
+        size += 2 * film.rfilter().border_size()
+    sampler.seed(seed, dr.prod(size) * spp)
+    return sampler, spp
+
+
 @runtime_checkable
 class TraceOnce(Protocol):
     """An integrator that splits a render into a trace of what no BSDF parameter moves
     and the shading of that trace at the BSDFs' current parameters; `shade` gives the
     image `mi.render` gives, from the same sampler draws."""
 
-    def schedule_trace(self, scene: mi.Scene, sensor: mi.Sensor, seed, spp: int) -> Traced:
-        """The trace of the camera samples of `seed`, scheduled (`dr.schedule`), not
-        evaluated: the traces of several scenes evaluated together (one `dr.eval()`)
-        are one kernel. Then `finish_trace` each."""
+    def schedule_trace(self, scene: mi.Scene, sensor: mi.Sensor, seed, spp: int,
+                       sampler: mi.Sampler | None = None) -> Traced:
+        """The trace of the camera samples of `seed`, drawn by `sampler` (None: the
+        sensor's; `seeded`), scheduled (`dr.schedule`), not evaluated: the traces of
+        several scenes evaluated together (one `dr.eval()`) are one kernel. Then
+        `finish_trace` each."""
 
     def finish_trace(self, scene: mi.Scene, traced: Traced) -> Traced:
         """A scheduled trace, once evaluated, made ready to shade."""

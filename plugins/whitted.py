@@ -47,7 +47,7 @@ It derives from Mitsuba's `ADIntegrator`, so `mi.render(scene, params)` differen
 it in forward and reverse mode.
 
 For fits it implements `lumo.plugins.protocol.TraceOnce`: `schedule_trace(scene, sensor,
-seed, spp)` (then `dr.eval()` and `finish_trace`) and `shade(scene, traced)` split a
+seed, spp, sampler)` (then `dr.eval()` and `finish_trace`) and `shade(scene, traced)` split a
 render in two: what no BSDF parameter moves (camera
 samples, first hits, light directions and radiance, the shadow rays' blockers and
 crossings) traced once, and the rest evaluated at the BSDFs' current parameters (with
@@ -60,7 +60,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from lumo.plugins.protocol import Traced, interaction_fields, kept_interaction
+from lumo.plugins.protocol import Traced, interaction_fields, kept_interaction, seeded
 from lumo.plugins.scene import occluders, scene_bsdfs, scene_flags
 
 _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
@@ -167,7 +167,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return L
 
     # ------------------------------------------------------------- trace once, shade
-    def schedule_trace(self, scene, sensor, seed, spp):
+    def schedule_trace(self, scene, sensor, seed, spp, sampler=None):
         """What no BSDF parameter moves, traced once for the camera samples of `seed`:
         the first hits, what the emitters bring to them (directions, radiance, the
         shadow rays' blockers and the surfaces they cross) and the emitters seen
@@ -178,7 +178,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         several scenes evaluated together (one `dr.eval()`) are one kernel; then
         `finish_trace` each."""
         with dr.suspend_grad():
-            sampler, spp = self.prepare(sensor, seed, spp, self.aov_names())
+            sampler, spp = seeded(sensor, seed, spp, sampler)
+            sensor.film().prepare(self.aov_names())
             ray, weight, pos = self.sample_rays(scene, sensor, sampler)
             si = scene.ray_intersect(ray, True)
             valid = si.is_valid()

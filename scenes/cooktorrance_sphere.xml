@@ -6,7 +6,8 @@
      The specular highlight lies where the
      normal is the half vector, where V.H = cos(light_angle / 2): an angle of 160
      degrees puts it near the rim at V.H = 0.17, near grazing, where Fresnel reveals
-     eta. $kd, $ks, $roughness, $eta, the model's options and the light are scene
+     eta. $kd, $ks, $roughness, $eta, the model's options, the light and the integrator
+     ($integrator: lumo_whitted, or Mitsuba's path for another renderer's image) are scene
      parameters (`[scene.set]` or a target's `set` in a fit file). -->
 <scene version="3.0.0">
     <default name="kd" value="0.2, 0.3, 0.6"/>
@@ -22,8 +23,9 @@
     <default name="intensity" value="25"/>
     <default name="resolution" value="64"/>
     <default name="spp" value="4"/>
+    <default name="integrator" value="lumo_whitted"/>
 
-    <integrator type="lumo_whitted"/>
+    <integrator type="$integrator"/>
 
     <sensor type="orthographic">
         <transform name="to_world">

@@ -100,8 +100,8 @@ def _consistent_with_zero(problem: Problem, x, uncertainty) -> dict[str, str]:
     errors = dict(zip(uncertainty.labels, uncertainty.standard_errors, strict=True))
     names = {p.key: p.name for p in problem.spec.parameters}
     values = problem.packing.unflatten(x)
-    how = (f"clustered over {uncertainty.clusters} targets" if uncertainty.method == "clustered"
-           else "from the residuals' variance")
+    how = (f"clustered over {uncertainty.clusters} {uncertainty.clustered_by}"
+           if uncertainty.method == "clustered" else "from the residuals' variance")
     out = {}
     for p in problem.spec.parameters:
         owner, bsdf, leaf = _property(problem, p.key)
@@ -166,6 +166,62 @@ def _misfit(problem: Problem, x) -> str | None:
     return None
 
 
+# Residuals whose correlation between horizontally neighbouring pixels is below this
+# are pixel noise (Monte Carlo or sensor noise, independent from pixel to pixel under a
+# box filter); above it they are a pattern over the image, which the model misses.
+WHITE_BELOW = 0.3
+
+
+def neighbour_correlation(problem: Problem, x) -> float | None:
+    """The correlation of the residuals of horizontally neighbouring pixels (both
+    kept), over every target and channel; None where the residuals are 0."""
+    r = problem.sqrt_w[:, None, None, None] * (problem.renderer.render(x) - problem.targets)
+    r = np.where(problem.masks, r, 0.0)
+    both = problem.masks[:, :, 1:] & problem.masks[:, :, :-1]
+    left, right = r[:, :, :-1][both], r[:, :, 1:][both]
+    norm = float(np.sqrt(np.sum(left * left) * np.sum(right * right)))
+    return None if norm == 0 else float(np.sum(left * right) / norm)
+
+
+def _noise_limit(problem: Problem, x, uncertainty) -> str | None:
+    """Where the residuals left at a converged fit are pixel noise (`WHITE_BELOW`), a
+    sentence that says noise limits the answer: the standard errors it allows, the
+    part of their variance the fit's own samples give (`own_noise`), and what would
+    shrink them. None where the residuals are ~0 (the fit's own noise-free samples)
+    or a pattern (misfit)."""
+    targets = problem.targets[problem.masks]
+    residuals = problem.residual_numpy(x)
+    if residuals.size == 0:
+        return None
+    scale = float(np.sqrt(np.mean(np.square(targets))))
+    if float(np.sqrt(np.mean(np.square(residuals)))) <= 1e-5 * scale:
+        return None
+    rho = neighbour_correlation(problem, x)
+    if rho is None or rho >= WHITE_BELOW:
+        return None
+    own = uncertainty.own_noise or (None,) * len(uncertainty.labels)
+    pairs = [(label, se, o) for label, se, o in zip(
+        uncertainty.labels, uncertainty.standard_errors, own, strict=True)
+        if se is not None and se > 0]
+    if not pairs:
+        return None
+    allowed = ", ".join(f"{label} ± {se:.2g}" for label, se, _ in pairs)
+    said = (f"Monte Carlo noise limits the answer: the residuals are pixel noise "
+            f"(neighbouring pixels correlate {rho:.2f}) and the standard errors are what "
+            f"it allows ({allowed})")
+    if uncertainty.own_noise is None:  # the targets share the fit's samples
+        return f"{said}; targets with less noise would shrink them"
+    share = max(min(o * o / (se * se), 1.0) for _, se, o in pairs if o is not None)
+    sampler = problem.spec.render.fit_sampler(problem.spec.solver.method)
+    samples = f"{problem.renderer.spp} spp, {sampler or 'the scene sampler'}"
+    if share >= 0.5:
+        return (f"{said}; the fit's own samples ({samples}) give up to {share:.0%} of their "
+                f"variance: four times the [render] spp would halve their part")
+    return (f"{said}; the fit's own samples ({samples}) give {share:.0%} of their variance "
+            f"at most, the targets' noise the rest: targets with less noise (more samples, "
+            f"more images) would shrink them")
+
+
 def _target_trouble(problem: Problem) -> tuple[str, str] | None:
     """A target image (read from a file) the model cannot render: constant (all black,
     say), or clipped (many pixel values at exactly its maximum)."""
@@ -223,6 +279,8 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     included) or `clipped_target` (many values at exactly the image's maximum); the
     reasons for unidentifiable parameters follow. A `successful` fit to noise-free
     synthetic targets that ends with residuals above their noise is a `local_minimum`.
+    A `successful` fit whose residuals are pixel noise says that noise limits it, by
+    how much, and what would improve it (`_noise_limit`).
     """
     through_zero = _through_zero(problem, x)
     unresolved = _unresolved(problem, x)
@@ -273,4 +331,6 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
         "nonlinear_divergence": "the solver diverged",
         "nonfinite": "non-finite values appeared during the solve",
     }
-    return status, messages.get(status, status), names
+    reason = messages.get(status, status)
+    noise = _noise_limit(problem, x, uncertainty) if status == "successful" else None
+    return status, reason if noise is None else f"{reason}; {noise}", names

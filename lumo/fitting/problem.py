@@ -17,7 +17,7 @@ from lumo.fitting.params import Packing
 from lumo.fitting.photometric import read_mask, read_target
 from lumo.fitting.reference import render_reference
 from lumo.fitting.spec import FitSpec
-from lumo.fitting.uncertainty import covariance
+from lumo.fitting.uncertainty import covariance, own_noise
 from lumo.io import read_exr
 from lumo.render.renderer import Renderer
 from lumo.render.scene import load_scene, outside_domain
@@ -33,6 +33,7 @@ class Problem:
         self.renderer = Renderer(scenes, self.packing.keys, spp=spec.render.spp,
                                  seed=spec.render.seed, resolution=spec.render.resolution,
                                  reseed=spec.render.reseed, specialise=spec.render.specialise,
+                                 sampler=spec.render.fit_sampler(spec.solver.method),
                                  source=spec.source)
         if self.renderer.size != sum(self.packing.sizes):
             for p in spec.parameters:
@@ -105,9 +106,12 @@ class Problem:
         return np.stack(images).astype(np.float64), np.stack(masks)
 
     def _synthetic(self) -> np.ndarray:
-        """The targets rendered at the truth, with `target_spp` and `target_seed`."""
+        """The targets rendered at the truth: with the fit's own samples, or, given
+        `target_spp` or `target_seed`, with those, by the scene's own sampler."""
         r, render = self.renderer, self.spec.render
         r.values.assign_vector(self.x_truth)
+        if render.target_spp is None and render.target_seed is None:
+            return r.render_all()
         return r.render_all(spp=render.target_spp or r.spp,
                             seed=r.seed if render.target_seed is None else render.target_seed)
 
@@ -162,13 +166,29 @@ class Problem:
             lo, hi = p.bounds
             scales += [hi - lo if np.isfinite(hi - lo) else 1.0] * size
         # Residuals against photographs or another model's renders are misfit more than
-        # noise, correlated within each image: the covariance is clustered by target.
-        clusters = None
+        # noise, correlated within each image: the covariance is clustered by target
+        # where there are enough; else, and for synthetic targets, by pixel (Monte
+        # Carlo noise, heteroscedastic: `lumo.fitting.uncertainty`).
+        shape = self.masks.shape
+        pixels = np.broadcast_to(np.arange(np.prod(shape[:3])).reshape(shape[:3] + (1,)),
+                                 shape)[self.masks]
+        clusters = {"pixels": pixels}
         if not any(t.synthetic for t in self.spec.targets):
-            index = np.arange(len(self.spec.targets))[:, None, None, None]
-            clusters = np.broadcast_to(index, self.masks.shape)[self.masks]
-        return covariance(self.jacobian_of_residuals(x), self.residual_numpy(x), self.labels,
-                          scales=scales, clusters=clusters)
+            index = np.arange(shape[0])[:, None, None, None]
+            clusters = {"targets": np.broadcast_to(index, shape)[self.masks], **clusters}
+        jacobian = self.jacobian_of_residuals(x)
+        residuals = self.residual_numpy(x)
+        result = covariance(jacobian, residuals, self.labels, scales=scales, clusters=clusters)
+        render = self.spec.render
+        if render.reseed or (all(t.synthetic for t in self.spec.targets)
+                             and render.target_spp is None and render.target_seed is None):
+            # New samples at every evaluation: no fixed draw to measure; targets
+            # rendered with the fit's own samples: its noise is theirs, and cancels.
+            return result
+        # The fit's own noise: its residuals' change to another draw of its samples.
+        redrawn = self.renderer.render_redrawn(x, seed=_other_seed(self.renderer.seed))
+        difference = (self.sqrt_w[:, None, None, None] * (redrawn - self.renderer.render(x)))
+        return own_noise(result, jacobian, difference[self.masks], pixels, scales)
 
     def parameters_json(self, x, uncertainty=None) -> dict:
         values = self.packing.unflatten(x)
@@ -186,6 +206,12 @@ class Problem:
             out[p.name] = {"value": values[p.name], "init": inits[p.name], "truth": truth,
                            "standard_error": se, "key": p.key}
         return out
+
+
+def _other_seed(seed: int) -> int:
+    """A seed for another draw of a fit's samples, far from the fit's and its
+    targets' (which count up from small numbers)."""
+    return (seed + 0x9E3779B9) % 2**32
 
 
 def check_domains(spec: FitSpec, params) -> None:

@@ -31,7 +31,8 @@ class FitResult:
             equivalents (`seconds / render_seconds`).
         uncertainty: standard errors, correlations and unidentifiable parameters
             from the Jacobian at the solution (`lumo.fitting.uncertainty`).
-        settings: `spp`, `resolution` `[w, h]`, `seed` and the number of `targets`.
+        settings: `spp`, `resolution` `[w, h]`, `seed`, the `sampler` of the fit's
+            samples and the number of `targets`.
         residual_count: the number of residuals (image RMSE = `sqrt(2 loss / count)`).
         images, targets: the final renders and the targets, `(targets, h, w, c)`.
         analysis: what the scene needs and what the fit left out (`lumo inspect`'s

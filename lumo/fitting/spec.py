@@ -41,6 +41,7 @@ The format (paths are relative to the fit file):
     resolution = [64, 64]                   # optional: overrides the film's size
     reseed = false                          # optional: new samples at every evaluation
     specialise = true                       # optional: trace once where the scene allows
+    sampler = "auto"                        # optional: what draws the fit's samples
     target_spp = 256                        # optional: spp and seed of synthetic
     target_seed = 1                         #   targets (default: the fit's own)
 """
@@ -131,8 +132,18 @@ class SolverSpec:
 class RenderSpec:
     """`[render]`: samples per pixel and seed (the same every render of a fit), the
     film's size, new samples per evaluation (`reseed`), the spp and seed of synthetic
-    targets (None: the fit's own), and whether to trace once where the scene allows
-    (`specialise`)."""
+    targets (None: the fit's own), whether to trace once where the scene allows
+    (`specialise`), and the sampler that draws the fit's samples.
+
+    `sampler` is a Mitsuba sampler plugin (`SAMPLERS`) that draws the fit's own camera
+    and light samples in place of the scene's, which still renders targets with other
+    samples (`target_spp`, `target_seed`) as it declares. `auto` is `multijitter` for
+    the optimistix methods and the scene's own for Adam (Mitsuba's workflow, which
+    renders with it); `scene` is always the scene's. A fit's fixed samples are a fixed
+    error field that the fit absorbs as a bias (`benchmarks/calibration.py` measures
+    it): at the same spp, multi-jittered pixel samples make it 5 to 20 times smaller
+    than independent ones, and take any spp (`stratified` and `ldsampler` round it up
+    to a square)."""
 
     spp: int = 4
     seed: int = 0
@@ -141,6 +152,18 @@ class RenderSpec:
     target_spp: int | None = None
     specialise: bool = True
     target_seed: int | None = None
+    sampler: str = "auto"
+
+    def fit_sampler(self, method: str) -> str | None:
+        """The sampler plugin that draws a fit's own samples with `method`, or None:
+        the scene's."""
+        if self.sampler == "scene" or (self.sampler == "auto" and method == "adam"):
+            return None
+        return "multijitter" if self.sampler == "auto" else self.sampler
+
+
+SAMPLERS = ("auto", "scene", "independent", "stratified", "multijitter", "orthogonal",
+            "ldsampler")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -390,8 +413,13 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
     specialise = render_data.get("specialise", True)
     if not isinstance(specialise, bool):
         r.fail("render.specialise", f"expected true or false, got {specialise!r}")
+    sampler = render_data.get("sampler", "auto")
+    if sampler not in SAMPLERS:
+        r.fail("render.sampler", f"expected one of {', '.join(SAMPLERS)}, got {sampler!r}"
+               f"{did_you_mean(str(sampler), SAMPLERS)}")
     render = RenderSpec(
         specialise=specialise,
+        sampler=sampler,
         spp=r.integer(render_data.get("spp", 4), "render.spp", 1),
         seed=r.integer(render_data.get("seed", 0), "render.seed", 0),
         resolution=resolution,

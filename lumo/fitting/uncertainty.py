@@ -15,19 +15,26 @@ times the largest names the parameters that dominate it. Flagged parameters are
 unidentifiable and get no number; the covariance of the others is computed without
 them.
 
-The formula above trusts the residuals to be independent noise of one variance. Fitted
-to photographs (or to another model's renders), they are not: what the model misses
-(a surface flatter than Lambert, a light a degree off) is a smooth pattern over each
-image, correlated across its pixels, and `|r|^2 / (m - p)` treats the 40,000 pixels of
-one pattern as 40,000 independent draws. Given `clusters` (a label per residual: the
-target it belongs to), lumo uses instead the cluster-robust ("sandwich") covariance
+The formula above trusts the residuals to be independent noise of one variance. A
+rendered image's are not. Monte Carlo noise (the fit's own samples and the targets')
+is largest where the image changes fastest within a pixel, at the highlight, which is
+also where the Jacobian is largest: `|r|^2 / (m - p)` averages the variance over every
+pixel and puts standard errors 5 to 40 times too small on what the highlight
+determines. And what a model misses against a photograph (a surface flatter than
+Lambert, a light a degree off) is a smooth pattern over each image, correlated across
+its pixels, which the formula treats as 40,000 independent draws. Given clusters (a
+label per residual), lumo uses instead the cluster-robust ("sandwich") covariance
 
     B M B,   B = (J^T J)^-1,   M = G / (G - 1) sum_g J_g^T r_g r_g^T J_g,
 
-over the `G` clusters (the rows `g` of `J` and `r`): each target counts as one draw of
-the misfit, and the spread of their pulls on the parameters is the uncertainty. It
-needs more clusters than parameters (else `M` is singular) and is a rough estimate with
-few; with fewer, lumo keeps the formula above and says so (`covariance` in the JSON).
+over the `G` clusters (the rows `g` of `J` and `r`): each cluster counts as one draw,
+and the spread of their pulls on the parameters is the uncertainty. Clustered by pixel
+(its three channels share their samples), it is the heteroscedasticity-robust
+covariance of Monte Carlo and sensor noise, whatever each pixel's variance; clustered
+by target, each image's misfit counts as one draw. It needs more clusters than
+parameters (else `M` is singular) and is a rough estimate with few: given several
+clusterings, lumo takes the first with enough clusters, else the formula above, and
+says which (`covariance` and `clustered_by` in the JSON).
 """
 
 from __future__ import annotations
@@ -44,7 +51,9 @@ class Uncertainty:
     """Standard errors (None for unidentifiable components), correlations, and `s`.
 
     `method` is `iid` (`s^2 (J^T J)^-1`) or `clustered` (the sandwich over `clusters`
-    clusters); `clusters` is 0 where none were given."""
+    clusters, of `clustered_by`: `pixels` or `targets`); `clusters` is 0 and
+    `clustered_by` empty for `iid`. `own_noise`: the part of each standard error that
+    the fit's own Monte Carlo samples give (`own_noise`), or None where not measured."""
 
     labels: tuple[str, ...]
     standard_errors: tuple[float | None, ...]
@@ -54,6 +63,8 @@ class Uncertainty:
     condition: float
     method: str = "iid"
     clusters: int = 0
+    clustered_by: str = ""
+    own_noise: tuple[float | None, ...] | None = None
 
     def to_json(self) -> dict:
         return {
@@ -65,6 +76,9 @@ class Uncertainty:
             "condition": self.condition,
             "covariance": self.method,
             "clusters": self.clusters,
+            "clustered_by": self.clustered_by,
+            "own_noise_standard_errors": (None if self.own_noise is None
+                                          else list(self.own_noise)),
         }
 
 
@@ -82,9 +96,10 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         sigma: the noise's standard deviation if known (the Cramer-Rao bound);
             otherwise estimated as `sqrt(|r|^2 / (m - p))`.
         rcond: singular values below `rcond` times the largest count as zero.
-        clusters: (m,) a label per residual (the target it belongs to): the
-            cluster-robust covariance over them, where there are more clusters than
-            identifiable parameters and `sigma` is not given.
+        clusters: `{name: (m,) labels}`, a label per residual for each clustering
+            (`targets`: the target it belongs to; `pixels`: its pixel): the
+            cluster-robust covariance over the first with more clusters than
+            identifiable parameters, where `sigma` is not given.
     """
     J = np.asarray(jacobian, dtype=np.float64)
     r = np.asarray(residuals, dtype=np.float64)
@@ -110,8 +125,7 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     keep = [j for j in range(p) if j not in bad]
     se: list[float | None] = [None] * p
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
-    groups = 0 if clusters is None else len(np.unique(clusters))
-    method = "iid"
+    method, groups, unit = "iid", 0, ""
     if keep:
         Jk = J[:, keep]
         inverse = np.linalg.inv(Jk.T @ Jk)
@@ -119,10 +133,15 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         # so that a noise-free fit (sigma = 0) still reports them.
         cov = inverse * sigma * sigma
         shape = inverse
-        if clusters is not None and not sigma_given and groups > len(keep):
-            sandwich = inverse @ _meat(Jk, r, np.asarray(clusters)) @ inverse
+        for name, labels_ in ({} if sigma_given or clusters is None else clusters).items():
+            labels_, index = np.unique(np.asarray(labels_), return_inverse=True)
+            if len(labels_) <= len(keep):
+                continue
+            sandwich = inverse @ _meat(Jk, r, index, len(labels_)) @ inverse
             if np.all(np.diag(sandwich) > 0):
                 cov, shape, method = sandwich, sandwich, "clustered"
+                groups, unit = len(labels_), name
+                break
         d = np.sqrt(np.diag(shape))
         for a, i in enumerate(keep):
             se[i] = float(np.sqrt(cov[a, a]))
@@ -130,14 +149,27 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
                 corr[i][j] = float(shape[a, b] / (d[a] * d[b]))
     return Uncertainty(labels, tuple(se), tuple(tuple(row) for row in corr),
                        tuple(labels[j] for j in sorted(bad)), float(sigma), condition,
-                       method, groups)
+                       method, groups, unit)
 
 
-def _meat(J: np.ndarray, r: np.ndarray, clusters: np.ndarray) -> np.ndarray:
-    """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the clusters `g` (the CR1
-    small-sample factor)."""
-    labels, index = np.unique(clusters, return_inverse=True)
-    # Each cluster's pull on the parameters, `J_g^T r_g`, summed row by row.
-    pulls = np.zeros((len(labels), J.shape[1]))
-    np.add.at(pulls, index, J * r[:, None])
-    return len(labels) / (len(labels) - 1) * pulls.T @ pulls
+def _meat(J: np.ndarray, r: np.ndarray, index: np.ndarray, groups: int) -> np.ndarray:
+    """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the `G = groups` clusters `g`
+    (`index`: each residual's, 0 to G - 1; the CR1 small-sample factor)."""
+    # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
+    pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=groups)
+                      for j in range(J.shape[1])], axis=1)
+    return groups / (groups - 1) * pulls.T @ pulls
+
+
+def own_noise(uncertainty: Uncertainty, jacobian: np.ndarray, difference: np.ndarray,
+              pixels: np.ndarray, scales=None) -> Uncertainty:
+    """`uncertainty` with the part of its standard errors that the fit's own samples
+    give: `difference` is the fit's residuals' change (m,) from its own samples to
+    another draw of them (another seed) at the solution, whose variance per pixel is
+    twice the fit's own noise's; its sandwich over `pixels` (a label per residual) is
+    that noise's covariance."""
+    part = covariance(jacobian, np.asarray(difference) / np.sqrt(2.0), uncertainty.labels,
+                      scales=scales, clusters={"pixels": pixels})
+    own = tuple(None if se is None else p
+                for se, p in zip(uncertainty.standard_errors, part.standard_errors, strict=True))
+    return dataclasses.replace(uncertainty, own_noise=own)

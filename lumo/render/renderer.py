@@ -36,10 +36,11 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SceneError
+from lumo.plugins.protocol import seeded
 from lumo.plugins.scene import local_only
 from lumo.render.analysis import trace_once
 from lumo.render.arrays import frozen_call, new_scope
-from lumo.render.film import develop, develop_with_tangents, split_channels
+from lumo.render.film import develop, develop_with_tangents, splat, split_channels
 from lumo.render.scene import load_scene, set_resolution
 from lumo.render.sums import ResidualSums
 from lumo.render.values import Component, SceneValues
@@ -49,11 +50,14 @@ __all__ = ["Component", "Renderer", "Traces"]
 
 class Traces:
     """The cached traces of a fit's scenes (`lumo.plugins.protocol.TraceOnce`), per
-    scene, seed and spp; `seconds` is the time spent tracing."""
+    scene, seed and spp, drawn by `sampler` (None: each scene's own); `seconds` is the
+    time spent tracing."""
 
-    def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool]):
+    def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool],
+                 sampler: mi.Sampler | None = None):
         self.scenes = scenes
         self.traceable = traceable
+        self.sampler = sampler
         self._cache: dict[tuple[int, int, int], object] = {}
         self.seconds = 0.0
 
@@ -67,13 +71,18 @@ class Traces:
             for j, scene in enumerate(self.scenes):
                 if (self.traceable[j] or j == i) and (j, seed, spp) not in self._cache:
                     pending[j] = scene.integrator().schedule_trace(
-                        scene, scene.sensors()[0], seed, spp)
+                        scene, scene.sensors()[0], seed, spp, self.sampler)
             dr.eval()
             for j, traced in pending.items():
                 self._cache[j, seed, spp] = self.scenes[j].integrator().finish_trace(
                     self.scenes[j], traced)
             self.seconds += time.perf_counter() - start
         return self._cache[key]
+
+    def forget(self, seed: int) -> None:
+        """Forget the traces of `seed`."""
+        for key in [k for k in self._cache if k[1] == seed]:
+            del self._cache[key]
 
     def clear(self) -> None:
         """Forget every trace: the next `get` traces again."""
@@ -89,6 +98,10 @@ class Renderer:
         keys: `mi.traverse` keys of Float or Color3f parameters, present in every scene.
         spp: samples per pixel; seed: the sampler's seed (the same every render, so
             that successive renders differ only through the parameters).
+        sampler: the Mitsuba sampler plugin that draws the renderer's own samples
+            (`multijitter`, `ldsampler`, ...; see `lumo.fitting.spec.RenderSpec`), in
+            place of the one each scene declares; None: the scenes' own. A render with
+            other samples (`render_all(spp=, seed=)`) takes the scene's own.
         reseed: draw new samples for every new parameter vector instead (the seed
             goes up by one each time, as an opaque value, so nothing recompiles).
         specialise: trace what no fitted parameter moves once and reuse it (see the
@@ -103,7 +116,7 @@ class Renderer:
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
                  spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
                  reseed: bool = False, specialise: bool = True, freeze: bool = True,
-                 source=None):
+                 sampler: str | None = None, source=None):
         scenes = [scenes] if isinstance(scenes, mi.Scene | str | os.PathLike) else scenes
         self.scenes = [load_scene(s) if isinstance(s, str | os.PathLike) else s
                        for s in scenes]
@@ -117,6 +130,14 @@ class Renderer:
         self.spp = int(spp)
         self.seed = int(seed)
         self.reseed = bool(reseed)
+        self.sampler = None
+        if sampler is not None:
+            try:
+                self.sampler = mi.load_dict({"type": sampler, "sample_count": self.spp})
+            except RuntimeError as exc:
+                raise ValueError(f"Mitsuba has no sampler {sampler!r}") from exc
+            # A sampler that takes squares (ldsampler, stratified) draws more samples.
+            self.spp = self.sampler.sample_count()
         self._evaluations = 0
         self.values = SceneValues(self.scenes, self.keys, source)
         if resolution is not None:
@@ -135,7 +156,7 @@ class Renderer:
         self.values.assign([dr.opaque(mi.Float, v) for v in self.values.current()])
         self.freeze = bool(freeze)
         self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
-        self.traces = Traces(self.scenes, self.traceable)
+        self.traces = Traces(self.scenes, self.traceable, self.sampler)
         # Passes through the integrator, per target: a primal render, a reverse pass, or
         # a forward pass that gives the image and every tangent at once; shading cached
         # hits counts as one too.
@@ -209,22 +230,30 @@ class Renderer:
     # --------------------------------------------------------------------- rendering
     def render_all(self, *, specialised: bool = False, spp: int | None = None,
                    seed: int | None = None) -> np.ndarray:
-        """Every target's image at the values assigned: in full (`mi.render`), or,
-        `specialised`, by shading the cached trace where there is one. `spp` and `seed`
-        render in full with those samples instead of the renderer's own."""
+        """Every target's image at the values assigned: in full, or, `specialised`, by
+        shading the cached trace where there is one, with the renderer's own samples.
+        `spp` or `seed` render in full with those samples instead, drawn by the scene's
+        own sampler (`mi.render`): the scene as it declares itself."""
         self.values.write_back()
+        other = None if spp is None and seed is None else spp or self.spp
         seed = self.next_seed() if seed is None else seed
-        images = []
-        for i, scene in enumerate(self.scenes):
-            if specialised and self.traceable[i]:
-                traced = self.traced(i)
-                with dr.suspend_grad():
-                    image = develop(scene, scene.integrator().shade(scene, traced), traced)
-            else:
-                image = mi.render(scene, spp=self.spp if spp is None else spp, seed=seed)
-            images.append(np.asarray(image, dtype=np.float32))
+        images = [self._image(i, seed, self.traced(i) if specialised and self.traceable[i]
+                              else None, other) for i in range(len(self.scenes))]
         self.renders += len(self.scenes)
         return np.stack(images)
+
+    def _image(self, i: int, seed, traced, spp: int | None) -> np.ndarray:
+        """Scene `i`'s image: `traced` shaded; else in full, with the renderer's own
+        samples (`spp` None) or with `spp` drawn by the scene's own sampler."""
+        scene = self.scenes[i]
+        if traced is not None:
+            with dr.suspend_grad():
+                image = develop(scene, scene.integrator().shade(scene, traced), traced)
+        elif spp is None and self.sampler is not None:
+            image = _primal_pass(scene, seed, self.spp, self.sampler)
+        else:
+            image = mi.render(scene, spp=self.spp if spp is None else spp, seed=seed)
+        return np.asarray(image, dtype=np.float32)
 
     def render(self, x) -> np.ndarray:
         """The images `(targets, height, width, channels)` at parameter values `x`."""
@@ -236,6 +265,22 @@ class Renderer:
         images = self.render_all(specialised=True)
         self._cache_x, self._cache_images, self._cache_jacobian = x.copy(), images, None
         return images
+
+    def render_redrawn(self, x, seed: int) -> np.ndarray:
+        """The images at `x` from another draw of the renderer's own samples: its
+        sampler and spp, with `seed` (the trace of that seed is traced, used and
+        forgotten). Its difference from `render(x)` is twice the variance of the
+        renderer's own Monte Carlo noise."""
+        new_scope()
+        self.values.assign_vector(np.asarray(x, dtype=np.float64).reshape(-1))
+        self.values.write_back()
+        images = [self._image(i, seed, self.traces.get(i, seed, self.spp)
+                              if self.traceable[i] else None, None)
+                  for i in range(len(self.scenes))]
+        self.traces.forget(seed)
+        self.renders += len(self.scenes)
+        self._cache_x = None
+        return np.stack(images)
 
     def forget(self) -> None:
         """Drop the last point's images and Jacobian: the next call renders."""
@@ -274,7 +319,7 @@ class Renderer:
                 if traced is not None:
                     developed = _shade_forward(scene, traced, leaves)
                 else:
-                    developed = _forward_pass(scene, leaves, seed, self.spp)
+                    developed = _forward_pass(scene, leaves, seed, self.spp, self.sampler)
                 del leaves
             # The scene keeps plain values (a frozen pass left those of its recording).
             self.values.assign(values, only=i)
@@ -323,23 +368,47 @@ def _shade_forward(scene: mi.Scene, traced, leaves):
                                      traced.spp)
 
 
-def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int):
-    """`develop_with_tangents` of a full render of `scene`.
-
-    The steps of Mitsuba's `ADIntegrator.render_forward`, once for all leaves: the
-    rays are generated without gradients, the integrator's `sample` runs with the
-    leaves attached, one forward traversal per leaf (keeping the graph's edges) gives
-    the samples' `d L / d leaf`, and one splat develops the radiance and the tangents.
-    """
+def _differentiable(scene: mi.Scene):
+    """The scene's integrator, which must be one of Mitsuba's `ADIntegrator`s."""
     from mitsuba.python.ad.integrators.common import ADIntegrator
 
     integrator = scene.integrator()
     if not isinstance(integrator, ADIntegrator):
         raise SceneError(f"lumo fits need a differentiable integrator (lumo_whitted, prb); "
                          f"the scene has {type(integrator).__name__}")
+    return integrator
+
+
+def _primal_pass(scene: mi.Scene, seed, spp: int, sampler: mi.Sampler):
+    """A full render of `scene` whose camera samples `sampler` draws: the steps of
+    Mitsuba's `ADIntegrator.render`, with the sampler given."""
+    integrator = _differentiable(scene)
     sensor = scene.sensors()[0]
     with dr.suspend_grad():
-        sampler, spp = integrator.prepare(sensor, seed, spp, integrator.aov_names())
+        sampler, spp = seeded(sensor, seed, spp, sampler)
+        ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
+        L, valid, _, _ = integrator.sample(mode=dr.ADMode.Primal, scene=scene,
+                                           sampler=sampler, ray=ray, δL=None, state_in=None,
+                                           active=mi.Bool(True))
+        film = sensor.film()
+        film.prepare([])
+        return splat(film, L, valid, [], weight, pos, ray.wavelengths, spp)
+
+
+def _forward_pass(scene: mi.Scene, leaves, seed: int, spp: int,
+                  sampler: mi.Sampler | None = None):
+    """`develop_with_tangents` of a full render of `scene`, whose camera samples
+    `sampler` draws (None: the sensor's).
+
+    The steps of Mitsuba's `ADIntegrator.render_forward`, once for all leaves: the
+    rays are generated without gradients, the integrator's `sample` runs with the
+    leaves attached, one forward traversal per leaf (keeping the graph's edges) gives
+    the samples' `d L / d leaf`, and one splat develops the radiance and the tangents.
+    """
+    integrator = _differentiable(scene)
+    sensor = scene.sensors()[0]
+    with dr.suspend_grad():
+        sampler, spp = seeded(sensor, seed, spp, sampler)
         ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
     with dr.resume_grad():
         L, valid, _, _ = integrator.sample(mode=dr.ADMode.Forward, scene=scene,

@@ -1,7 +1,7 @@
 """Recovery of Cook-Torrance parameters from noise-free multi-light targets.
 
 1. The Jacobian of the shipped sphere fit against central differences, for every target
-   (the fits below need all of them).
+   (the fits below need all of them), within 1e-4 (a column 0.5% off fails).
 2. Why the fits use five lights: with the light near the camera alone, eta and ks trade
    off (only ks F(0) is seen); the lights towards grazing pin eta down.
 3. LM recovers kd, ks, roughness and eta to a relative 1e-3 across roughness 0.05 to
@@ -36,20 +36,30 @@ def test_every_target_has_its_jacobian(sphere_spec):
     renderer, x = problem.renderer, problem.x_truth
     _, jac = renderer.render_with_jacobian(x)
     for i, component in enumerate(renderer.components):
-        # The image is linear in kd: a large step is exact, and lifts the difference
-        # above the float32 rounding of the backlit targets' highlights (100 times the
-        # diffuse level there).
-        step = (0.1 if component.key == "mat.kd" else 1e-3) * abs(x[i])
-        hi, lo = x.copy(), x.copy()
-        hi[i] += step
-        lo[i] -= step
-        fd = (renderer.render(hi).astype(np.float64) - renderer.render(lo)) / (2 * step)
+        # The image is linear in kd: a large step and a central difference are exact,
+        # and lift the difference above the float32 rounding of the backlit targets'
+        # highlights (100 times the diffuse level there). In ks, roughness and eta a
+        # fourth-order stencil at 1% of the value is below the rounding; a second-order
+        # one errs by up to 5.7e-4 there from its h^2 term.
+        linear = component.key == "mat.kd"
+        step = (0.5 if linear else 1e-2) * abs(x[i])
+
+        def difference(k, i=i, step=step):
+            hi, lo = x.copy(), x.copy()
+            hi[i] += k * step
+            lo[i] -= k * step
+            return renderer.render(hi).astype(np.float64) - renderer.render(lo)
+
+        fd = (difference(1) / (2 * step) if linear
+              else (8 * difference(1) - difference(2)) / (12 * step))
         for target in range(len(spec.targets)):
             # In the 2-norm over the image, for the same reason.
             scale = np.linalg.norm(fd[target])
             assert scale > 0, f"{component.label} does not move target {target}"
             err = np.linalg.norm(jac[target, ..., i] - fd[target]) / scale
-            assert err < 1e-2, (
+            # Measured up to 3.3e-5 (kd, the backlit target; 5.4e-4 at a step of 10%),
+            # 1.3e-5 (ks), 1.6e-5 (roughness), 3.3e-5 (eta): a column 0.5% off fails.
+            assert err < 1e-4, (
                 f"{component.label}, target {target}: relative error {err:.2e}")
 
 

@@ -113,7 +113,8 @@ def _clustered_draws(rng, shared: float, draws: int = 400):
         r = A @ x - e
         estimates.append(x)
         iid.append(covariance(A, r, ["a", "b"]).standard_errors)
-        clustered.append(covariance(A, r, ["a", "b"], clusters=clusters).standard_errors)
+        clustered.append(covariance(A, r, ["a", "b"],
+                                    clusters={"targets": clusters}).standard_errors)
     return np.std(estimates, axis=0), np.mean(iid, axis=0), np.mean(clustered, axis=0)
 
 
@@ -133,14 +134,19 @@ def test_clustered_errors_need_more_clusters_than_parameters():
     rng = np.random.default_rng(4)
     A = rng.normal(size=(60, 3))
     r = rng.normal(size=60)
-    u = covariance(A, r, ["a", "b", "c"], clusters=np.repeat([0, 1, 2], 20))
-    assert u.method == "iid" and u.clusters == 3
+    u = covariance(A, r, ["a", "b", "c"], clusters={"targets": np.repeat([0, 1, 2], 20)})
+    assert u.method == "iid" and u.clusters == 0 and u.clustered_by == ""
     assert u.standard_errors == covariance(A, r, ["a", "b", "c"]).standard_errors
-    u = covariance(A, r, ["a", "b", "c"], clusters=np.repeat(np.arange(6), 10))
+    u = covariance(A, r, ["a", "b", "c"], clusters={"targets": np.repeat(np.arange(6), 10)})
     assert u.method == "clustered" and u.to_json()["covariance"] == "clustered"
+    assert (u.clusters, u.clustered_by) == (6, "targets")
+    # Too few targets: the next clustering given, by pixel.
+    u = covariance(A, r, ["a", "b", "c"], clusters={"targets": np.repeat([0, 1, 2], 20),
+                                                    "pixels": np.arange(60)})
+    assert (u.method, u.clusters, u.clustered_by) == ("clustered", 60, "pixels")
     # A known sigma (the Cramer-Rao bound) is the iid formula whatever the clusters.
     assert covariance(A, r, ["a", "b", "c"], sigma=0.1,
-                      clusters=np.repeat(np.arange(6), 10)).method == "iid"
+                      clusters={"targets": np.repeat(np.arange(6), 10)}).method == "iid"
 
 
 def test_n_is_unidentifiable_when_ks_is_consistent_with_zero(root):
@@ -151,7 +157,8 @@ def test_n_is_unidentifiable_when_ks_is_consistent_with_zero(root):
     problem = Problem(spec.replace(scene_set={"resolution": 24}))
     x = np.array([0.04, 40.0])
     corr = ((1.0, 0.5), (0.5, 1.0))
-    near = Uncertainty(("ks", "n"), (0.03, 5.0), corr, (), 0.1, 10.0, "clustered", 12)
+    near = Uncertainty(("ks", "n"), (0.03, 5.0), corr, (), 0.1, 10.0, "clustered", 12,
+                       "targets")
     assert _consistent_with_zero(problem, x, near) == {
         "n": "n unidentifiable: ks = 0.04 ± 0.03 is within 2 standard errors of 0 "
              "(clustered over 12 targets)"}
