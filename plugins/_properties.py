@@ -13,11 +13,24 @@ import mitsuba as mi
 from lumo.plugins.protocol import Domain
 
 
+def _plain(props, plugin: str, name: str, kind: str):
+    """The property's value, refused where it is a texture (or, for a number, a
+    colour): lumo's BSDFs take one value per property, the same over the surface."""
+    value = props[name]
+    if isinstance(value, mi.Texture):
+        raise ValueError(f"{plugin}: property '{name}' is a texture ({value.class_name()}); "
+                         f"lumo's BSDFs take {kind}, the same over the whole surface")
+    if kind == "a number" and not isinstance(value, float | int):
+        raise ValueError(f"{plugin}: property '{name}' must be a number (<float>), got "
+                         f"{type(value).__name__} {value}")
+    return value
+
+
 def color(props, plugin: str, name: str, default):
     """An RGB property (a number means grey), every channel >= 0."""
     if name not in props:
         return mi.Color3f(default)
-    value = props[name]
+    value = _plain(props, plugin, name, "an RGB value or a number")
     if isinstance(value, float | int):
         value = [float(value)] * 3
     else:
@@ -31,7 +44,7 @@ def color(props, plugin: str, name: str, default):
 
 def number(props, plugin: str, name: str, default, domain: Domain):
     """A float property within its `domain`."""
-    value = float(props.get(name, default))
+    value = float(_plain(props, plugin, name, "a number") if name in props else default)
     if not domain.contains(value):
         raise ValueError(f"{plugin}: property '{name}' must be {domain}, got {value}")
     return mi.Float(value)

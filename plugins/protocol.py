@@ -76,9 +76,39 @@ def domain(bsdf, name: str) -> Domain | None:
     return getattr(bsdf, "DOMAINS", {}).get(name)
 
 
+# The lobes of Mitsuba's built-in BSDFs, by class name, as lumo's BSDFs declare theirs:
+# their weights and shapes are the properties their texture-valued keys belong to
+# (`mat.alpha.value` is `alpha`).
+_MIRROR, _REFRACTED = "mirror ray", "refracted ray"
+BUILTIN_LOBES = {
+    "SmoothDiffuse": (Lobe("diffuse", ("reflectance",)),),
+    "RoughConductor": (Lobe("specular", ("specular_reflectance",),
+                            ("alpha", "alpha_u", "alpha_v", "eta", "k"), highlight=True),),
+    "SmoothConductor": (Lobe(_MIRROR, ("specular_reflectance",), ("eta", "k")),),
+    "RoughPlastic": (Lobe("diffuse", ("diffuse_reflectance",)),
+                     Lobe("specular", ("specular_reflectance",), ("alpha",), highlight=True)),
+    "SmoothPlastic": (Lobe("diffuse", ("diffuse_reflectance",)),
+                      Lobe(_MIRROR, ("specular_reflectance",))),
+    "Principled": (Lobe("diffuse and specular", ("base_color",),
+                        ("roughness", "metallic", "specular", "spec_tint", "anisotropic"),
+                        highlight=True),
+                   Lobe("sheen", ("sheen",), ("sheen_tint",)),
+                   Lobe("clearcoat", ("clearcoat",), ("clearcoat_gloss",), highlight=True)),
+    "RoughDielectric": (Lobe("specular", ("specular_reflectance",), ("alpha",), highlight=True),
+                        Lobe("transmitted", ("specular_transmittance",), ("alpha",))),
+    "SmoothDielectric": (Lobe(_MIRROR, ("specular_reflectance",)),
+                         Lobe(_REFRACTED, ("specular_transmittance",))),
+}
+
+
 def lobes(bsdf) -> tuple[Lobe, ...]:
-    """The lobes `bsdf` declares (`LOBES`); none for a BSDF that declares nothing."""
-    return tuple(getattr(bsdf, "LOBES", ()))
+    """The lobes `bsdf` declares (`LOBES`), or, for one of Mitsuba's built-in BSDFs,
+    `BUILTIN_LOBES`'; none for a BSDF that declares nothing."""
+    declared = getattr(bsdf, "LOBES", None)
+    if declared is not None:
+        return tuple(declared)
+    name = bsdf.class_name() if isinstance(bsdf, mi.BSDF) else ""
+    return BUILTIN_LOBES.get(name, ())
 
 
 def shaped_by(bsdf, name: str) -> Lobe | None:

@@ -54,7 +54,9 @@ def run(args) -> int:
     table = Table(title=f"{result.method}: {result.status} after {result.steps} steps, "
                         f"{result.renders} renders, {result.seconds:.2f} s")
     for column in ("parameter", "truth", "start", "fitted", "std. error", "rel. error"):
-        table.add_column(column, justify="right" if column != "parameter" else "left")
+        # Numbers wrap, never shortened with an ellipsis, on a narrow terminal.
+        table.add_column(column, justify="right" if column != "parameter" else "left",
+                         overflow="fold")
     errors = result.relative_errors()
     unidentifiable = set((result.uncertainty or {}).get("unidentifiable", []))
 
@@ -70,6 +72,8 @@ def run(args) -> int:
         se = p.get("standard_error")
         if any(label == name or label.startswith(f"{name}[") for label in unidentifiable):
             se = "unidentifiable"
+        elif se is not None and (result.uncertainty or {}).get("caveat"):
+            se = "not meaningful"
         table.add_row(name, fmt(p["truth"]), fmt(p["init"]), fmt(p["value"]),
                       se if isinstance(se, str) else fmt(se),
                       "-" if err is None else f"{err:.2e}")
@@ -79,6 +83,8 @@ def run(args) -> int:
     if unidentifiable:
         names = ", ".join(sorted(unidentifiable))
         console.print(f"the targets carry no information about: {names}")
+    if (result.uncertainty or {}).get("caveat"):
+        console.print(f"standard errors not meaningful: {result.uncertainty['caveat']}")
     if args.output:
         written = result.save(args.output)
         console.print(f"wrote {written}")

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 
+import mitsuba as mi
 import numpy as np
 
 from lumo.fitting.problem import Problem
 from lumo.plugins import protocol
+from lumo.render.analysis import fitted_bsdf
 
 ILL_CONDITIONED = 1e7  # condition number of the column-scaled Jacobian
 
@@ -21,9 +23,16 @@ ILL_CONDITIONED = 1e7  # condition number of the column-scaled Jacobian
 def _property(problem: Problem, key: str) -> tuple[object, str, str]:
     """`(owner, prefix, name)`: the scene object that holds the fitted `key` (a BSDF
     declares its lobes, `lumo.plugins.protocol`), the key's prefix and the property's
-    name."""
+    name; for a texture's value (`mat.alpha.value`), the BSDF and its property."""
     prefix, _, name = key.rpartition(".")
-    return problem.renderer.params[0].properties[key][2], prefix, name
+    params = problem.renderer.params[0]
+    owner = params.properties[key][2]
+    if isinstance(owner, mi.Texture):
+        bsdf = fitted_bsdf(problem.renderer.scenes[0], params, key)
+        if bsdf is not None:
+            prefix, _, name = prefix.rpartition(".")
+            return bsdf, prefix, name
+    return owner, prefix, name
 
 
 def _acts_through(owner, name: str) -> str | None:
@@ -212,8 +221,7 @@ def _noise_limit(problem: Problem, x, uncertainty) -> str | None:
     if uncertainty.own_noise is None:  # the targets share the fit's samples
         return f"{said}; targets with less noise would shrink them"
     share = max(min(o * o / (se * se), 1.0) for _, se, o in pairs if o is not None)
-    sampler = problem.spec.render.fit_sampler(problem.spec.solver.method)
-    samples = f"{problem.renderer.spp} spp, {sampler or 'the scene sampler'}"
+    samples = f"{problem.renderer.spp} spp, {problem.renderer.sampler_name or 'the scene sampler'}"
     if share >= 0.5:
         return (f"{said}; the fit's own samples ({samples}) give up to {share:.0%} of their "
                 f"variance: four times the [render] spp would halve their part")
@@ -314,23 +322,48 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
         else:
             reasons.append(f"{name} unidentifiable: the targets do not depend on it")
     reasons = list(dict.fromkeys(reasons))  # one sentence may name two parameters
+    bounds = _at_bounds(problem, x, status)
     trouble = _target_trouble(problem)
     if trouble is not None:
-        return trouble[0], "; ".join([trouble[1]] + reasons), names
+        return trouble[0], _join(trouble[1], *reasons, bounds), names
     if names:
-        return "unidentifiable", "; ".join(reasons), names
+        return "unidentifiable", _join(*reasons, bounds), names
     misfit = _misfit(problem, x) if status == "successful" else None
     if misfit is not None:
-        return "local_minimum", misfit, names
+        return "local_minimum", _join(misfit, bounds), names
     if uncertainty.condition > ILL_CONDITIONED:
-        return "ill_conditioned", (f"ill-conditioned: the Jacobian's condition number is "
-                                   f"{uncertainty.condition:.2g}"), names
+        return "ill_conditioned", _join(f"ill-conditioned: the Jacobian's condition number "
+                                        f"is {uncertainty.condition:.2g}", bounds), names
     messages = {
         "successful": "converged within the solver's tolerance",
         "max_steps_reached": "stopped at max_steps before converging",
         "nonlinear_divergence": "the solver diverged",
         "nonfinite": "non-finite values appeared during the solve",
     }
-    reason = messages.get(status, status)
     noise = _noise_limit(problem, x, uncertainty) if status == "successful" else None
-    return status, reason if noise is None else f"{reason}; {noise}", names
+    return status, _join(messages.get(status, status), bounds, noise), names
+
+
+def _join(*sentences) -> str:
+    """The sentences given (None for none) as one reason."""
+    return "; ".join(s for s in sentences if s)
+
+
+def _at_bounds(problem: Problem, x, status: str) -> str | None:
+    """A sentence naming the parameters that ended on one of their bounds, where the
+    transform pins them (`bounded`, `log`: its slope vanishes there, so a fit that
+    reaches the bound cannot leave it), or None."""
+    values = problem.packing.unflatten(x)
+    out = []
+    for p in problem.spec.parameters:
+        if p.transform not in ("bounded", "log"):
+            continue  # fold and identity reach their bounds and leave them freely
+        lo, hi = p.bounds
+        for bound, side in ((lo, "lower"), (hi, "upper")):
+            if np.any(np.isclose(values[p.name], bound, rtol=1e-6, atol=0.0)):
+                out.append(f"{p.name} is at its {side} bound {bound:g}")
+    if not out:
+        return None
+    advice = "" if status == "successful" else (
+        ", where the fit cannot move it: start nearer, or widen the bounds")
+    return " and ".join(out) + advice

@@ -6,7 +6,9 @@ camera, which a lumo model is then fitted to. The reference scene is loaded with
 fit's `[scene.set]` values and the target's `set` values that it uses (its `$name`
 references and `<default>`s; the others belong to the fit's scene alone), then the
 target's `reference_set` values (`material = "paper_white_rgb"`). It is rendered with
-`target_spp` and `target_seed` where given (else the fit's `spp` and `seed`), and values
+`target_spp` and `target_seed` where given, by the scene's own sampler; else with the
+fit's own samples (its `spp`, `seed` and sampler, where the reference scene's integrator
+is lumo's, which takes a sampler), and values
 below 0 are clamped to 0: the RGL measured tables dip slightly below zero, and a
 radiance below zero is no target any model can meet.
 """
@@ -21,6 +23,8 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SpecError
+from lumo.plugins.protocol import TraceOnce
+from lumo.render.renderer import render_drawn_by, sampler_plugin
 from lumo.render.scene import load_scene, set_resolution
 
 _COMMENT = re.compile(r"<!--.*?-->", re.DOTALL)
@@ -50,7 +54,12 @@ def render_reference(spec, target, shape, *, field: str | None = None) -> np.nda
     if render.resolution is not None:
         set_resolution(mi.traverse(scene), render.resolution, path)
     seed = render.seed if render.target_seed is None else render.target_seed
-    image = mi.render(scene, spp=render.target_spp or render.spp, seed=seed)
+    sampler = spec.render.fit_sampler(spec.solver.method)
+    if (render.target_spp is None and render.target_seed is None and sampler is not None
+            and isinstance(scene.integrator(), TraceOnce)):
+        image = render_drawn_by(scene, seed, render.spp, sampler_plugin(sampler, render.spp))
+    else:
+        image = mi.render(scene, spp=render.target_spp or render.spp, seed=seed)
     dr.eval(image)
     image = np.maximum(np.asarray(image, dtype=np.float32), 0.0)
     if image.shape != tuple(shape):

@@ -110,6 +110,10 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
         status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
         # What the diagnosis names unidentifiable gets no standard error either.
         uncertainty = disclaim(uncertainty, unidentifiable)
+        if solution.status != "successful":
+            uncertainty = dataclasses.replace(uncertainty, caveat=(
+                f"the fit ended {solution.status}, not at a minimum: these describe the "
+                f"Jacobian where it stopped, not the fitted values' uncertainty"))
     except Exception as exc:  # the steps ran: their result is kept, and the failure named
         uncertainty, status = None, solution.status
         reason = (f"the fit ran ({solution.status}), but its standard errors and diagnosis "
@@ -123,7 +127,7 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
         setup_seconds=setup_seconds,
         render_seconds=render_seconds,
         settings={"spp": renderer.spp, "seed": spec.render.seed,
-                  "sampler": spec.render.fit_sampler(spec.solver.method) or "scene",
+                  "sampler": renderer.sampler_name or "scene",
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
                   "targets": len(spec.targets)},
         residual_count=int(problem.masks.sum()),

@@ -113,11 +113,18 @@ def use_compilation_cache() -> None:
     _compilation_cache = True
 
 
+def _float64():
+    """JAX's float64 for the solver's steps, within a `with` block only: a fit leaves
+    the process's setting (`jax_enable_x64`) as it found it. The images stay float32 in
+    Dr.Jit."""
+    import jax
+
+    return jax.enable_x64(True)
+
+
 def _configure_jax() -> None:
     import jax
 
-    # The solvers work in float64 (the images stay float32 in Dr.Jit).
-    jax.config.update("jax_enable_x64", True)
     if _compilation_cache and jax.config.jax_compilation_cache_dir is None:
         jax.config.update("jax_compilation_cache_dir", str(cache_dir() / "jax"))
         # The steps compile in a fraction of a second, under JAX's default threshold.
@@ -237,7 +244,8 @@ def _steps(method: str, rtol: float, atol: float, size: int) -> _Steps:
         init, step, results = pickle.loads(path.read_bytes())
         init, step = (jax.export.deserialize(bytearray(b)) for b in (init, step))
     except Exception:  # absent, or unreadable: build it
-        init, step, results = _build(method, rtol, atol, size)
+        with _float64():
+            init, step, results = _build(method, rtol, atol, size)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as tmp:
@@ -249,9 +257,10 @@ def _steps(method: str, rtol: float, atol: float, size: int) -> _Steps:
     steps = _Steps(jax.jit(init.call), jax.jit(step.call), results)
     # Compiled now: at a start, and at a step from there.
     u, codes, bounds = np.zeros(size), np.zeros(size, dtype=np.int64), np.ones(size)
-    leaves, x, _, _ = steps.init(u, codes, bounds - 1.0, bounds)
-    steps.step(u, leaves, np.zeros(size + 1), np.zeros((size + 1, size)), x, codes,
-               bounds - 1.0, bounds)
+    with _float64():
+        leaves, x, _, _ = steps.init(u, codes, bounds - 1.0, bounds)
+        steps.step(u, leaves, np.zeros(size + 1), np.zeros((size + 1, size)), x, codes,
+                   bounds - 1.0, bounds)
     return steps
 
 
@@ -281,13 +290,14 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
     codes = np.asarray(codes, dtype=np.int64)
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     u = np.asarray(u0, dtype=np.float64)
-    leaves, x, done, result = steps.init(u, codes, lo, hi)
     successful = next(code for code, name in steps.results.items() if name == "successful")
     count = 0
-    while not bool(done) and int(result) == successful and count < max_steps:
-        r, J = reduced(np.asarray(x, dtype=np.float64))
-        u, leaves, x, done, result = steps.step(u, leaves, r, J, x, codes, lo, hi)
-        count += 1
+    with _float64():
+        leaves, x, done, result = steps.init(u, codes, lo, hi)
+        while not bool(done) and int(result) == successful and count < max_steps:
+            r, J = reduced(np.asarray(x, dtype=np.float64))
+            u, leaves, x, done, result = steps.step(u, leaves, r, J, x, codes, lo, hi)
+            count += 1
     status = steps.results.get(int(result), "unknown")
     if status == "successful" and not bool(done):
         status = "max_steps_reached"

@@ -137,7 +137,8 @@ class RenderSpec:
 
     `sampler` is a Mitsuba sampler plugin (`SAMPLERS`) that draws the fit's own camera
     and light samples in place of the scene's, which still renders targets with other
-    samples (`target_spp`, `target_seed`) as it declares. `auto` is `multijitter` for
+    samples (`target_spp`, `target_seed`) as it declares; where the scene's integrator
+    is lumo's (Mitsuba's integrators draw from the scene's sampler). `auto` is `multijitter` for
     the optimistix methods and the scene's own for Adam (Mitsuba's workflow, which
     renders with it); `scene` is always the scene's. A fit's fixed samples are a fixed
     error field that the fit absorbs as a bias (`benchmarks/calibration.py` measures

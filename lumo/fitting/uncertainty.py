@@ -53,7 +53,9 @@ class Uncertainty:
     `method` is `iid` (`s^2 (J^T J)^-1`) or `clustered` (the sandwich over `clusters`
     clusters, of `clustered_by`: `pixels` or `targets`); `clusters` is 0 and
     `clustered_by` empty for `iid`. `own_noise`: the part of each standard error that
-    the fit's own Monte Carlo samples give (`own_noise`), or None where not measured."""
+    the fit's own Monte Carlo samples give (`own_noise`), or None where not measured.
+    `caveat`: why the numbers do not describe the estimate's uncertainty (a fit that
+    stopped short of a minimum); empty where they do."""
 
     labels: tuple[str, ...]
     standard_errors: tuple[float | None, ...]
@@ -65,6 +67,7 @@ class Uncertainty:
     clusters: int = 0
     clustered_by: str = ""
     own_noise: tuple[float | None, ...] | None = None
+    caveat: str = ""
 
     def to_json(self) -> dict:
         return {
@@ -79,6 +82,8 @@ class Uncertainty:
             "clustered_by": self.clustered_by,
             "own_noise_standard_errors": (None if self.own_noise is None
                                           else list(self.own_noise)),
+            "meaningful": not self.caveat,
+            "caveat": self.caveat,
         }
 
 

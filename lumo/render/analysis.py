@@ -83,6 +83,19 @@ class Analysis:
         return out
 
 
+def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
+    """The BSDF that the fitted `key` belongs to: its owner, or, for a texture's value
+    (`mat.reflectance.value`, Mitsuba's BSDFs' texture-valued properties), the scene's
+    BSDF named by the key's first part; None for anything else (a light, a shape)."""
+    owner = params.properties[key][2]
+    if isinstance(owner, mi.BSDF):
+        return owner
+    if isinstance(owner, mi.Texture):
+        name = key.split(".", 1)[0]
+        return next((b for b in scene_bsdfs(scene) if b.id() == name), None)
+    return None
+
+
 def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     """Why a fit of `fitted_keys` cannot trace `scene` once and shade the cached hits
     at every step, or None if it can: the integrator must split trace from shade
@@ -94,7 +107,7 @@ def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
         return f"the integrator {_kind(integrator)} cannot split trace from shade"
     params = mi.traverse(scene) if params is None else params
     for key in fitted_keys:
-        if key in params and not isinstance(params.properties[key][2], mi.BSDF):
+        if key in params and fitted_bsdf(scene, params, key) is None:
             return f"'{key}' is not a BSDF's parameter: it can move rays or lights"
     return None
 
@@ -151,14 +164,20 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
     for bsdf, share in zip(bsdfs, shares, strict=True):
         shape = next(s for s in scene.shapes() if s.bsdf() is bsdf)
         name = bsdf.id() or shape.id()
-        plugin = type(bsdf).__name__
+        plugin = type(bsdf).__name__ if hasattr(bsdf, "LOBES") else bsdf.class_name()
         prefix = f"{name}."
-        fitted = tuple(k[len(prefix):] for k in fitted_keys if k.startswith(prefix))
+        # The properties fitted, a texture's value (`reflectance.value`) by its property.
+        fitted = tuple(k[len(prefix):].removesuffix(".value").removesuffix(".data")
+                       for k in fitted_keys if k.startswith(prefix))
         used, unused = [], []
         for lobe in lobes(bsdf):
             weights = lobe.weights
-            values = [np.asarray(params[prefix + w]) for w in weights if prefix + w in params]
-            active = any(w in fitted for w in weights) or any(np.any(v != 0) for v in values)
+            keys = [k for w in weights for k in (prefix + w, f"{prefix}{w}.value")
+                    if k in params]
+            values = [np.asarray(params[k]) for k in keys]
+            # A weight the scene leaves at its default (not among the keys) is not 0.
+            active = (any(w in fitted for w in weights) or not keys
+                      or any(np.any(v != 0) for v in values))
             (used if active else unused).append(lobe.name)
         flags = bsdf.flags()
         materials.append(Material(

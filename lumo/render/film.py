@@ -60,8 +60,14 @@ def develop_with_tangents(film, L, leaves, valid, weight, pos, wavelengths, spp)
     channels `(height, width, 3 + 3 len(leaves))` (`split_channels` parts them): the
     tangents per sample, then one splat that carries them, and one `dr.eval` that
     launches the lot."""
-    grads = tangents(L, leaves)
-    film.prepare([f"d{k}.{c}" for k in range(len(leaves)) for c in "RGB"])
+    return develop_tangents(film, L, tangents(L, leaves), valid, weight, pos,
+                            wavelengths, spp)
+
+
+def develop_tangents(film, L, grads, valid, weight, pos, wavelengths, spp):
+    """The developed image of the samples' radiance `L` with the samples' tangents
+    `grads` (one per component) as extra channels, in one splat and one `dr.eval`."""
+    film.prepare([f"d{k}.{c}" for k in range(len(grads)) for c in "RGB"])
     with dr.suspend_grad():
         # The sensor's weight scales the radiance before the splat; the channels get it
         # here.

@@ -36,16 +36,22 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SceneError
-from lumo.plugins.protocol import seeded
+from lumo.plugins.protocol import TraceOnce, seeded
 from lumo.plugins.scene import local_only
-from lumo.render.analysis import trace_once
+from lumo.render.analysis import fitted_bsdf, trace_once
 from lumo.render.arrays import frozen_call, new_scope
-from lumo.render.film import develop, develop_with_tangents, splat, split_channels
+from lumo.render.film import (
+    develop,
+    develop_tangents,
+    develop_with_tangents,
+    splat,
+    split_channels,
+)
 from lumo.render.scene import load_scene, set_resolution
 from lumo.render.sums import ResidualSums
 from lumo.render.values import Component, SceneValues
 
-__all__ = ["Component", "Renderer", "Traces"]
+__all__ = ["Component", "Renderer", "Traces", "render_drawn_by", "sampler_plugin"]
 
 
 class Traces:
@@ -100,8 +106,10 @@ class Renderer:
             that successive renders differ only through the parameters).
         sampler: the Mitsuba sampler plugin that draws the renderer's own samples
             (`multijitter`, `ldsampler`, ...; see `lumo.fitting.spec.RenderSpec`), in
-            place of the one each scene declares; None: the scenes' own. A render with
-            other samples (`render_all(spp=, seed=)`) takes the scene's own.
+            place of the one each scene declares, where every scene's integrator is
+            lumo's (`TraceOnce`; Mitsuba's own draw from the sensor's sampler); None:
+            the scenes' own. A render with other samples (`render_all(spp=, seed=)`)
+            takes the scene's own. `sampler_name` is the one that draws them.
         reseed: draw new samples for every new parameter vector instead (the seed
             goes up by one each time, as an opaque value, so nothing recompiles).
         specialise: trace what no fitted parameter moves once and reuse it (see the
@@ -126,18 +134,19 @@ class Renderer:
             if not isinstance(s, mi.Scene):
                 raise TypeError(f"Renderer takes mi.Scene objects or scene file paths, "
                                 f"got {type(s).__name__}")
+        for scene in self.scenes:
+            _differentiable(scene, any_integrator=True, file=source)
         self.keys = list(keys)
         self.spp = int(spp)
         self.seed = int(seed)
         self.reseed = bool(reseed)
         self.sampler = None
-        if sampler is not None:
-            try:
-                self.sampler = mi.load_dict({"type": sampler, "sample_count": self.spp})
-            except RuntimeError as exc:
-                raise ValueError(f"Mitsuba has no sampler {sampler!r}") from exc
+        if sampler is not None and all(isinstance(s.integrator(), TraceOnce)
+                                       for s in self.scenes):
+            self.sampler = sampler_plugin(sampler, self.spp)
             # A sampler that takes squares (ldsampler, stratified) draws more samples.
             self.spp = self.sampler.sample_count()
+        self.sampler_name = sampler if self.sampler is not None else None
         self._evaluations = 0
         self.values = SceneValues(self.scenes, self.keys, source)
         if resolution is not None:
@@ -156,6 +165,7 @@ class Renderer:
         self.values.assign([dr.opaque(mi.Float, v) for v in self.values.current()])
         self.freeze = bool(freeze)
         self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
+        self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
         self.traces = Traces(self.scenes, self.traceable, self.sampler)
         # Passes through the integrator, per target: a primal render, a reverse pass, or
         # a forward pass that gives the image and every tangent at once; shading cached
@@ -217,7 +227,7 @@ class Renderer:
         masks = []
         for i, (scene, params) in enumerate(zip(self.scenes, self.params, strict=True)):
             traced = self.traced(i)
-            fitted = [params.properties[key][2] for key in self.keys]
+            fitted = [fitted_bsdf(scene, params, key) for key in self.keys]
             with dr.suspend_grad():
                 hits = mi.Bool(False)
                 for bsdf in fitted:
@@ -250,7 +260,7 @@ class Renderer:
             with dr.suspend_grad():
                 image = develop(scene, scene.integrator().shade(scene, traced), traced)
         elif spp is None and self.sampler is not None:
-            image = _primal_pass(scene, seed, self.spp, self.sampler)
+            image = render_drawn_by(scene, seed, self.spp, self.sampler)
         else:
             image = mi.render(scene, spp=self.spp if spp is None else spp, seed=seed)
         return np.asarray(image, dtype=np.float32)
@@ -315,12 +325,21 @@ class Renderer:
                 developed = frozen_call(self._frozen_pass(i), values, traced.packed(),
                                         scene, keep=self.values.replaced(i))
             else:
-                leaves = self.values.attach(values, i)
-                if traced is not None:
-                    developed = _shade_forward(scene, traced, leaves)
+                if traced is None and not isinstance(scene.integrator(), TraceOnce):
+                    developed = self._render_forward(i, x, seed)
+                elif i in self._one_by_one:
+                    developed = self._tangents_one_by_one(i, x, seed, traced)
                 else:
-                    developed = _forward_pass(scene, leaves, seed, self.spp, self.sampler)
-                del leaves
+                    try:
+                        developed = self._fused(i, values, seed, traced)
+                    except RuntimeError as exc:
+                        if "isolate_grad" not in str(exc):
+                            raise
+                        # A BSDF that derives members from a fitted value when the scene
+                        # is updated (roughplastic's sampling weight from its diffuse
+                        # reflectance): its calls are isolated from the edges to them.
+                        self._one_by_one.add(i)
+                        developed = self._tangents_one_by_one(i, x, seed, traced)
             # The scene keeps plain values (a frozen pass left those of its recording).
             self.values.assign(values, only=i)
             image, jacobian = split_channels(developed, self.size)
@@ -331,6 +350,69 @@ class Renderer:
         self._cache_images = np.stack(images)
         self._cache_jacobian = np.stack(jacobians)
         return self._cache_images, self._cache_jacobian
+
+    def _fused(self, i: int, values, seed, traced):
+        """Scene `i`'s image and every tangent from one pass with every component
+        attached (`develop_with_tangents`): the trace shaded, or rendered in full."""
+        scene = self.scenes[i]
+        leaves = self.values.attach(values, i)
+        if traced is not None:
+            return _shade_forward(scene, traced, leaves)
+        return _forward_pass(scene, leaves, seed, self.spp, self.sampler)
+
+    def _tangents_one_by_one(self, i: int, x: np.ndarray, seed, traced):
+        """Scene `i`'s image and tangents from one pass per component, each with its
+        tangent carried into the scene before the pass (`SceneValues.assign_tangent`):
+        the trace shaded, or the camera samples of `seed` rendered."""
+        scene, integrator = self.scenes[i], self.scenes[i].integrator()
+        values = [dr.opaque(mi.Float, float(v)) for v in x]
+        sensor = scene.sensors()[0]
+        if traced is None:
+            with dr.suspend_grad():
+                sampler, spp = seeded(sensor, seed, self.spp, self.sampler)
+                ray, weight, pos = integrator.sample_rays(scene, sensor, sampler)
+            valid, wavelengths = None, ray.wavelengths
+        else:
+            weight, pos, wavelengths, spp = traced.weight, traced.pos, traced.wavelengths, \
+                traced.spp
+        grads = []
+        for k in range(self.size):
+            self.values.assign_tangent(values, i, k)
+            with dr.resume_grad():
+                if traced is not None:
+                    L, valid = integrator.shade(scene, traced), traced.valid
+                else:
+                    L, valid, _, _ = integrator.sample(
+                        mode=dr.ADMode.Forward, scene=scene, sampler=sampler.clone(),
+                        ray=ray, active=mi.Bool(True))
+                dr.forward_to(L)
+                grads.append(dr.grad(L))
+                L = dr.detach(L)
+        self.values.assign(values, only=i)
+        self.renders += self.size - 1
+        with dr.suspend_grad():
+            return develop_tangents(sensor.film(), L, grads, valid, weight, pos,
+                                    wavelengths, spp)
+
+    def _render_forward(self, i: int, x: np.ndarray, seed) -> np.ndarray:
+        """Scene `i`'s image and tangents, laid out as `develop_with_tangents` lays
+        them, through its integrator's own `render_forward` (Mitsuba's integrators:
+        `prb`'s replay of the paths, naive forward AD through `path` and `direct`): a
+        primal render, then one forward render per component, whose key's value
+        carries the tangent of that component alone."""
+        scene = self.scenes[i]
+        integrator = _differentiable(scene, any_integrator=True)
+        values = [dr.opaque(mi.Float, float(v)) for v in x]
+        self.values.assign(values, only=i)
+        with dr.suspend_grad():
+            channels = [np.asarray(mi.render(scene, spp=self.spp, seed=seed))]
+        for k in range(self.size):
+            self.values.assign_tangent(values, i, k)
+            channels.append(np.asarray(integrator.render_forward(
+                scene, params=self.params[i], seed=seed, spp=self.spp)))
+        self.values.assign(values, only=i)
+        self.renders += self.size
+        return np.concatenate(channels, axis=-1)
 
     def _frozen_pass(self, i: int):
         """Scene `i`'s Jacobian pass from its cached trace, frozen: `(values, traced
@@ -368,18 +450,34 @@ def _shade_forward(scene: mi.Scene, traced, leaves):
                                      traced.spp)
 
 
-def _differentiable(scene: mi.Scene):
-    """The scene's integrator, which must be one of Mitsuba's `ADIntegrator`s."""
+def _differentiable(scene: mi.Scene, *, any_integrator: bool = False, file=None):
+    """The scene's integrator, which must be one of Mitsuba's `ADIntegrator`s, or any
+    `SamplingIntegrator` (whose `render_forward` is naive forward AD) where
+    `any_integrator`."""
     from mitsuba.python.ad.integrators.common import ADIntegrator
 
     integrator = scene.integrator()
-    if not isinstance(integrator, ADIntegrator):
-        raise SceneError(f"lumo fits need a differentiable integrator (lumo_whitted, prb); "
-                         f"the scene has {type(integrator).__name__}")
+    kinds = mi.SamplingIntegrator if any_integrator else ADIntegrator
+    if not isinstance(integrator, kinds):
+        raise SceneError(f"lumo fits need a differentiable integrator (lumo_whitted, prb, "
+                         f"prb_projective, direct_projective, direct, path); the scene has "
+                         f"{integrator.class_name()}", file=file)
     return integrator
 
 
-def _primal_pass(scene: mi.Scene, seed, spp: int, sampler: mi.Sampler):
+def sampler_plugin(name: str, spp: int) -> mi.Sampler:
+    """Mitsuba's sampler plugin `name` with `spp` samples per pixel (which it may round).
+
+    Raises:
+        ValueError: Mitsuba has no such sampler.
+    """
+    try:
+        return mi.load_dict({"type": name, "sample_count": spp})
+    except RuntimeError as exc:
+        raise ValueError(f"Mitsuba has no sampler {name!r}") from exc
+
+
+def render_drawn_by(scene: mi.Scene, seed, spp: int, sampler: mi.Sampler) -> mi.TensorXf:
     """A full render of `scene` whose camera samples `sampler` draws: the steps of
     Mitsuba's `ADIntegrator.render`, with the sampler given."""
     integrator = _differentiable(scene)

@@ -11,7 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lumo.render.analysis import pixel_means
+from lumo.render.analysis import fitted_bsdf, pixel_means
 from lumo.render.arrays import aligned, frozen_call, new_scope
 from lumo.render.film import tangents
 
@@ -166,9 +166,12 @@ class ResidualSums:
             renderer = weakref.ref(self.renderer)
             return lambda: renderer().scenes[i]
         params = mi.traverse(shader)  # assignments change its values in place
-        scene = self.renderer.params[i]
-        fitted = {key.rsplit(".", 1)[-1] for key in self.renderer.keys
-                  if scene.properties[key][2] is shader}
+        scene, values = self.renderer.scenes[i], self.renderer.params[i]
+        # The fitted keys as the BSDF's own traverse names them: its property (`ks`),
+        # or its texture's value (`reflectance.value`).
+        fitted = {key.rsplit(".", 1)[-1] if values.properties[key][2] is shader
+                  else key.split(".", 1)[1] for key in self.renderer.keys
+                  if fitted_bsdf(scene, values, key) is shader}
         others = [key for key in params.keys() if key not in fitted]
 
         def values():

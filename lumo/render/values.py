@@ -49,6 +49,12 @@ class SceneValues:
             for params in self.params:
                 check_key(params, key, file=source)
             value = self.params[0][key]
+            if not dr.is_array_v(value):
+                raise SceneError(
+                    f"parameter '{key}' is a plain {type(value).__name__} in Mitsuba "
+                    f"({value!r}), which Mitsuba does not differentiate (its "
+                    f"{self.params[0].properties[key][2].class_name()} keeps it outside "
+                    f"Dr.Jit); lumo fits Float and Color3f values", file=source)
             if isinstance(value, mi.Color3f):
                 self.components += [Component(key, c) for c in range(3)]
             elif isinstance(value, mi.Float) and dr.width(value) == 1:
@@ -107,6 +113,28 @@ class SceneValues:
             dr.enable_grad(values[grad_index])
         self.assign(values)
         return None if grad_index is None else values[grad_index]
+
+    def assign_tangent(self, values, i: int, k: int) -> None:
+        """Write `values` into scene `i`, the key of component `k` with its gradient
+        enabled and set to that component's unit tangent (the others' keys plain), and
+        the tangent carried into what the scene derives from it: the input a forward
+        render (`render_forward`) differentiates."""
+        self.assign(values, only=i)
+        component = self.components[k]
+        params = self._fitted[i]
+        value = type(params[component.key])(dr.detach(params[component.key]))
+        dr.enable_grad(value)
+        if component.channel is None:
+            dr.set_grad(value, 1.0)
+        else:
+            dr.set_grad(value, mi.Color3f(*[float(c == component.channel) for c in range(3)]))
+        params[component.key] = value
+        params.update()
+        # What the update derived from the value inside the scene's objects (a BSDF's
+        # sampling weights) takes its tangent now: a render's BSDF calls are isolated
+        # from the edges to them.
+        dr.enqueue(dr.ADMode.Forward, value)
+        dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
 
     def attach(self, values, i: int) -> list:
         """Fresh leaves with gradients from `values`, written into scene `i` only: the

@@ -33,6 +33,15 @@ def test_default_fit_recovers_the_truth(tmp_path):
     assert (tmp_path / "out" / "render_0.exr").is_file()
 
 
+def test_a_fit_stopped_short_shows_no_standard_errors_as_meaningful(tmp_path):
+    proc = run(["fit", "--quiet", "--max-steps", "2", "-o", "out"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "max_steps_reached" in proc.stdout and "not meaningful" in proc.stdout
+    assert "standard errors not meaningful: the fit ended max_steps_reached" in proc.stdout
+    uncertainty = json.loads((tmp_path / "out" / "result.json").read_text())["uncertainty"]
+    assert uncertainty["meaningful"] is False and "not at a minimum" in uncertainty["caveat"]
+
+
 def test_render_writes_an_exr_and_applies_sets(tmp_path, phong_scene_path):
     out = tmp_path / "a.exr"
     proc = run(["render", str(phong_scene_path), "-o", str(out), "--set", "resolution=20",

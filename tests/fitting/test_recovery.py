@@ -6,6 +6,7 @@ import dataclasses
 import pytest
 
 import lumo
+from lumo.fitting.problem import Problem
 
 
 @pytest.fixture(scope="module")
@@ -86,17 +87,17 @@ def test_adam_integrator_must_exist(spec):
         lumo.fit(bad)
 
 
-def test_a_fit_whose_analysis_fails_keeps_its_result(spec, root, tmp_path):
-    """Adam through a scene rendered by `prb`, whose forward-mode Jacobian the analysis
-    cannot take: the steps' result is kept and saved, and the reason names the failure."""
-    scene = (root / "scenes" / "phong_sphere.xml").read_text()
-    (tmp_path / "prb.xml").write_text(scene.replace('<integrator type="lumo_whitted"/>',
-                                                    '<integrator type="prb"/>'))
-    result = lumo.fit(spec.replace(scene=tmp_path / "prb.xml", scene_set={"resolution": 16}),
-                      method="adam", max_steps=3)
+def test_a_fit_whose_analysis_fails_keeps_its_result(spec, tmp_path, monkeypatch):
+    """A fit whose standard errors fail after its steps ran: the steps' result is kept
+    and saved, and the reason names the failure."""
+    def fails(self, x):
+        raise TypeError("no Jacobian here")
+
+    monkeypatch.setattr(Problem, "uncertainty", fails)
+    result = lumo.fit(spec.replace(scene_set={"resolution": 16}), method="adam", max_steps=3)
     assert result.status == "max_steps_reached" and result.steps == 3
-    assert result.reason.startswith("the fit ran (max_steps_reached), but its standard "
-                                    "errors and diagnosis failed: TypeError: ")
+    assert result.reason == ("the fit ran (max_steps_reached), but its standard errors and "
+                             "diagnosis failed: TypeError: no Jacobian here")
     assert result.uncertainty is None
     assert all(p["standard_error"] is None for p in result.parameters.values())
     assert result.save(tmp_path / "out") == tmp_path / "out" / "result.json"

@@ -3,6 +3,10 @@ same steps, values and status as `optx.least_squares` / `optx.minimise` on a pro
 a known answer; and its compiled steps are kept in lumo's cache and rebuilt when the
 cache is unreadable."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -88,3 +92,15 @@ def test_compiled_steps_are_kept_and_an_unreadable_cache_is_rebuilt(tmp_path, mo
     stamp = kept.stat().st_mtime_ns
     solvers.prepare("lm", 1e-8, 1e-8, 3)
     assert kept.stat().st_mtime_ns == stamp
+
+
+def test_a_fit_leaves_jaxs_float64_setting_as_it_found_it(tmp_path, root):
+    # In a process of its own: another test's import of lumo.bridge turns it on.
+    code = ("import jax, lumo\n"
+            f"result = lumo.fit({str(root / 'fits' / 'phong_sphere.toml')!r})\n"
+            "assert result.status == 'successful', result.reason\n"
+            "print(jax.config.jax_enable_x64)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=600, env={**os.environ, "LUMO_CACHE_DIR": str(tmp_path)})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "False"

@@ -155,6 +155,14 @@ CASE = Case(
         BadProps("ks-negative", {"ks": -1.0}, "property 'ks' must be >= 0, got -1"),
         BadProps("kd-negative", {"kd": {"type": "rgb", "value": [0.1, -0.5, 0.2]}},
                  r"property 'kd' must be >= 0 in every channel, got \[0.1, -0.5, 0.2\]"),
+        BadProps("roughness-texture", {"roughness": {"type": "checkerboard"}},
+                 "property 'roughness' is a texture \\(Checkerboard\\); lumo's BSDFs take a "
+                 "number, the same over the whole surface"),
+        BadProps("kd-texture", {"kd": {"type": "checkerboard"}},
+                 "property 'kd' is a texture \\(Checkerboard\\); lumo's BSDFs take an RGB "
+                 "value or a number"),
+        BadProps("ks-rgb", {"ks": {"type": "rgb", "value": [0.1, 0.2, 0.3]}},
+                 "property 'ks' must be a number \\(<float>\\), got "),
         BadProps("convention", {"convention": "walter"},
                  "property 'convention' must be one of .*, got 'walter'"),
         BadProps("distribution", {"distribution": "phong"},

@@ -100,3 +100,25 @@ def test_a_renderer_takes_scene_paths(phong_scene_path):
     with pytest.raises(TypeError, match="Renderer takes mi.Scene objects or scene file paths, "
                                         "got int"):
         lumo.Renderer([3], ["mat.ks"])
+
+
+def test_mitsubas_builtin_bsdfs_have_their_lobes_and_texture_keys_trace_once(tmp_path):
+    scene = tmp_path / "builtin.xml"
+    scene.write_text(
+        '<scene version="3.0.0"><integrator type="lumo_whitted"/>'
+        '<sensor type="orthographic"><film type="hdrfilm"><integer name="width" value="16"/>'
+        '<integer name="height" value="16"/></film></sensor>'
+        '<bsdf type="roughplastic" id="mat"><rgb name="diffuse_reflectance" value="0.2"/>'
+        '</bsdf><shape type="sphere"><ref id="mat"/></shape>'
+        '<bsdf type="roughconductor" id="metal"/>'
+        '<shape type="rectangle"><transform name="to_world"><translate z="-2"/>'
+        '<scale value="3"/></transform><ref id="metal"/></shape>'
+        '<emitter type="point"><point name="position" x="0" y="0" z="5"/></emitter></scene>')
+    analysis = analyse(lumo.load_scene(scene), ["mat.diffuse_reflectance.value",
+                                                "metal.alpha.value"])
+    materials = {m.id: m for m in analysis.materials}
+    assert materials["mat"].plugin == "RoughPlastic"
+    assert materials["mat"].lobes == ("diffuse", "specular")
+    assert materials["mat"].fitted == ("diffuse_reflectance",)
+    assert materials["metal"].lobes == ("specular",) and materials["metal"].fitted == ("alpha",)
+    assert analysis.trace_once is None  # a texture's value is its BSDF's parameter
