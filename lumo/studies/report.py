@@ -4,13 +4,23 @@
 
 Each RESULT is a `result.json` or a folder searched for them. DIR receives:
 
-- `error_vs_time.png|svg`: per parameter, the relative error against wall-clock
-  seconds, log-log, a curve per fit (coloured by method), and the image RMSE;
-- `final_vs_time.png|svg`: each fit's final largest relative error against its total
-  time, labelled by its render settings (spp, resolution);
-- `summary.md` and `summary.csv`: method, steps, renders, seconds, render
-  equivalents, final errors, standard errors and status per fit;
-- `index.html`: the figures and the table on one page.
+- `error_vs_time.png|svg`: a grid of panels (up to three a row), one per parameter
+  with its relative error and one with the image RMSE, against the solve's seconds,
+  log-log, a curve per fit (its own colour, named with its method in the legend);
+- `final_vs_time.png|svg`: each fit's final largest relative error against its
+  solve's seconds, named with its method and render settings (spp, resolution);
+- `summary.md` and `summary.csv`: method, steps, renders, the solve's seconds and the
+  solver's start-up (`setup_seconds`) apart, render equivalents, values, standard
+  errors, final errors and status per fit, and whether the standard errors mean
+  anything (`standard_errors_meaningful`);
+- `index.html`: the figures and the table on one page, with what each shows.
+
+Every time is on one footing: the solve's clock (`seconds`, and each history entry's
+`seconds`) starts after the solver is ready, for every method; readying it (importing
+JAX, loading or compiling its steps; 0 for Adam) is `setup_seconds`, shown apart.
+
+Values, standard errors and relative errors are written in full (`repr`, which reads
+back to the same float) in summary.md and the page; summary.csv holds them exactly.
 """
 
 from __future__ import annotations
@@ -20,13 +30,45 @@ import html
 import io
 import json
 import math
+import os
 import pathlib
 from typing import Any
 
 from lumo.errors import SpecError
 from lumo.io import write_text
 
-METHOD_COLOURS = {"lm": "C0", "gn": "C1", "dogleg": "C2", "bfgs": "C3", "adam": "C4"}
+# The columns of the summary, each with what it shows (the page and summary.md list
+# these). Per parameter `p` come the three of `PARAMETER_COLUMNS` between `settings`
+# and `unidentifiable`.
+COLUMNS = {
+    "fit": "the folder holding the fit's result.json",
+    "method": "the solver",
+    "status": "how the fit ended: successful, max_steps_reached, unidentifiable, ...",
+    "steps": "solver steps taken",
+    "renders": "renders and derivative passes of the solve",
+    "seconds": ("the solve alone, on the same clock for every method: scene loading, "
+                "targets, the solver's start-up and the final analysis excluded"),
+    "setup_seconds": ("readying the solver before the solve's clock starts (importing JAX, "
+                      "loading or compiling its steps; 0 for Adam; once per process and "
+                      "configuration); '-' where the result predates it"),
+    "render_equivalents": "seconds over the time of one plain render of every target",
+    "settings": "samples per pixel and resolution of the fit's renders",
+    "unidentifiable": "parameters the targets carry no information about (no standard error)",
+    "standard_errors_meaningful": ("False where the fit stopped short of a minimum: its "
+                                   "standard errors describe the Jacobian where it stopped, "
+                                   "not the fitted values' uncertainty"),
+    "standard_errors_caveat": "why not (empty where they are meaningful)",
+}
+PARAMETER_COLUMNS = {
+    "": "the fitted value of parameter p, in physical units (a list for RGB)",
+    "_se": "its standard error, from the Jacobian at the solution (lumo.fitting.uncertainty)",
+    "_error": "its relative error max |value - truth| / |truth|; '-' where the truth is unknown",
+}
+# Shown under the table of summary.md and the page, not in it: a sentence per fit.
+NOTE_COLUMNS = ("standard_errors_caveat",)
+
+PANELS_PER_ROW = 3
+LEGEND_INSIDE = 4  # up to this many fits the legend sits in a panel; beyond, under them
 
 
 def find_results(paths) -> list[pathlib.Path]:
@@ -44,9 +86,24 @@ def find_results(paths) -> list[pathlib.Path]:
     return found
 
 
+def _fit_names(paths: list[pathlib.Path]) -> list[str]:
+    """Each result's folder name or, where two folders share a name, the folder
+    relative to the folders' common parent."""
+    folders = [path.resolve().parent for path in paths]
+    names = [folder.name for folder in folders]
+    if len(set(names)) == len(names):
+        return names
+    common = pathlib.Path(os.path.commonpath(folders))
+    return [folder.relative_to(common).as_posix() if folder != common else folder.name
+            for folder in folders]
+
+
 def load_results(paths) -> list[dict[str, Any]]:
+    """The results under `paths` as dicts, each with its file (`_path`) and its fit's
+    name (`_name`) added."""
+    files = find_results(paths)
     results = []
-    for path in find_results(paths):
+    for path, name in zip(files, _fit_names(files), strict=True):
         try:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -55,9 +112,26 @@ def load_results(paths) -> list[dict[str, Any]]:
             if key not in data:
                 raise SpecError(f"not a lumo result: no '{key}'", file=path)
         data["_path"] = str(path)
-        data["_name"] = path.parent.name
+        data["_name"] = name
         results.append(data)
     return results
+
+
+def standard_errors_meaningful(result) -> tuple[bool, str]:
+    """Whether the result's standard errors describe its values' uncertainty, and if
+    not, why.
+
+    A result says so itself (`uncertainty.meaningful`, `uncertainty.caveat`); one
+    written before it did is taken at its status: meaningful where it is `successful`.
+    """
+    uncertainty = result.get("uncertainty") or {}
+    if "meaningful" in uncertainty:
+        meaningful = bool(uncertainty["meaningful"])
+        return meaningful, "" if meaningful else str(uncertainty.get("caveat") or "")
+    if result["status"] == "successful":
+        return True, ""
+    return False, (f"the fit ended {result['status']}, not known to be at a minimum "
+                   f"(the result predates lumo's own check)")
 
 
 def _max_error(errors: dict | None) -> float | None:
@@ -77,21 +151,42 @@ def _setting_label(result) -> str:
     return f"{s.get('spp', '?')} spp, {res[0]}x{res[1]}" if res else f"{s.get('spp', '?')} spp"
 
 
+def _parameter_names(results) -> list[str]:
+    """Every parameter of the results, in the order they first appear."""
+    return list(dict.fromkeys(n for r in results for n in r["parameters"]))
+
+
+def _columns(results) -> list[str]:
+    """The summary's columns: those of `COLUMNS`, with per parameter `p` (of any
+    result) `p`, `p_se` and `p_error` before `unidentifiable`."""
+    columns = list(COLUMNS)
+    at = columns.index("unidentifiable")
+    columns[at:at] = [f"{name}{suffix}" for name in _parameter_names(results)
+                      for suffix in PARAMETER_COLUMNS]
+    return columns
+
+
 def summary_rows(results) -> list[dict[str, Any]]:
+    """A row per result, its keys `_columns(results)` in order (None where a result
+    lacks a parameter)."""
+    columns = _columns(results)
     rows = []
     for r in results:
+        meaningful, caveat = standard_errors_meaningful(r)
         row = {"fit": r["_name"], "method": r["method"], "status": r["status"],
                "steps": r["steps"], "renders": r["renders"], "seconds": r["seconds"],
+               "setup_seconds": r.get("setup_seconds"),
                "render_equivalents": r.get("render_equivalents"),
                "settings": _setting_label(r)}
         for name, p in r["parameters"].items():
-            row[f"{name}"] = p["value"]
+            row[name] = p["value"]
             row[f"{name}_se"] = p.get("standard_error")
-            err = (r.get("relative_errors") or {}).get(name)
-            row[f"{name}_error"] = err
+            row[f"{name}_error"] = (r.get("relative_errors") or {}).get(name)
         unidentifiable = (r.get("uncertainty") or {}).get("unidentifiable") or []
         row["unidentifiable"] = " ".join(unidentifiable)
-        rows.append(row)
+        row["standard_errors_meaningful"] = meaningful
+        row["standard_errors_caveat"] = caveat
+        rows.append({c: row.get(c) for c in columns})
     return rows
 
 
@@ -104,6 +199,18 @@ def fmt(v) -> str:
         return f"{v:.4g}"
     if isinstance(v, list):
         return "(" + ", ".join(fmt(x) for x in v) + ")"
+    return str(v)
+
+
+def full(v) -> str:
+    """A value for a table in full: `-` for none, floats as `repr` (the shortest
+    text that reads back as the same float), lists in parentheses."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, list):
+        return "(" + ", ".join(full(x) for x in v) + ")"
     return str(v)
 
 
@@ -134,75 +241,315 @@ def csv_text(rows) -> str:
     return buffer.getvalue()
 
 
-def write_tables(rows, directory: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
-    columns = columns_of(rows)
-    text_csv = csv_text(rows)
-    text_md = markdown_table(columns, [[fmt(row.get(c)) for c in columns] for row in rows])
-    csv_path = write_text(directory / "summary.csv", text_csv)
-    md_path = write_text(directory / "summary.md", text_md)
+# --- The tables: summary.md and the page's ------------------------------------------
+
+
+def _table(rows, results) -> tuple[list[str], list[list[tuple[str, str]]]]:
+    """The header and, per row, its cells as `(text, kind)`: kind is `number`, `text`
+    or `not-meaningful` (a standard error where `standard_errors_meaningful` is
+    False, which the text says instead of the number)."""
+    parameters = {}  # column -> (parameter, which of PARAMETER_COLUMNS)
+    for name in _parameter_names(results):
+        parameters.update({f"{name}{suffix}": (name, suffix) for suffix in PARAMETER_COLUMNS})
+    header = [c for c in columns_of(rows) if c not in NOTE_COLUMNS]
+    lines = []
+    for row in rows:
+        unidentifiable = row["unidentifiable"].split()
+        cells = []
+        for column in header:
+            value = row.get(column)
+            name, suffix = parameters.get(column, (None, None))
+            if suffix == "_se" and any(label == name or label.startswith(f"{name}[")
+                                       for label in unidentifiable):
+                cells.append(("unidentifiable", "text"))
+            elif suffix == "_se" and value is not None and not row["standard_errors_meaningful"]:
+                cells.append(("not meaningful", "not-meaningful"))
+            else:
+                # Values and their errors in full; times and counts vary between runs
+                # far more than four digits say.
+                text = full(value) if suffix is not None else fmt(value)
+                number = isinstance(value, (int, float, list)) and not isinstance(value, bool)
+                cells.append((text, "number" if number else "text"))
+        lines.append(cells)
+    return header, lines
+
+
+def _column_notes() -> list[tuple[str, str]]:
+    """`(column, what it shows)` in the table's order, a parameter's as `p`, `p_se`..."""
+    notes = {**COLUMNS, **{f"p{suffix}": text for suffix, text in PARAMETER_COLUMNS.items()}}
+    return [(c, notes[c]) for c in _columns([{"parameters": {"p": None}}])]
+
+
+def _caveats(rows) -> list[tuple[str, str]]:
+    """`(fit, why)` for each row whose standard errors are not meaningful."""
+    return [(row["fit"], row["standard_errors_caveat"]) for row in rows
+            if not row["standard_errors_meaningful"]]
+
+
+def markdown_text(rows, results) -> str:
+    """summary.md: the table in full precision, what each column shows, and why the
+    standard errors marked not meaningful are."""
+    header, lines = _table(rows, results)
+    cells = [[text.replace("|", "\\|") for text, _ in line] for line in lines]
+    parts = [f"# lumo report: {len(rows)} fits\n\n", markdown_table(header, cells),
+             "\nColumns (p is a parameter's name):\n\n"]
+    parts += [f"- `{c}`: {text}\n" for c, text in _column_notes()]
+    caveats = _caveats(rows)
+    if caveats:
+        parts.append("\nStandard errors not meaningful (summary.csv keeps the numbers):\n\n")
+        parts += [f"- {fit}: {why}\n" for fit, why in caveats]
+    return "".join(parts)
+
+
+def html_table(rows, results) -> str:
+    """The summary as an HTML `<table>`, every cell escaped."""
+    header, lines = _table(rows, results)
+    caveats = dict(_caveats(rows))
+    out = ["<table>", "<thead><tr>"
+           + "".join(f"<th scope='col'>{html.escape(c)}</th>" for c in header) + "</tr></thead>",
+           "<tbody>"]
+    for row, line in zip(rows, lines, strict=True):
+        cells = []
+        for text, kind in line:
+            why = caveats.get(row["fit"], "") if kind == "not-meaningful" else ""
+            title = f" title='{html.escape(why, quote=True)}'" if why else ""
+            cells.append(f"<td class='{kind}'{title}>{html.escape(text)}</td>")
+        out.append("<tr>" + "".join(cells) + "</tr>")
+    out += ["</tbody>", "</table>"]
+    return "\n".join(out)
+
+
+def write_tables(rows, results, directory: pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    csv_path = write_text(directory / "summary.csv", csv_text(rows))
+    md_path = write_text(directory / "summary.md", markdown_text(rows, results))
     return csv_path, md_path
 
 
-def _figures(results, directory: pathlib.Path) -> list[pathlib.Path]:
+# --- The figures ----------------------------------------------------------------------
+
+
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = sorted({n for r in results for n in r["parameters"]})
-    panels = names + ["image RMSE"]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.6), squeeze=False)
-    seen: set[str] = set()
-    for r in results:
-        colour = METHOD_COLOURS.get(r["method"], "k")
+    return plt
+
+
+def _fit_styles(count: int) -> list[dict[str, Any]]:
+    """A colour, line style and marker per fit, all different up to 20 fits: tab10's
+    colours up to 10 fits; beyond, tab20's dark ones, then its light ones; past 20 the
+    colours come round again with other line styles and markers."""
+    import matplotlib
+
+    if count <= 10:
+        colours = list(matplotlib.colormaps["tab10"].colors)
+    else:
+        tab20 = matplotlib.colormaps["tab20"].colors
+        colours = list(tab20[0::2]) + list(tab20[1::2])
+    lines, markers = ("-", "--", ":", "-."), ("o", "s", "^", "D")
+    styles = []
+    for i in range(count):
+        turn = i // len(colours)
+        styles.append({"color": colours[i % len(colours)],
+                       "linestyle": lines[turn % len(lines)],
+                       "marker": markers[(i // 10) % len(markers)]})
+    return styles
+
+
+def _tidy_log_axis(axis, low: float, high: float) -> None:
+    """Ticks a reader can read on a log axis spanning `low` to `high`: a few decades
+    where it spans many, 1-2-5 (1-2-3-5 within a decade) where it spans few (matplotlib
+    would label its minor ticks there, and the labels collide), and no labels on the
+    minor ticks."""
+    from matplotlib import ticker
+
+    decades = math.log10(high / low)
+    subs = (1.0, 2.0, 3.0, 5.0) if decades < 1 else (1.0, 2.0, 5.0) if decades < 2.5 else (1.0,)
+    axis.set_major_locator(ticker.LogLocator(subs=subs, numticks=6))
+    # Powers of ten as such; 1-2-5 ticks as plain numbers, which are shorter.
+    axis.set_major_formatter(ticker.LogFormatterSciNotation() if subs == (1.0,)
+                             else ticker.StrMethodFormatter("{x:g}"))
+    axis.set_minor_formatter(ticker.NullFormatter())
+
+
+def _log_log(ax) -> None:
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    _tidy_log_axis(ax.xaxis, *ax.get_xlim())
+    _tidy_log_axis(ax.yaxis, *ax.get_ylim())
+    ax.grid(True, which="major", alpha=0.4)
+
+
+def _legend(fig, ax, handles, columns: int) -> None:
+    """The fits' legend: in `ax` for a few fits, under the panels (in `columns`
+    columns) for more."""
+    if len(handles) <= LEGEND_INSIDE:
+        ax.legend(handles=handles, fontsize="small")
+    else:
+        fig.legend(handles=handles, loc="outside lower center", ncols=columns, fontsize="small")
+
+
+def _legend_height(fits: int, columns: int) -> float:
+    """The inches a legend under the panels takes (none for a few fits)."""
+    return 0.0 if fits <= LEGEND_INSIDE else 0.3 + 0.22 * math.ceil(fits / columns)
+
+
+def error_figure(results):
+    """Per parameter its relative error, and the image RMSE, against the solve's
+    seconds: a panel each, up to `PANELS_PER_ROW` a row, a curve per fit.
+
+    Returns:
+        A matplotlib Figure; its axes are the panels, in order.
+    """
+    from matplotlib.lines import Line2D
+
+    plt = _pyplot()
+    panels = sorted(_parameter_names(results)) + ["image RMSE"]
+    columns = min(PANELS_PER_ROW, len(panels))
+    rows = math.ceil(len(panels) / columns)
+    fig = plt.figure(figsize=(4.2 * columns, 3.3 * rows + _legend_height(len(results), columns)),
+                     layout="constrained")
+    grid = fig.subplots(rows, columns, squeeze=False).ravel()
+    for ax in grid[len(panels):]:
+        fig.delaxes(ax)
+    axes = grid[:len(panels)]
+    handles = []
+    drawn = [False] * len(panels)
+    for r, style in zip(results, _fit_styles(len(results)), strict=True):
+        colour, line = style["color"], style["linestyle"]
+        # `seconds` of every entry is on the solve's clock, whatever the method.
         history = [h for h in r["history"] if h.get("seconds", 0) > 0]
         t = [h["seconds"] for h in history]
-        for ax, panel in zip(axes[0], panels, strict=True):
+        for i, (ax, panel) in enumerate(zip(axes, panels, strict=True)):
             if panel == "image RMSE":
                 y = [_rmse(r, h["loss"]) for h in history]
             else:
                 y = [(h.get("errors") or {}).get(panel) for h in history]
             pts = [(a, b) for a, b in zip(t, y, strict=True) if b is not None and b > 0]
             if pts:
-                label = r["method"] if r["method"] not in seen else None
-                ax.loglog(*zip(*pts, strict=True), color=colour, alpha=0.8, label=label)
-        seen.add(r["method"])
-    for ax, panel in zip(axes[0], panels, strict=True):
+                ax.plot(*zip(*pts, strict=True), color=colour, linestyle=line, alpha=0.85)
+                drawn[i] = True
+        handles.append(Line2D([], [], color=colour, linestyle=line,
+                              label=f"{r['_name']} ({r['method']})"))
+    for ax, panel, has_data in zip(axes, panels, drawn, strict=True):
         ax.set_title(panel if panel == "image RMSE" else f"{panel}: relative error")
-        ax.set_xlabel("wall-clock seconds")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].legend()
-    fig.tight_layout()
-    paths = []
-    for ext in ("png", "svg"):
-        paths.append(directory / f"error_vs_time.{ext}")
-        fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+        ax.set_xlabel("solve seconds")
+        if has_data:
+            _log_log(ax)
+        else:
+            ax.text(0.5, 0.5, "nothing to draw (truth unknown?)", ha="center", va="center",
+                    transform=ax.transAxes, fontsize="small")
+    _legend(fig, axes[0], handles, columns)
+    return fig
 
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    seen = set()
-    for r in results:
+
+def final_figure(results):
+    """Each fit's final largest relative error against its solve's seconds, a marker
+    per fit named with its method and render settings.
+
+    Returns:
+        A matplotlib Figure with one axes.
+    """
+    plt = _pyplot()
+    columns = 2
+    fig, ax = plt.subplots(figsize=(6.0, 4.2 + _legend_height(len(results), columns)),
+                           layout="constrained")
+    handles = []
+    for r, style in zip(results, _fit_styles(len(results)), strict=True):
         err = _max_error(r.get("relative_errors"))
         if err is None or err <= 0:
             continue
-        label = r["method"] if r["method"] not in seen else None
-        seen.add(r["method"])
-        ax.loglog(r["seconds"], err, "o", color=METHOD_COLOURS.get(r["method"], "k"),
-                  label=label)
-        ax.annotate(_setting_label(r), (r["seconds"], err), fontsize=7,
-                    textcoords="offset points", xytext=(4, 3))
-    ax.set_xlabel("total seconds")
+        (point,) = ax.plot([r["seconds"]], [err], linestyle="none", marker=style["marker"],
+                           color=style["color"],
+                           label=f"{r['_name']} ({r['method']}, {_setting_label(r)})")
+        handles.append(point)
+    ax.set_xlabel("solve seconds (the solver's start-up excluded)")
     ax.set_ylabel("final largest relative error")
-    ax.set_title("final error against time, by render settings")
-    ax.grid(True, which="both", alpha=0.3)
-    if seen:
-        ax.legend()
-    fig.tight_layout()
-    for ext in ("png", "svg"):
-        paths.append(directory / f"final_vs_time.{ext}")
-        fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    ax.set_title("final error against the solve's time")
+    if handles:
+        _log_log(ax)
+        _legend(fig, ax, handles, columns)
+    else:
+        ax.text(0.5, 0.5, "no fit knows its truth", ha="center", va="center",
+                transform=ax.transAxes)
+    return fig
+
+
+def _figures(results, directory: pathlib.Path) -> list[pathlib.Path]:
+    plt = _pyplot()
+    paths = []
+    for name, make in (("error_vs_time", error_figure), ("final_vs_time", final_figure)):
+        fig = make(results)
+        for ext in ("png", "svg"):
+            paths.append(directory / f"{name}.{ext}")
+            fig.savefig(paths[-1], dpi=110)
+        plt.close(fig)
     return paths
+
+
+# --- The page -------------------------------------------------------------------------
+
+STYLE = """
+body { font-family: system-ui, sans-serif; line-height: 1.45; max-width: 90em;
+       margin: 2em auto; padding: 0 1em; color: #222; }
+img { max-width: 100%; height: auto; }
+.wide { overflow-x: auto; }
+table { border-collapse: collapse; font-size: 0.85em; }
+th, td { border: 1px solid #bbb; padding: 0.2em 0.5em; vertical-align: top; }
+th { background: #eee; position: sticky; top: 0; }
+td.number { text-align: right; font-variant-numeric: tabular-nums; }
+td.not-meaningful { color: #a33; font-style: italic; }
+dt { font-family: monospace; font-weight: bold; }
+"""
+
+
+def page_text(rows, results) -> str:
+    """index.html: the figures and the summary table, each with what it shows."""
+    methods = ", ".join(dict.fromkeys(r["method"] for r in results))
+    columns = "".join(f"<dt>{html.escape(c)}</dt><dd>{html.escape(text)}</dd>"
+                      for c, text in _column_notes())
+    caveats = _caveats(rows)
+    notes = ""
+    if caveats:
+        notes = ("<h3>Standard errors not meaningful</h3><p>These fits' standard errors are "
+                 "marked <em>not meaningful</em> in the table (summary.csv keeps the "
+                 "numbers, with <code>standard_errors_meaningful</code> False):</p><ul>"
+                 + "".join(f"<li><b>{html.escape(fit)}</b>: {html.escape(why)}</li>"
+                           for fit, why in caveats) + "</ul>")
+    return (
+        "<!doctype html>\n<html lang='en'><head><meta charset='utf-8'>"
+        "<title>lumo report</title>"
+        f"<style>{STYLE}</style></head><body>\n"
+        "<h1>lumo report</h1>\n"
+        f"<p>{len(results)} fits ({html.escape(methods)}). Every time is the solve's alone, "
+        "on the same clock for every method: it starts once the solver is ready and "
+        "excludes scene loading, the targets and the analysis at the solution. Readying "
+        "the solver (importing JAX, loading or compiling its steps; nothing for Adam) is "
+        "start-up, once per process, shown apart in the <code>setup_seconds</code> "
+        "column.</p>\n"
+        "<h2>Error against time</h2>\n"
+        "<p>A panel per parameter: its relative error |value - truth| / |truth| (the "
+        "largest component for RGB) at each step against the solve's seconds; the last "
+        "panel the image RMSE, sqrt(2 loss / residuals). Log-log, a curve per fit, "
+        "coloured and named (with its method) in the legend.</p>\n"
+        "<img src='error_vs_time.svg' alt='relative error of each parameter and image RMSE "
+        "against solve seconds, a curve per fit'>\n"
+        "<h2>Final error against time</h2>\n"
+        "<p>Each fit's final largest relative error over its parameters against its "
+        "solve's seconds, named with its method and render settings (samples per pixel, "
+        "resolution): lower and further left is better.</p>\n"
+        "<img src='final_vs_time.svg' alt='final largest relative error against solve "
+        "seconds, a point per fit'>\n"
+        "<h2>Summary</h2>\n"
+        "<p>A row per fit. Values, standard errors and relative errors in full (they "
+        "read back as the same numbers); times to four digits. Also as summary.csv "
+        "(exact) and summary.md.</p>\n"
+        f"<div class='wide'>{html_table(rows, results)}</div>\n"
+        f"{notes}\n"
+        f"<h3>Columns</h3><dl>{columns}</dl>\n"
+        "</body></html>\n")
 
 
 def report(paths, output) -> list[pathlib.Path]:
@@ -218,14 +565,7 @@ def report(paths, output) -> list[pathlib.Path]:
     directory = pathlib.Path(output)
     directory.mkdir(parents=True, exist_ok=True)
     rows = summary_rows(results)
-    written = list(write_tables(rows, directory))
+    written = list(write_tables(rows, results, directory))
     written += _figures(results, directory)
-    table = (directory / "summary.md").read_text()
-    page = ("<!doctype html><meta charset='utf-8'><title>lumo report</title>"
-            "<h1>lumo report</h1>"
-            f"<p>{len(results)} fits.</p>"
-            "<h2>Error against time</h2><img src='error_vs_time.svg'>"
-            "<h2>Final error against time</h2><img src='final_vs_time.svg'>"
-            f"<h2>Summary</h2><pre>{html.escape(table)}</pre>")
-    written.append(write_text(directory / "index.html", page))
+    written.append(write_text(directory / "index.html", page_text(rows, results)))
     return written
