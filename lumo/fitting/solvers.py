@@ -258,10 +258,19 @@ def _steps(method: str, rtol: float, atol: float, size: int) -> _Steps:
     # Compiled now: at a start, and at a step from there.
     u, codes, bounds = np.zeros(size), np.zeros(size, dtype=np.int64), np.ones(size)
     with _float64():
-        leaves, x, _, _ = steps.init(u, codes, bounds - 1.0, bounds)
+        leaves, x, _, _ = _host(steps.init(u, codes, bounds - 1.0, bounds))
         steps.step(u, leaves, np.zeros(size + 1), np.zeros((size + 1, size)), x, codes,
                    bounds - 1.0, bounds)
     return steps
+
+
+def _host(outputs):
+    """A step's outputs as NumPy arrays: the next step's inputs are then host arrays
+    at every call, as at the call that compiled it (JAX compiles a function again for
+    arrays it placed on a device itself)."""
+    import jax
+
+    return jax.device_get(outputs)
 
 
 def prepare(method: str, rtol: float, atol: float, size: int) -> _Steps:
@@ -293,10 +302,10 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
     successful = next(code for code, name in steps.results.items() if name == "successful")
     count = 0
     with _float64():
-        leaves, x, done, result = steps.init(u, codes, lo, hi)
+        leaves, x, done, result = _host(steps.init(u, codes, lo, hi))
         while not bool(done) and int(result) == successful and count < max_steps:
             r, J = reduced(np.asarray(x, dtype=np.float64))
-            u, leaves, x, done, result = steps.step(u, leaves, r, J, x, codes, lo, hi)
+            u, leaves, x, done, result = _host(steps.step(u, leaves, r, J, x, codes, lo, hi))
             count += 1
     status = steps.results.get(int(result), "unknown")
     if status == "successful" and not bool(done):

@@ -27,6 +27,14 @@ def host(x):
 
 
 def optimistix_reference(method, max_steps):
+    """optimistix's own loop on the problem, in float64 as lumo's steps run."""
+    import jax
+
+    with jax.enable_x64(True):
+        return _optimistix_reference(method, max_steps)
+
+
+def _optimistix_reference(method, max_steps):
     import jax.numpy as jnp
     import optimistix as optx
 
