@@ -63,7 +63,6 @@ from lumo.render.renderer import Renderer
 from lumo.render.sums import ResidualSums
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-TEAPOT = ROOT.parent / "shared" / "data" / "meshes" / "teapot.ply"
 
 
 def cases(resolution):
@@ -78,10 +77,9 @@ def cases(resolution):
         "Cook-Torrance sphere: ks, roughness, eta (5 lights)": (
             "cooktorrance_sphere", [{"light_angle": a} for a in (20, 60, 100, 140, 160)],
             ["mat.ks", "mat.roughness", "mat.eta"]),
+        "Cook-Torrance teapot: ks, roughness (shadow rays)": (
+            "cooktorrance_teapot", [{}], ["mat.ks", "mat.roughness"]),
     }
-    if TEAPOT.is_file():
-        out["Cook-Torrance teapot: ks, roughness (shadow rays)"] = (
-            "cooktorrance_teapot", [{}], ["mat.ks", "mat.roughness"])
     return {name: (f, [{"resolution": resolution, **s} for s in sets], keys)
             for name, (f, sets, keys) in out.items()}
 

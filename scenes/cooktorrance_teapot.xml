@@ -1,9 +1,9 @@
 <?xml version="1.0" encoding="utf-8"?>
-<!-- A lumo_cooktorrance teapot (z up, 6.4 x 4 x 3.15 units) under one point light,
-     seen by an orthographic camera from -y, a little above. The mesh is read from the
-     project's shared data (../shared/data/meshes/teapot.ply from the repository root;
-     Mitsuba test data, see that folder's README), not copied here. Its vertex normals
-     are Mitsuba's (smooth shading). The light sits 10 units from the teapot's centre
+<!-- A lumo_cooktorrance teapot (z up, 6.2 x 4 x 3.2 units) under one point light,
+     seen by an orthographic camera from -y, a little above. The mesh,
+     scenes/meshes/teapot.ply, is written by scenes/meshes/make_meshes.py: a body of
+     revolution with a lid and a knob, a handle (-x) and a spout (+x), with smooth vertex
+     normals and texture coordinates. The light sits 10 units from the teapot's centre
      at `light_angle` degrees about the vertical axis from the camera's side, raised by
      `light_z`; at 160 degrees it lights the teapot from behind (152 degrees from the
      viewing direction, with the camera's elevation), and the highlights seen on the
@@ -54,7 +54,7 @@
     </bsdf>
 
     <shape type="ply" id="teapot">
-        <string name="filename" value="../../shared/data/meshes/teapot.ply"/>
+        <string name="filename" value="meshes/teapot.ply"/>
         <ref id="mat"/>
     </shape>
 

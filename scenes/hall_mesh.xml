@@ -1,10 +1,9 @@
 <?xml version="1.0" encoding="utf-8"?>
 <!-- A lumo_hall glass mesh before a smooth textured backdrop: a smooth-shaded pebble,
-     the shared data's sphere.ply (840 faces with vertex normals, read from
-     ../shared/data/meshes from the repository root, not copied here) scaled to
-     1.25 x 0.85 x 0.95 and turned. The backdrop (a diffuse 8 x 8 rectangle at z = -3 with
-     scenes/textures/backdrop.exr, bilinearly filtered), the camera and the lights are
-     hall_sphere.xml's.
+     scenes/meshes/pebble.ply (a unit sphere of 840 faces with vertex normals, written by
+     scenes/meshes/make_meshes.py) scaled to 1.25 x 0.85 x 0.95 and turned. The backdrop (a
+     diffuse 8 x 8 rectangle at z = -3 with scenes/textures/backdrop.exr, bilinearly
+     filtered), the camera and the lights are hall_sphere.xml's.
      Two point lights: `back`, between the pebble and the backdrop, lights the backdrop where
      it is seen through the pebble (no shadow falls there) and gives the pebble's transmitted
      highlight; `front`, on the camera's side above and to the left, gives the reflected
@@ -72,12 +71,9 @@
         </texture>
     </bsdf>
 
-    <!-- Read from the project's shared data (../shared/data/meshes/sphere.ply from the
-         repository root; Mitsuba test data, see that folder's README), not copied here. -->
     <shape type="ply" id="pebble">
-        <string name="filename" value="../../shared/data/meshes/sphere.ply"/>
+        <string name="filename" value="meshes/pebble.ply"/>
         <transform name="to_world">
-            <scale value="0.0079365"/>
             <scale x="1.25" y="0.85" z="0.95"/>
             <rotate z="1" angle="25"/>
             <rotate x="1" angle="-20"/>

@@ -1,5 +1,6 @@
 """The wheel: built, installed into a clean virtual environment, used from outside the
-repository, it registers the plugins with `import lumo`.
+repository, it registers the plugins with `import lumo` and holds every file of the
+scenes (their meshes and textures too), so that they load from it.
 
 The new environment takes lumo from the wheel alone; its dependencies (Mitsuba, Dr.Jit,
 JAX: hundreds of MB) come from this test run's environment through a `.pth` line
@@ -24,13 +25,22 @@ XML = """<scene version="3.0.0">
     <emitter type="point"><point name="position" x="0" y="0" z="0"/></emitter>
 </scene>"""
 
+# The scenes' files that the wheel must hold, beside them or under their folders.
+SHIPPED = {".xml", ".ply", ".exr"}
+
 CHECK = f"""
-import lumo, mitsuba as mi, numpy as np
+import importlib.resources, lumo, mitsuba as mi, numpy as np
+SHIPPED = {SHIPPED!r}
 scene = mi.load_string('''{XML}''')
 image = np.asarray(mi.render(scene, spp=1))
 print(lumo.__file__)
 print(image.shape, float(image.max()) > 0)
 print(pathlib.Path(lumo.fitting.spec.default_spec_path()).is_file())
+scenes = pathlib.Path(str(importlib.resources.files("lumo.scenes")))
+print(sorted(str(p.relative_to(scenes)) for p in scenes.rglob("*") if p.suffix in SHIPPED))
+for name in ("cooktorrance_teapot.xml", "hall_mesh.xml"):  # their meshes ship too
+    lumo.load_scene(scenes / name, {{"resolution": 8}})
+print("meshes loaded")
 """
 
 
@@ -65,4 +75,7 @@ def test_wheel_in_a_clean_venv_registers_the_plugins(tmp_path, root):
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0].startswith(str(pathlib.Path(purelib)))  # lumo came from the wheel
-    assert lines[1:] == ["(8, 8, 3) True", "True"]
+    assert lines[1:3] == ["(8, 8, 3) True", "True"]
+    scenes = root / "scenes"
+    files = sorted(str(p.relative_to(scenes)) for p in scenes.rglob("*") if p.suffix in SHIPPED)
+    assert lines[3:] == [repr(files), "meshes loaded"]

@@ -139,9 +139,6 @@ def test_lm_recovers_roughness_and_eta(sphere_spec, roughness, eta, ks):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["sphere", "teapot"])
 def test_shipped_fit_recovers_what_it_claims(root, name):
-    if name == "teapot" and not (root.parent / "shared" / "data" / "meshes"
-                                 / "teapot.ply").is_file():
-        pytest.skip("../shared/data/meshes/teapot.ply is absent (the project's shared data)")
     spec = lumo.load_spec(root / "fits" / f"cooktorrance_{name}.toml")
     _check_starts_are_far(spec)
     assert len(spec.targets) >= 5

@@ -42,8 +42,6 @@ def test02_highlight_through_a_sphere(root):
 
 @pytest.mark.slow
 def test03_eta_through_a_mesh(root):
-    if not (root.parent / "shared" / "data" / "meshes" / "sphere.ply").is_file():
-        pytest.skip("the shared data (../shared/data/meshes) is absent")
     result = lumo.fit(root / "fits" / "hall_mesh_eta.toml")
     error = result.relative_errors()["eta"]
     assert result.status == "successful"

@@ -501,12 +501,10 @@ def test08_new_eta_compiles_nothing(root):
 @pytest.mark.parametrize("name,eta,resolution,h,median", [
     ("sphere", 1.5, 48, 1e-3, 6e-4),  # measured 2.0e-4
     ("sphere", 2.2, 32, 1e-3, 1.5e-3),  # measured 5.2e-4
-    ("mesh", 1.4, 32, 1e-3, 3.5e-4),  # measured 1.1e-4
+    ("mesh", 1.4, 32, 1e-3, 3.5e-4),  # measured 1.2e-4
     ("slab", 1.5, 32, 1e-2, 1.5e-3),  # measured 4.7e-4
 ])
 def test09_derivative_in_eta(root, name, eta, resolution, h, median):
-    if name == "mesh" and not (root.parent / "shared" / "data" / "meshes").is_dir():
-        pytest.skip("the shared data (../shared/data/meshes) is absent")
     scene = lumo.load_scene(root / "scenes" / f"hall_{name}.xml", {"resolution": resolution})
     renderer = Renderer([scene], ["glass.eta"], spp=1)
     _, jacobian = renderer.render_with_jacobian(np.array([eta]))
@@ -528,7 +526,7 @@ def _agreement(forward, central):
 
     Pixels whose refracted rays change what they hit between eta - h and eta + h (the
     object's outline, the slab's edges, the onset of total internal reflection) have no
-    local derivative; they are few, and the fraction allows for them (measured 0.987 to
+    local derivative; they are few, and the fraction allows for them (measured 0.990 to
     0.995 over test09's cases, where 0.95 must agree)."""
     scale = np.percentile(np.abs(forward), 90)
     assert scale > 1e-3

@@ -13,8 +13,6 @@ import lumo
 from lumo.plugins.scene import occluders
 from lumo.render.renderer import Renderer
 
-TEAPOT = "meshes/teapot.ply"
-
 
 def _pair(scenes, keys, **kwargs):
     """The same scenes rendered in full and specialised."""
@@ -93,8 +91,6 @@ def test_same_images_with_ambient_area_light_and_shadows(max_depth):
 
 
 def test_teapot_with_self_shadowing(root):
-    if not (root.parent / "shared" / "data" / TEAPOT).is_file():
-        pytest.skip(f"../shared/data/{TEAPOT} is absent (the project's shared data)")
     general, special = _pair(_scenes(root, "cooktorrance_teapot", [{}], resolution=24),
                              ["mat.roughness", "mat.ks"])
     assert occluders(general.scenes[0])
