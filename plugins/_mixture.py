@@ -8,6 +8,10 @@ gives a `mi.BSDF` subclass that does the rest from those four methods: the mixtu
 `eval_pdf`, and the `kd`/`ka` attributes `lumo_whitted` reads. The class is built
 once per variant, because `mi.BSDF` is a different class in each.
 
+A property of `TEXTURED` may be a Mitsuba texture: the four methods get the
+parameters at the hit (`_at(si)`: textures evaluated at the hit's `uv`, constants as
+they are), and a textured BSDF reads the whole interaction.
+
 A lobe whose weight is zero and carries no derivative is left out of the traced
 kernels (`diffuse_on`, `specular_on`, decided whenever the weight changes, not while
 a kernel is traced): its value there is zero anyway, and a fit that fits the
@@ -17,6 +21,7 @@ weight attaches a derivative to it, which keeps the lobe in.
 from __future__ import annotations
 
 import functools
+import types
 
 import drjit as dr
 import mitsuba as mi
@@ -24,8 +29,9 @@ import mitsuba as mi
 
 def in_use(weight) -> bool:
     """Whether a lobe of this weight must be traced: it is not exactly zero, or it
-    carries a derivative. Reads width-1 values only, so it launches no kernel."""
-    if dr.grad_enabled(weight):
+    carries a derivative, or it is a texture. Reads width-1 values only, so it
+    launches no kernel."""
+    if isinstance(weight, mi.Texture) or dr.grad_enabled(weight):
         return True
     channels = [weight[i] for i in range(len(weight))] if dr.depth_v(weight) > 1 else [weight]
     return any(dr.width(c) != 1 or c[0] != 0 for c in channels)
@@ -59,12 +65,15 @@ def base():
 @functools.cache
 def _base(variant: str):
     class DiffuseSpecularMixture(mi.BSDF):
-        """Subclasses set `kd`, `ks` (and `ka`, or None for K_a = K_d), call
-        `parameters_changed([])` and implement `_eval(v, l)` (the cosine-weighted
-        value, leaving out the lobes that are off), `_sample_lobe(v, sample)`,
-        `_lobe_pdf(v, l)` and `_specular_probability(v)`."""
+        """Subclasses set `kd`, `ks` (and `ka`, or None for K_a = K_d) and the other
+        properties of `TEXTURED` (name -> whether it is RGB), call
+        `parameters_changed([])` and implement `_eval(v, l, p)` (the cosine-weighted
+        value, leaving out the lobes that are off), `_sample_lobe(v, sample, p)`,
+        `_lobe_pdf(v, l, p)` and `_specular_probability(v, p)`, where `p` holds the
+        parameters at the hit (`_at`)."""
 
         INTERACTION = INTERACTION
+        TEXTURED: dict[str, bool] = {}
 
         def __init__(self, props):
             mi.BSDF.__init__(self, props)
@@ -75,23 +84,35 @@ def _base(variant: str):
             self.ka = None
             self.diffuse_on = self.specular_on = True
 
-        def _pdf(self, v, l, p_specular):
+        def _at(self, si):
+            """The parameters of `TEXTURED` at the hit `si`: a texture evaluated at its
+            `uv`, a constant as it is."""
+            values = {}
+            for name, rgb in self.TEXTURED.items():
+                value = getattr(self, name)
+                if isinstance(value, mi.Texture):
+                    value = value.eval(si) if rgb else value.eval_1(si)
+                values[name] = value
+            return types.SimpleNamespace(**values)
+
+        def _pdf(self, v, l, p_specular, p):
             pdf = mi.warp.square_to_cosine_hemisphere_pdf(l)
             if self.specular_on:
-                pdf = (1.0 - p_specular) * pdf + p_specular * self._lobe_pdf(v, l)
+                pdf = (1.0 - p_specular) * pdf + p_specular * self._lobe_pdf(v, l, p)
             return dr.select((v.z > 0) & (l.z > 0), pdf, 0.0)
 
         def sample(self, ctx, si, sample1, sample2, active=True):
-            v = si.wi
-            p_specular = self._specular_probability(v) if self.specular_on else mi.Float(0)
+            v, p = si.wi, self._at(si)
+            p_specular = self._specular_probability(v, p) if self.specular_on \
+                else mi.Float(0)
             choose_lobe = sample1 < p_specular
             l = mi.warp.square_to_cosine_hemisphere(sample2)
             if self.specular_on:
-                l = dr.select(choose_lobe, self._sample_lobe(v, sample2), l)
+                l = dr.select(choose_lobe, self._sample_lobe(v, sample2, p), l)
 
             bs = dr.zeros(mi.BSDFSample3f)
             bs.wo = l
-            bs.pdf = self._pdf(v, l, p_specular)
+            bs.pdf = self._pdf(v, l, p_specular, p)
             bs.eta = 1.0
             bs.sampled_component = dr.select(choose_lobe, mi.UInt32(1), mi.UInt32(0))
             bs.sampled_type = dr.select(
@@ -100,29 +121,30 @@ def _base(variant: str):
                 mi.UInt32(+mi.BSDFFlags.DiffuseReflection),
             )
             valid = active & (v.z > 0) & (l.z > 0) & (bs.pdf > 0)
-            weight = self._eval(v, l) / dr.select(valid, bs.pdf, 1.0)
+            weight = self._eval(v, l, p) / dr.select(valid, bs.pdf, 1.0)
             return bs, dr.select(valid, weight, 0.0)
 
         def eval(self, ctx, si, wo, active=True):
-            return dr.select(active, self._eval(si.wi, wo), 0.0)
+            return dr.select(active, self._eval(si.wi, wo, self._at(si)), 0.0)
 
         def pdf(self, ctx, si, wo, active=True):
-            v = si.wi
-            p_specular = self._specular_probability(v) if self.specular_on else 0.0
-            return dr.select(active, self._pdf(v, wo, p_specular), 0.0)
+            v, p = si.wi, self._at(si)
+            p_specular = self._specular_probability(v, p) if self.specular_on else 0.0
+            return dr.select(active, self._pdf(v, wo, p_specular, p), 0.0)
 
         def eval_pdf(self, ctx, si, wo, active=True):
             return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
 
         def eval_diffuse_reflectance(self, si, active=True):
-            return self.kd
+            return self._at(si).kd
 
         def eval_attribute_3(self, name, si, active=True):
             # `ka` is the ambient colour K_a that `lumo_whitted` multiplies by I_a.
+            p = self._at(si)
             if name == "ka":
-                return self.kd if self.ka is None else self.ka
+                return p.kd if self.ka is None else p.ka
             if name == "kd":
-                return self.kd
+                return p.kd
             return mi.Color3f(0.0)
 
         def has_attribute(self, name, active=True):
@@ -136,5 +158,10 @@ def _base(variant: str):
                 self.diffuse_on = in_use(self.kd)
             if not keys or "ks" in keys:
                 self.specular_on = in_use(self.ks)
+            if not keys:
+                # A texture may read any field of the interaction (a bitmap its `uv`).
+                textured = any(isinstance(getattr(self, name), mi.Texture)
+                               for name in self.TEXTURED)
+                self.INTERACTION = None if textured else INTERACTION
 
     return DiffuseSpecularMixture

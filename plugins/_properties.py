@@ -9,17 +9,39 @@ the active variant at call time (`mi.Color3f` differs between variants).
 from __future__ import annotations
 
 import mitsuba as mi
+import numpy as np
 
 from lumo.plugins.protocol import Domain
 
 
+def textured(props, plugin: str, name: str, default, domain: Domain, *, rgb: bool):
+    """A property that may vary over the surface: a Mitsuba texture (`<texture>`, read
+    at the hit's `uv`), whose texels, where it has them (a bitmap's `data`), must lie
+    in the `domain`; else an RGB value (`rgb`) or a number, as `color` and `number`
+    read them."""
+    if name in props and isinstance(props[name], mi.Texture):
+        texture = props[name]
+        params = mi.traverse(texture)
+        if "data" in params:
+            texels = np.asarray(params["data"], dtype=np.float64)
+            low, high = float(texels.min()), float(texels.max())
+            if not (domain.contains(low) and domain.contains(high)):
+                raise ValueError(f"{plugin}: property '{name}' must be {domain} in every "
+                                 f"texel, got texels from {low:g} to {high:g}")
+        return texture
+    if rgb:
+        return color(props, plugin, name, default)
+    return number(props, plugin, name, default, domain)
+
+
 def _plain(props, plugin: str, name: str, kind: str):
     """The property's value, refused where it is a texture (or, for a number, a
-    colour): lumo's BSDFs take one value per property, the same over the surface."""
+    colour): the property takes one value, the same over the surface (`textured` reads
+    those that may vary)."""
     value = props[name]
     if isinstance(value, mi.Texture):
         raise ValueError(f"{plugin}: property '{name}' is a texture ({value.class_name()}); "
-                         f"lumo's BSDFs take {kind}, the same over the whole surface")
+                         f"{plugin} takes {kind} there, the same over the whole surface")
     if kind == "a number" and not isinstance(value, float | int):
         raise ValueError(f"{plugin}: property '{name}' must be a number (<float>), got "
                          f"{type(value).__name__} {value}")

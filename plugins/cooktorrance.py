@@ -13,8 +13,9 @@ differentiable. Properties:
     fresnel       str   exact | schlick                             (default exact)
     masking       str   vcavity | smith                             (default vcavity)
 
-The defaults are the notes' choices. The ambient colour `ka` that `lumo_whitted` asks
-for is `kd`.
+The defaults are the notes' choices; `kd`, `ks`, `roughness` and `eta` may each be a
+texture, read at the hit's `uv`. The ambient colour `ka` that `lumo_whitted` asks for
+is `kd`.
 
 Sampling is a mixture of cosine-weighted hemisphere sampling (the diffuse lobe) and
 sampling of the specular lobe by its distribution (`D (N.H)` for the half vector),
@@ -31,13 +32,14 @@ from lumo.models import cook_torrance as model
 from lumo.models import fresnel as fresnel_model
 from lumo.models import microfacet
 from lumo.plugins._mixture import base, shares
-from lumo.plugins._properties import choice, color, number
+from lumo.plugins._properties import choice, textured
 from lumo.plugins.protocol import Domain, Lobe
 
 _NAME = "lumo_cooktorrance"
 
 
 class CookTorranceBSDF(base()):
+    TEXTURED = {"kd": True, "ks": False, "roughness": False, "eta": False}
     # The image shows the specular lobe's weight as `ks F(eta)`.
     LOBES = (Lobe("diffuse", ("kd",)),
              Lobe("specular", ("ks",), shape=("roughness",), fresnel="eta", highlight=True))
@@ -52,10 +54,11 @@ class CookTorranceBSDF(base()):
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
-        self.kd = color(props, _NAME, "kd", 0.5)
-        self.ks = number(props, _NAME, "ks", 0.5, self.DOMAINS["ks"])
-        self.roughness = number(props, _NAME, "roughness", 0.2, self.DOMAINS["roughness"])
-        self.eta = number(props, _NAME, "eta", 1.5, self.DOMAINS["eta"])
+        self.kd = textured(props, _NAME, "kd", 0.5, self.DOMAINS["kd"], rgb=True)
+        self.ks = textured(props, _NAME, "ks", 0.5, self.DOMAINS["ks"], rgb=False)
+        self.roughness = textured(props, _NAME, "roughness", 0.2, self.DOMAINS["roughness"],
+                                  rgb=False)
+        self.eta = textured(props, _NAME, "eta", 1.5, self.DOMAINS["eta"], rgb=False)
         self.convention = choice(props, _NAME, "convention", "cook1982", model.CONVENTIONS)
         self.distribution = choice(props, _NAME, "distribution", "beckmann",
                                    microfacet.DISTRIBUTIONS)
@@ -65,21 +68,21 @@ class CookTorranceBSDF(base()):
 
     # The probability of sampling the specular lobe rather than the diffuse one. It is a
     # sampling heuristic only: any value in [0, 1] gives an unbiased estimate.
-    def _specular_probability(self, v):
-        weight_s = self.ks * fresnel_model.fresnel(v.z, self.eta, self.fresnel)
-        return shares([weight_s, dr.mean(self.kd)])[0]
+    def _specular_probability(self, v, p):
+        weight_s = p.ks * fresnel_model.fresnel(v.z, p.eta, self.fresnel)
+        return shares([weight_s, dr.mean(p.kd)])[0]
 
-    def _eval(self, v, l):
-        return model.cook_torrance(v, l, self.kd if self.diffuse_on else None,
-                                   self.ks if self.specular_on else None, self.roughness, self.eta,
+    def _eval(self, v, l, p):
+        return model.cook_torrance(v, l, p.kd if self.diffuse_on else None,
+                                   p.ks if self.specular_on else None, p.roughness, p.eta,
                                    self.convention, self.distribution, self.fresnel,
                                    self.masking)
 
-    def _sample_lobe(self, v, sample):
-        return model.sample_specular(v, self.roughness, sample, self.distribution)
+    def _sample_lobe(self, v, sample, p):
+        return model.sample_specular(v, p.roughness, sample, self.distribution)
 
-    def _lobe_pdf(self, v, l):
-        return model.specular_pdf(v, l, self.roughness, self.distribution)
+    def _lobe_pdf(self, v, l, p):
+        return model.specular_pdf(v, l, p.roughness, self.distribution)
 
     def traverse(self, callback):
         callback.put("kd", self.kd, mi.ParamFlags.Differentiable)

@@ -59,6 +59,11 @@ class SceneValues:
                 self.components += [Component(key, c) for c in range(3)]
             elif isinstance(value, mi.Float) and dr.width(value) == 1:
                 self.components.append(Component(key, None))
+            elif isinstance(self.params[0].properties[key][2], mi.Texture):
+                raise SceneError(
+                    f"parameter '{key}' is a texture's texels ({dr.width(value)} values); "
+                    f"lumo fits one value per parameter (Float or Color3f), not a "
+                    f"texture map", file=source)
             else:
                 raise SceneError(
                     f"parameter '{key}' is a {type(value).__name__} of width "

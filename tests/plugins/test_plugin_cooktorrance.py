@@ -59,7 +59,7 @@ def _wrong_pdf_plugins():
     class WrongRoughnessPdf(cls):
         # A normalised density of the wrong width: the lobe of roughness 1.1 m.
         def pdf(self, ctx, si, wo, active=True):
-            v, p = si.wi, self._specular_probability(si.wi)
+            v, p = si.wi, self._specular_probability(si.wi, self._at(si))
             pdf = (1.0 - p) * mi.warp.square_to_cosine_hemisphere_pdf(wo)
             pdf += p * model.specular_pdf(v, wo, 1.1 * self.roughness, self.distribution)
             return dr.select(active & (v.z > 0) & (wo.z > 0), pdf, 0.0)
@@ -67,7 +67,7 @@ def _wrong_pdf_plugins():
     class NoJacobianPdf(cls):
         # The density of the half vector, D cos, without the 1/(4 V.H) of the map H -> L.
         def pdf(self, ctx, si, wo, active=True):
-            v, p = si.wi, self._specular_probability(si.wi)
+            v, p = si.wi, self._specular_probability(si.wi, self._at(si))
             h, _ = model.half_vector(v, wo)
             pdf = (1.0 - p) * mi.warp.square_to_cosine_hemisphere_pdf(wo)
             pdf += p * microfacet.half_vector_pdf(h, self.roughness, self.distribution)
@@ -155,12 +155,10 @@ CASE = Case(
         BadProps("ks-negative", {"ks": -1.0}, "property 'ks' must be >= 0, got -1"),
         BadProps("kd-negative", {"kd": {"type": "rgb", "value": [0.1, -0.5, 0.2]}},
                  r"property 'kd' must be >= 0 in every channel, got \[0.1, -0.5, 0.2\]"),
-        BadProps("roughness-texture", {"roughness": {"type": "checkerboard"}},
-                 "property 'roughness' is a texture \\(Checkerboard\\); lumo's BSDFs take a "
-                 "number, the same over the whole surface"),
-        BadProps("kd-texture", {"kd": {"type": "checkerboard"}},
-                 "property 'kd' is a texture \\(Checkerboard\\); lumo's BSDFs take an RGB "
-                 "value or a number"),
+        BadProps("roughness-texels", {"roughness": {
+                     "type": "bitmap", "raw": True,
+                     "data": mi.TensorXf(np.array([[[0.0], [0.2]]], dtype=np.float32))}},
+                 "property 'roughness' must be > 0 in every texel, got texels from 0 to 0.2"),
         BadProps("ks-rgb", {"ks": {"type": "rgb", "value": [0.1, 0.2, 0.3]}},
                  "property 'ks' must be a number \\(<float>\\), got "),
         BadProps("convention", {"convention": "walter"},

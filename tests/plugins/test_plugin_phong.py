@@ -49,7 +49,7 @@ def _wrong_pdf_plugins():
     class WrongExponentPdf(phong_cls):
         # A normalised density of the wrong shape: the lobe of exponent 1.25 n.
         def pdf(self, ctx, si, wo, active=True):
-            v, p = si.wi, self._specular_probability(si.wi)
+            v, p = si.wi, self._specular_probability(si.wi, self._at(si))
             pdf = (1.0 - p) * mi.warp.square_to_cosine_hemisphere_pdf(wo)
             pdf += p * model.lobe_pdf(v, wo, 1.25 * self.n, self.lobe)
             return dr.select(active & (v.z > 0) & (wo.z > 0), pdf, 0.0)

@@ -1,0 +1,125 @@
+"""Textures on lumo's reflection BSDFs: `lumo_phong`'s `kd`, `ka`, `ks` and `n`, and
+`lumo_cooktorrance`'s `kd`, `ks`, `roughness` and `eta` take a Mitsuba texture, read
+at the hit's `uv`, as well as a number.
+
+1. A texture of one value everywhere renders the image of that constant, and a
+   checkerboard the constants of its two squares, each where its squares are.
+2. A textured scene traces once, and the trace gives `mi.render`'s image; its other
+   parameters fit, the texture held.
+3. A bitmap's texels are `mi.traverse`'s `<bsdf>.<property>.data`; texels outside the
+   property's domain are refused, naming the property; a fit of texels is refused (a
+   texture map is not one value). `lumo_hall` and `lumo_blend` take numbers only, and
+   refuse a texture by name.
+"""
+
+from __future__ import annotations
+
+import mitsuba as mi
+import numpy as np
+import pytest
+
+import lumo
+
+
+def _scene(bsdf: dict, width: int = 32) -> mi.Scene:
+    return mi.load_dict({
+        "type": "scene", "integrator": {"type": "lumo_whitted"},
+        "sensor": {"type": "orthographic",
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0],
+                                                              up=[0, 1, 0]),
+                   "sampler": {"type": "independent", "sample_count": 4},
+                   "film": {"type": "hdrfilm", "width": width, "height": width,
+                            "rfilter": {"type": "box"}}},
+        "mat": bsdf, "sphere": {"type": "sphere", "bsdf": {"type": "ref", "id": "mat"}},
+        "light": {"type": "point", "position": [2, 2, 4],
+                  "intensity": {"type": "rgb", "value": 25}}})
+
+
+def _bitmap(values) -> dict:
+    return {"type": "bitmap", "data": mi.TensorXf(np.asarray(values, dtype=np.float32)),
+            "raw": True}
+
+
+def _render(scene) -> np.ndarray:
+    return np.asarray(mi.render(scene, spp=4, seed=1), dtype=np.float64)
+
+
+CASES = {  # plugin: {property: (constant, texture of that constant)}
+    "lumo_phong": {"kd": ([0.3, 0.2, 0.1], np.full((4, 4, 3), [0.3, 0.2, 0.1])),
+                   "ka": ([0.1, 0.1, 0.1], np.full((4, 4, 3), 0.1)),
+                   "ks": (0.4, np.full((4, 4, 1), 0.4)),
+                   "n": (40.0, np.full((4, 4, 1), 40.0))},
+    "lumo_cooktorrance": {"kd": ([0.3, 0.2, 0.1], np.full((4, 4, 3), [0.3, 0.2, 0.1])),
+                          "ks": (0.6, np.full((4, 4, 1), 0.6)),
+                          "roughness": (0.2, np.full((4, 4, 1), 0.2)),
+                          "eta": (1.5, np.full((4, 4, 1), 1.5))},
+}
+
+
+def _value(v):
+    return {"type": "rgb", "value": v} if isinstance(v, list) else v
+
+
+@pytest.mark.parametrize("plugin,name", [(p, n) for p, c in CASES.items() for n in c])
+def test_a_uniform_texture_renders_as_its_constant(plugin, name):
+    constant, texels = CASES[plugin][name]
+    plain = _render(_scene({"type": plugin, name: _value(constant)}))
+    textured = _render(_scene({"type": plugin, name: _bitmap(texels)}))
+    np.testing.assert_allclose(textured, plain, rtol=1e-5, atol=1e-6)
+
+
+def test_a_checkerboard_renders_each_squares_constant_where_its_squares_are():
+    def checker(a, b):
+        return {"type": "checkerboard", "color0": {"type": "rgb", "value": a},
+                "color1": {"type": "rgb", "value": b}}
+
+    board = _render(_scene({"type": "lumo_phong", "kd": checker([0.1, 0.2, 0.3],
+                                                                [0.6, 0.5, 0.4])}))
+    first = _render(_scene({"type": "lumo_phong", "kd": {"type": "rgb",
+                                                         "value": [0.1, 0.2, 0.3]}}))
+    second = _render(_scene({"type": "lumo_phong", "kd": {"type": "rgb",
+                                                          "value": [0.6, 0.5, 0.4]}}))
+    # Every pixel wholly on one square is that square's constant; both squares show.
+    on_first = np.all(np.isclose(board, first, rtol=1e-5, atol=1e-6), axis=-1)
+    on_second = np.all(np.isclose(board, second, rtol=1e-5, atol=1e-6), axis=-1)
+    lit = np.any(first > 0, axis=-1)
+    assert on_first[lit].mean() > 0.3 and on_second[lit].mean() > 0.3
+    assert (on_first | on_second)[lit].mean() > 0.8  # the rest straddle an edge
+
+
+def test_a_textured_scene_traces_once_and_its_other_parameters_fit():
+    kd = _bitmap(np.random.default_rng(0).uniform(0.1, 0.6, (8, 8, 3)))
+    scene = _scene({"type": "lumo_cooktorrance", "kd": kd, "ks": 0.6, "roughness": 0.2})
+    renderer = lumo.Renderer([scene], ["mat.ks", "mat.roughness"], spp=4, seed=1)
+    assert renderer.traceable == [True]
+    truth = renderer.current_values()
+    target = renderer.render(truth)
+    np.testing.assert_allclose(target[0], _render(scene), rtol=1e-5, atol=1e-6)
+    # Gauss-Newton on the Jacobian from 20% off: the texture is held, ks and roughness
+    # come back.
+    x = truth * np.array([1.2, 0.8])
+    for _ in range(8):
+        image, jacobian = renderer.render_with_jacobian(x)
+        J = jacobian.reshape(-1, 2).astype(np.float64)
+        r = (image - target).reshape(-1).astype(np.float64)
+        x = x - np.linalg.lstsq(J, r, rcond=None)[0]
+    np.testing.assert_allclose(x, truth, rtol=1e-5)
+
+
+def test_a_bitmaps_texels_are_traversed_and_checked():
+    scene = _scene({"type": "lumo_phong", "ks": _bitmap(np.full((2, 2, 1), 0.4))})
+    params = mi.traverse(scene)
+    assert "mat.ks.data" in params.keys() and "mat.ks" not in params.keys()
+    with pytest.raises(RuntimeError, match=r"lumo_phong: property 'ks' must be >= 0 in every "
+                                           r"texel, got texels from -0.5 to 0.4"):
+        _scene({"type": "lumo_phong", "ks": _bitmap([[[0.4], [-0.5]]])})
+    with pytest.raises(lumo.SceneError, match=r"'mat.ks.data' is a texture's texels \(4 "
+                                              r"values\).*not a texture map"):
+        lumo.Renderer([scene], ["mat.ks.data"])
+
+
+@pytest.mark.parametrize("plugin", ["lumo_hall", "lumo_blend"])
+def test_the_bsdfs_without_textures_refuse_one_by_name(plugin):
+    with pytest.raises(RuntimeError, match=rf"{plugin}: property 'ks' is a texture "
+                                           rf"\(Checkerboard\); {plugin} takes a number"):
+        mi.load_dict({"type": plugin, "ks": {"type": "checkerboard"}})
