@@ -133,3 +133,19 @@ def ref_hall(v, l, kd, ks, n, kdt, kt, nt, eta):
     transmitted = kdt * -n_l + kt * np.where(n_ht > 0, np.abs(n_ht) ** nt, 0.0)
     value = np.where(n_l > 0, reflected, transmitted)
     return np.where((v[2] != 0) & (n_l != 0), value, 0.0)
+
+
+def central_difference(renderer, x, i, h, *, order: int = 4) -> np.ndarray:
+    """The central difference of `renderer`'s images in `x[i]` with step `h`, float64:
+    fourth order, `(8 (f(x + h) - f(x - h)) - (f(x + 2h) - f(x - 2h))) / 12 h`, or the
+    second-order `(f(x + h) - f(x - h)) / 2 h` (exact where the images are linear in
+    `x[i]`). The reference of the tests' Jacobians."""
+    def step(k):
+        xp, xm = np.array(x, dtype=np.float64), np.array(x, dtype=np.float64)
+        xp[i] += k * h
+        xm[i] -= k * h
+        return renderer.render(xp).astype(np.float64) - renderer.render(xm)
+
+    if order == 2:
+        return step(1) / (2 * h)
+    return (8 * step(1) - step(2)) / (12 * h)

@@ -21,6 +21,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from references import central_difference
 
 import lumo
 from lumo.fitting.problem import Problem
@@ -110,15 +111,7 @@ def test_a_builtin_bsdfs_jacobian_matches_central_differences(tmp_path, name):
     renderer, x = problem.renderer, problem.x_truth
     _, jacobian = renderer.render_with_jacobian(x)
     for i, component in enumerate(renderer.components):
-        step = 1e-2 * max(abs(x[i]), 0.1)
-
-        def difference(k, i=i, step=step):
-            hi, lo = x.copy(), x.copy()
-            hi[i] += k * step
-            lo[i] -= k * step
-            return renderer.render(hi).astype(np.float64) - renderer.render(lo)
-
-        fd = (8 * difference(1) - difference(2)) / (12 * step)
+        fd = central_difference(renderer, x, i, 1e-2 * max(abs(x[i]), 0.1))
         err = np.linalg.norm(jacobian[..., i] - fd) / np.linalg.norm(fd)
         # Measured 4e-6 to 1e-5 for each; a column 0.5% off fails.
         assert err < 1e-4, (component.label, err)

@@ -15,6 +15,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from references import central_difference
 
 import lumo
 from lumo.fitting.problem import Problem
@@ -42,16 +43,8 @@ def test_every_target_has_its_jacobian(sphere_spec):
         # fourth-order stencil at 1% of the value is below the rounding; a second-order
         # one errs by up to 5.7e-4 there from its h^2 term.
         linear = component.key == "mat.kd"
-        step = (0.5 if linear else 1e-2) * abs(x[i])
-
-        def difference(k, i=i, step=step):
-            hi, lo = x.copy(), x.copy()
-            hi[i] += k * step
-            lo[i] -= k * step
-            return renderer.render(hi).astype(np.float64) - renderer.render(lo)
-
-        fd = (difference(1) / (2 * step) if linear
-              else (8 * difference(1) - difference(2)) / (12 * step))
+        fd = central_difference(renderer, x, i, (0.5 if linear else 1e-2) * abs(x[i]),
+                                order=2 if linear else 4)
         for target in range(len(spec.targets)):
             # In the 2-norm over the image, for the same reason.
             scale = np.linalg.norm(fd[target])

@@ -19,6 +19,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from references import central_difference
 
 import lumo
 from lumo.fitting.problem import Problem
@@ -42,15 +43,7 @@ def test_the_jacobian_through_render_forward_matches_central_differences(root, i
     image, jacobian = renderer.render_with_jacobian(x)
     np.testing.assert_array_equal(image, renderer.render(x))
     for i in range(renderer.size):
-        step = 1e-2 * abs(x[i])
-
-        def difference(k, i=i, step=step):
-            hi, lo = x.copy(), x.copy()
-            hi[i] += k * step
-            lo[i] -= k * step
-            return renderer.render(hi).astype(np.float64) - renderer.render(lo)
-
-        fd = (8 * difference(1) - difference(2)) / (12 * step)
+        fd = central_difference(renderer, x, i, 1e-2 * abs(x[i]))
         err = np.linalg.norm(jacobian[..., i] - fd) / np.linalg.norm(fd)
         print(f"{integrator} {renderer.components[i].label}: {err:.1e}")
         # Measured 1.2e-5 (ks) and 1.1e-5 (roughness) for both; a column 0.5% off fails.

@@ -5,6 +5,7 @@ import re
 import drjit as dr
 import numpy as np
 import pytest
+from references import central_difference
 
 import lumo
 
@@ -43,18 +44,6 @@ def differences(renderer):
     as the Jacobian."""
     return np.stack([central_difference(renderer, X, i, STEP * max(1.0, abs(X[i])))
                      for i in range(renderer.size)], axis=-1)
-
-
-def central_difference(renderer, x, i, h):
-    """The fourth-order central difference of the images in `x[i]`, step `h`:
-    `(8 (f(x + h) - f(x - h)) - (f(x + 2h) - f(x - 2h))) / 12 h`, float64."""
-    def step(k):
-        xp, xm = x.copy(), x.copy()
-        xp[i] += k * h
-        xm[i] -= k * h
-        return renderer.render(xp).astype(np.float64) - renderer.render(xm)
-
-    return (8 * step(1) - step(2)) / (12 * h)
 
 
 def check_jacobian(components, jacobian, differences):
