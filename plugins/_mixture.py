@@ -57,6 +57,26 @@ def shares(weights):
     return [dr.select(ok, w / safe_total, 0.0) for w in weights]
 
 
+def parameters_at(bsdf, si):
+    """The properties of `bsdf.TEXTURED` (name -> whether it is RGB) at the hit `si`: a
+    texture evaluated at its `uv`, a constant as it is."""
+    values = {}
+    for name, rgb in bsdf.TEXTURED.items():
+        value = getattr(bsdf, name)
+        if isinstance(value, mi.Texture):
+            value = value.eval(si) if rgb else value.eval_1(si)
+        values[name] = value
+    return types.SimpleNamespace(**values)
+
+
+def interaction(bsdf) -> tuple[str, ...] | None:
+    """The interaction's fields `bsdf` reads: the whole interaction (None) where one of
+    its `TEXTURED` properties is a texture (a bitmap reads `uv`, other textures other
+    fields), else `INTERACTION`."""
+    textured = any(isinstance(getattr(bsdf, name), mi.Texture) for name in bsdf.TEXTURED)
+    return None if textured else INTERACTION
+
+
 def base():
     """The mixture base class for the active variant."""
     return _base(mi.variant())
@@ -85,15 +105,7 @@ def _base(variant: str):
             self.diffuse_on = self.specular_on = True
 
         def _at(self, si):
-            """The parameters of `TEXTURED` at the hit `si`: a texture evaluated at its
-            `uv`, a constant as it is."""
-            values = {}
-            for name, rgb in self.TEXTURED.items():
-                value = getattr(self, name)
-                if isinstance(value, mi.Texture):
-                    value = value.eval(si) if rgb else value.eval_1(si)
-                values[name] = value
-            return types.SimpleNamespace(**values)
+            return parameters_at(self, si)
 
         def _pdf(self, v, l, p_specular, p):
             pdf = mi.warp.square_to_cosine_hemisphere_pdf(l)
@@ -159,9 +171,6 @@ def _base(variant: str):
             if not keys or "ks" in keys:
                 self.specular_on = in_use(self.ks)
             if not keys:
-                # A texture may read any field of the interaction (a bitmap its `uv`).
-                textured = any(isinstance(getattr(self, name), mi.Texture)
-                               for name in self.TEXTURED)
-                self.INTERACTION = None if textured else INTERACTION
+                self.INTERACTION = interaction(self)
 
     return DiffuseSpecularMixture

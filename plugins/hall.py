@@ -13,14 +13,15 @@ A thin class over `lumo.models.hall`. Properties, all differentiable in `mi.trav
     eta         float the object's index over its surroundings', > 0   (default 1.5)
     ka          RGB   ambient colour K_a                               (default: kd)
 
-The defaults make clear glass. Six components, all two-sided: diffuse and glossy
-reflection (`K_ds`, `K_s`), diffuse and glossy transmission (`K_dt`, `K_t`, lights
-on the far side), and the delta reflection `S` and delta transmission `T`; under total
-internal reflection `T`'s weight goes to `S`. `eval` and `pdf` cover the smooth
-components; `sample` chooses a component with probability proportional to its weight
-(`mean(kd)`, `ks`, `mean(kdt)`, `kt`, `K_s'`, `K_t'`) among those the context enables,
-and with probability 1 when the context enables one alone (how `lumo_whitted` asks for
-`S` and `T`). The sampled `T` is attached to `eta`.
+Each may be a texture, read at the hit's `uv`. The defaults make clear glass. Six
+components, all two-sided: diffuse and glossy reflection (`K_ds`, `K_s`), diffuse and
+glossy transmission (`K_dt`, `K_t`, lights on the far side), and the delta reflection
+`S` and delta transmission `T`; under total internal reflection `T`'s weight goes to
+`S`. `eval` and `pdf` cover the smooth components; `sample` chooses a component with
+probability proportional to its weight (`mean(kd)`, `ks`, `mean(kdt)`, `kt`, `K_s'`,
+`K_t'`) among those the context enables, and with probability 1 when the context enables
+one alone (how `lumo_whitted` asks for `S` and `T`). The sampled `T` is attached to
+`eta`.
 
 Attributes for `lumo_whitted`: `ka` (RGB) and `transmittance` (float, `K_t'`: the
 filter of a shadow ray that crosses the surface, which Hall lets pass unbent).
@@ -33,8 +34,8 @@ import mitsuba as mi
 
 from lumo.models import hall as model
 from lumo.models.phong import lobe_pdf, sample_lobe
-from lumo.plugins._mixture import INTERACTION, shares
-from lumo.plugins._properties import color, number
+from lumo.plugins._mixture import INTERACTION, interaction, parameters_at, shares
+from lumo.plugins._properties import textured
 from lumo.plugins.protocol import Domain, Lobe
 
 _NAME = "lumo_hall"
@@ -53,6 +54,9 @@ _SMOOTH = 4  # the first four are smooth
 
 class HallBSDF(mi.BSDF):
     INTERACTION = INTERACTION
+    # Each may be a texture, read at the hit's `uv` (name -> whether it is RGB).
+    TEXTURED = {"kd": True, "ks": False, "n": False, "kdt": True, "kt": False, "nt": False,
+                "ks_mirror": False, "kt_refract": False, "eta": False, "ka": True}
     LOBES = (Lobe("diffuse", ("kd",)),
              Lobe("specular", ("ks",), shape=("n",), highlight=True),
              Lobe("diffuse transmission", ("kdt",)),
@@ -76,16 +80,13 @@ class HallBSDF(mi.BSDF):
 
     def __init__(self, props: mi.Properties):
         mi.BSDF.__init__(self, props)
-        self.kd = color(props, _NAME, "kd", 0.0)
-        self.ks = number(props, _NAME, "ks", 0.0, self.DOMAINS["ks"])
-        self.n = number(props, _NAME, "n", 50.0, self.DOMAINS["n"])
-        self.kdt = color(props, _NAME, "kdt", 0.0)
-        self.kt = number(props, _NAME, "kt", 0.0, self.DOMAINS["kt"])
-        self.nt = number(props, _NAME, "nt", 50.0, self.DOMAINS["nt"])
-        self.ks_mirror = number(props, _NAME, "ks_mirror", 0.1, self.DOMAINS["ks_mirror"])
-        self.kt_refract = number(props, _NAME, "kt_refract", 0.9, self.DOMAINS["kt_refract"])
-        self.eta = number(props, _NAME, "eta", 1.5, self.DOMAINS["eta"])
-        self.ka = color(props, _NAME, "ka", 0.0) if "ka" in props else None
+        defaults = {"kd": 0.0, "ks": 0.0, "n": 50.0, "kdt": 0.0, "kt": 0.0, "nt": 50.0,
+                    "ks_mirror": 0.1, "kt_refract": 0.9, "eta": 1.5, "ka": 0.0}
+        for name, rgb in self.TEXTURED.items():
+            value = None if name == "ka" and "ka" not in props else textured(
+                props, _NAME, name, defaults[name], self.DOMAINS[name], rgb=rgb)
+            setattr(self, name, value)
+        self.INTERACTION = interaction(self)
         self.m_components = [lobe | _SIDES for lobe in _LOBES]
         flags = 0
         for component in self.m_components:
@@ -93,42 +94,43 @@ class HallBSDF(mi.BSDF):
         self.m_flags = flags
 
     # ------------------------------------------------------------------ the smooth part
-    def _smooth_terms(self, v, l, enabled):
-        """The enabled smooth lobes' sum, cosine weighted (`model.hall` when all are)."""
-        v_side, l_side, eta_rel = model.viewer_side(v, l, self.eta)
+    def _smooth_terms(self, v, l, enabled, q):
+        """The enabled smooth lobes' sum, cosine weighted (`model.hall` when all are),
+        with the parameters `q` at the hit (`parameters_at`)."""
+        v_side, l_side, eta_rel = model.viewer_side(v, l, q.eta)
         value = mi.Color3f(0.0)
         if enabled[0]:
-            value += model.diffuse_reflection(l_side, self.kd)
+            value += model.diffuse_reflection(l_side, q.kd)
         if enabled[1]:
-            value += model.specular_highlight(v_side, l_side, self.ks, self.n)
+            value += model.specular_highlight(v_side, l_side, q.ks, q.n)
         if enabled[2]:
-            value += model.diffuse_transmission(l_side, self.kdt)
+            value += model.diffuse_transmission(l_side, q.kdt)
         if enabled[3]:
-            value += model.transmitted_highlight(v_side, l_side, self.kt, self.nt, eta_rel)
+            value += model.transmitted_highlight(v_side, l_side, q.kt, q.nt, eta_rel)
         return dr.select(v.z != 0.0, value, 0.0)
 
-    def _probabilities(self, v, enabled):
+    def _probabilities(self, v, enabled, q):
         """The probability of choosing each lobe, and the delta directions' data."""
         s, w_s, t, w_t, refracts, eta_rel = model.delta_directions(
-            v, self.ks_mirror, self.kt_refract, self.eta)
+            v, q.ks_mirror, q.kt_refract, q.eta)
         if sum(enabled) == 1:
             # One lobe alone: always it (T only where it exists), whatever its weight,
             # so that a zero weight still carries its derivative.
             weights = [mi.Float(1.0 if on else 0.0) for on in enabled]
             weights[5] = dr.select(refracts, weights[5], 0.0)
         else:
-            weights = [dr.mean(self.kd), self.ks, dr.mean(self.kdt), self.kt, w_s, w_t]
+            weights = [dr.mean(q.kd), q.ks, dr.mean(q.kdt), q.kt, w_s, w_t]
             weights = [w if on else mi.Float(0.0) for w, on in zip(weights, enabled, strict=True)]
         return shares(weights), (s, w_s, t, w_t, eta_rel)
 
-    def _smooth_pdf(self, v, l, p):
-        v_side, l_side, eta_rel = model.viewer_side(v, l, self.eta)
+    def _smooth_pdf(self, v, l, p, q):
+        v_side, l_side, eta_rel = model.viewer_side(v, l, q.eta)
         above = l_side.z > 0.0
         l_below = mi.Vector3f(l_side.x, l_side.y, -l_side.z)
         cosine = mi.warp.square_to_cosine_hemisphere_pdf
-        pdf = dr.select(above, p[0] * cosine(l_side) + p[1] * lobe_pdf(v_side, l_side, self.n),
+        pdf = dr.select(above, p[0] * cosine(l_side) + p[1] * lobe_pdf(v_side, l_side, q.n),
                         p[2] * cosine(l_below)
-                        + p[3] * model.transmitted_highlight_pdf(v_side, l_side, self.nt, eta_rel))
+                        + p[3] * model.transmitted_highlight_pdf(v_side, l_side, q.nt, eta_rel))
         return dr.select((v.z != 0.0) & (l.z != 0.0), pdf, 0.0)
 
     def _enabled(self, ctx):
@@ -136,9 +138,9 @@ class HallBSDF(mi.BSDF):
 
     # ------------------------------------------------------------------- BSDF interface
     def sample(self, ctx, si, sample1, sample2, active=True):
-        v = si.wi
+        v, q = si.wi, parameters_at(self, si)
         enabled = self._enabled(ctx)
-        p, (s, w_s, t, w_t, eta_rel) = self._probabilities(v, enabled)
+        p, (s, w_s, t, w_t, eta_rel) = self._probabilities(v, enabled, q)
         # The lobe: the first whose cumulative probability exceeds sample1.
         lobe = mi.UInt32(0)
         cumulative = mi.Float(0.0)
@@ -149,8 +151,8 @@ class HallBSDF(mi.BSDF):
         side = dr.select(v.z < 0.0, -1.0, 1.0)
         v_side = mi.Vector3f(v.x, v.y, side * v.z)
         cosine = mi.warp.square_to_cosine_hemisphere(sample2)
-        l_glossy = sample_lobe(v_side, self.n, sample2, "half")
-        l_transmitted, transmits = model.sample_transmitted_highlight(v_side, self.nt,
+        l_glossy = sample_lobe(v_side, q.n, sample2, "half")
+        l_transmitted, transmits = model.sample_transmitted_highlight(v_side, q.nt,
                                                                       eta_rel, sample2)
         l_side = dr.select(lobe == 0, cosine, l_glossy)
         l_side = dr.select(lobe == 2, mi.Vector3f(cosine.x, cosine.y, -cosine.z), l_side)
@@ -160,7 +162,7 @@ class HallBSDF(mi.BSDF):
         wo = dr.select(lobe == 4, s, dr.select(lobe == 5, t, l_smooth))
 
         p_delta = dr.select(lobe == 4, p[4], p[5])
-        pdf_smooth = self._smooth_pdf(v, wo, p)
+        pdf_smooth = self._smooth_pdf(v, wo, p, q)
         bs = dr.zeros(mi.BSDFSample3f)
         bs.wo = wo
         bs.pdf = dr.select(is_delta, p_delta, pdf_smooth)
@@ -178,7 +180,7 @@ class HallBSDF(mi.BSDF):
         # the weight's derivatives divide by pdf^2, which overflows float32.
         valid = active & (v.z != 0.0) & (bs.pdf > 1e-20) & dr.select(is_delta, True, lands)
         value = dr.select(is_delta, mi.Color3f(dr.select(lobe == 4, w_s, w_t)),
-                          self._smooth_terms(v, wo, enabled))
+                          self._smooth_terms(v, wo, enabled, q))
         weight = value / dr.select(valid, bs.pdf, 1.0)
         bs.pdf = dr.select(valid, bs.pdf, 0.0)
         return bs, dr.select(valid, weight, 0.0)
@@ -187,35 +189,39 @@ class HallBSDF(mi.BSDF):
         enabled = self._enabled(ctx)[:_SMOOTH]
         if not any(enabled):
             return mi.Color3f(0.0)
-        return dr.select(active, self._smooth_terms(si.wi, wo, enabled), 0.0)
+        return dr.select(active, self._smooth_terms(si.wi, wo, enabled,
+                                                    parameters_at(self, si)), 0.0)
 
     def pdf(self, ctx, si, wo, active=True):
-        p, _ = self._probabilities(si.wi, self._enabled(ctx))
-        return dr.select(active, self._smooth_pdf(si.wi, wo, p), 0.0)
+        q = parameters_at(self, si)
+        p, _ = self._probabilities(si.wi, self._enabled(ctx), q)
+        return dr.select(active, self._smooth_pdf(si.wi, wo, p, q), 0.0)
 
     def eval_pdf(self, ctx, si, wo, active=True):
         return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
 
     def eval_diffuse_reflectance(self, si, active=True):
-        return self.kd
+        return parameters_at(self, si).kd
 
     def eval_attribute_1(self, name, si, active=True):
         # `transmittance` filters a shadow ray crossing the surface (`lumo_whitted`).
+        q = parameters_at(self, si)
         if name in ("transmittance", "kt_refract"):
-            return self.kt_refract
+            return q.kt_refract
         if name == "ks_mirror":
-            return self.ks_mirror
+            return q.ks_mirror
         if name == "eta":
-            return self.eta
+            return q.eta
         return mi.Float(0.0)
 
     def eval_attribute_3(self, name, si, active=True):
+        q = parameters_at(self, si)
         if name == "ka":
-            return self.kd if self.ka is None else self.ka
+            return q.kd if self.ka is None else q.ka
         if name == "kd":
-            return self.kd
+            return q.kd
         if name == "kdt":
-            return self.kdt
+            return q.kdt
         return mi.Color3f(0.0)
 
     def has_attribute(self, name, active=True):

@@ -320,26 +320,29 @@ class Renderer:
         for i, scene in enumerate(self.scenes):
             values = [dr.opaque(mi.Float, float(v)) for v in x]
             traced = self.traced(i) if self.traceable[i] else None
-            if (traced is not None and self.freeze and traced.sampler is None
-                    and not isinstance(traced.shader, mi.BSDF)):
-                developed = frozen_call(self._frozen_pass(i), values, traced.packed(),
-                                        scene, keep=self.values.replaced(i))
+            frozen = (traced is not None and self.freeze and traced.sampler is None
+                      and not isinstance(traced.shader, mi.BSDF))
+            if traced is None and not isinstance(scene.integrator(), TraceOnce):
+                developed = self._render_forward(i, x, seed)
+            elif i in self._one_by_one:
+                developed = self._tangents_one_by_one(i, x, seed, traced)
             else:
-                if traced is None and not isinstance(scene.integrator(), TraceOnce):
-                    developed = self._render_forward(i, x, seed)
-                elif i in self._one_by_one:
-                    developed = self._tangents_one_by_one(i, x, seed, traced)
-                else:
-                    try:
+                try:
+                    if frozen:
+                        developed = frozen_call(self._frozen_pass(i), values,
+                                                traced.packed(), scene,
+                                                keep=self.values.replaced(i))
+                    else:
                         developed = self._fused(i, values, seed, traced)
-                    except RuntimeError as exc:
-                        if "isolate_grad" not in str(exc):
-                            raise
-                        # A BSDF that derives members from a fitted value when the scene
-                        # is updated (roughplastic's sampling weight from its diffuse
-                        # reflectance): its calls are isolated from the edges to them.
-                        self._one_by_one.add(i)
-                        developed = self._tangents_one_by_one(i, x, seed, traced)
+                except RuntimeError as exc:
+                    if not _isolated(exc):
+                        raise
+                    # A pass whose BSDF calls are isolated from edges to what the scene
+                    # derives from a fitted value when it is updated (roughplastic's
+                    # sampling weight from its diffuse reflectance; a textured BSDF
+                    # called through a pointer): a pass per component instead.
+                    self._one_by_one.add(i)
+                    developed = self._tangents_one_by_one(i, x, seed, traced)
             # The scene keeps plain values (a frozen pass left those of its recording).
             self.values.assign(values, only=i)
             image, jacobian = split_channels(developed, self.size)
@@ -448,6 +451,16 @@ def _shade_forward(scene: mi.Scene, traced, leaves):
         return develop_with_tangents(scene.sensors()[0].film(), L, leaves, traced.valid,
                                      traced.weight, traced.pos, traced.wavelengths,
                                      traced.spp)
+
+
+def _isolated(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it: a frozen function's recording) is Dr.Jit's
+    refusal to propagate derivatives into an isolated scope (`dr.isolate_grad`)."""
+    while exc is not None:
+        if "isolate_grad" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _differentiable(scene: mi.Scene, *, any_integrator: bool = False, file=None):

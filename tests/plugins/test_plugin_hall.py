@@ -66,9 +66,9 @@ def _wrong_jacobian():
     hall_cls = type(_bsdf())
 
     class WrongJacobian(hall_cls):
-        def _smooth_pdf(self, v, l, p):
-            pdf = super()._smooth_pdf(v, l, p)
-            return dr.select(v.z * l.z < 0, pdf / dr.square(self.eta), pdf)
+        def _smooth_pdf(self, v, l, p, q):
+            pdf = super()._smooth_pdf(v, l, p, q)
+            return dr.select(v.z * l.z < 0, pdf / dr.square(q.eta), pdf)
 
     mi.register_bsdf("lumo_hall_test_wrong_jacobian", lambda props: WrongJacobian(props))
     return "lumo_hall_test_wrong_jacobian"

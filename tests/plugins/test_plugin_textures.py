@@ -1,6 +1,7 @@
-"""Textures on lumo's reflection BSDFs: `lumo_phong`'s `kd`, `ka`, `ks` and `n`, and
-`lumo_cooktorrance`'s `kd`, `ks`, `roughness` and `eta` take a Mitsuba texture, read
-at the hit's `uv`, as well as a number.
+"""Textures on lumo's BSDFs: `lumo_phong`'s `kd`, `ka`, `ks` and `n`,
+`lumo_cooktorrance`'s `kd`, `ks`, `roughness` and `eta`, and every coefficient, exponent
+and `eta` of `lumo_hall` take a Mitsuba texture, read at the hit's `uv`, as well as a
+number.
 
 1. A texture of one value everywhere renders the image of that constant, and a
    checkerboard the constants of its two squares, each where its squares are.
@@ -8,8 +9,8 @@ at the hit's `uv`, as well as a number.
    parameters fit, the texture held.
 3. A bitmap's texels are `mi.traverse`'s `<bsdf>.<property>.data`; texels outside the
    property's domain are refused, naming the property; a fit of texels is refused (a
-   texture map is not one value). `lumo_hall` and `lumo_blend` take numbers only, and
-   refuse a texture by name.
+   texture map is not one value). `lumo_blend` takes numbers only, and refuses a
+   texture by name.
 """
 
 from __future__ import annotations
@@ -23,7 +24,10 @@ import lumo
 
 def _scene(bsdf: dict, width: int = 32) -> mi.Scene:
     return mi.load_dict({
-        "type": "scene", "integrator": {"type": "lumo_whitted"},
+        # An ambient light for ka; a light behind the sphere for lumo_hall's
+        # transmitted lobes.
+        "type": "scene", "integrator": {"type": "lumo_whitted",
+                                        "ambient": {"type": "rgb", "value": [0.5, 0.5, 0.5]}},
         "sensor": {"type": "orthographic",
                    "to_world": mi.ScalarTransform4f().look_at(origin=[0, 0, 5], target=[0, 0, 0],
                                                               up=[0, 1, 0]),
@@ -31,8 +35,15 @@ def _scene(bsdf: dict, width: int = 32) -> mi.Scene:
                    "film": {"type": "hdrfilm", "width": width, "height": width,
                             "rfilter": {"type": "box"}}},
         "mat": bsdf, "sphere": {"type": "sphere", "bsdf": {"type": "ref", "id": "mat"}},
+        # A backdrop, which the mirror and refracted rays of lumo_hall reach.
+        "backdrop": {"type": "rectangle", "to_world": mi.ScalarTransform4f().translate(
+            [0, 0, -2]) @ mi.ScalarTransform4f().scale(4), "bsdf": {
+                "type": "lumo_phong", "kd": {"type": "rgb", "value": [0.5, 0.5, 0.5]},
+                "ks": 0.0}},
         "light": {"type": "point", "position": [2, 2, 4],
-                  "intensity": {"type": "rgb", "value": 25}}})
+                  "intensity": {"type": "rgb", "value": 25}},
+        "back": {"type": "point", "position": [0.5, 0.5, -1.6],
+                 "intensity": {"type": "rgb", "value": 2}}})
 
 
 def _bitmap(values) -> dict:
@@ -53,7 +64,21 @@ CASES = {  # plugin: {property: (constant, texture of that constant)}
                           "ks": (0.6, np.full((4, 4, 1), 0.6)),
                           "roughness": (0.2, np.full((4, 4, 1), 0.2)),
                           "eta": (1.5, np.full((4, 4, 1), 1.5))},
+    "lumo_hall": {"kd": ([0.3, 0.2, 0.1], np.full((4, 4, 3), [0.3, 0.2, 0.1])),
+                  "ks": (0.3, np.full((4, 4, 1), 0.3)),
+                  "n": (30.0, np.full((4, 4, 1), 30.0)),
+                  "kdt": ([0.1, 0.2, 0.1], np.full((4, 4, 3), [0.1, 0.2, 0.1])),
+                  "kt": (0.4, np.full((4, 4, 1), 0.4)),
+                  "nt": (20.0, np.full((4, 4, 1), 20.0)),
+                  "ks_mirror": (0.2, np.full((4, 4, 1), 0.2)),
+                  "kt_refract": (0.7, np.full((4, 4, 1), 0.7)),
+                  "eta": (1.4, np.full((4, 4, 1), 1.4)),
+                  "ka": ([0.1, 0.1, 0.1], np.full((4, 4, 3), 0.1))},
 }
+
+
+# The other properties of each case: lumo_hall's lobes are off by default.
+BASE = {"lumo_hall": {"ks": 0.3, "kt": 0.4}}
 
 
 def _value(v):
@@ -63,9 +88,13 @@ def _value(v):
 @pytest.mark.parametrize("plugin,name", [(p, n) for p, c in CASES.items() for n in c])
 def test_a_uniform_texture_renders_as_its_constant(plugin, name):
     constant, texels = CASES[plugin][name]
-    plain = _render(_scene({"type": plugin, name: _value(constant)}))
-    textured = _render(_scene({"type": plugin, name: _bitmap(texels)}))
+    base = {"type": plugin, **BASE.get(plugin, {})}
+    plain = _render(_scene({**base, name: _value(constant)}))
+    textured = _render(_scene({**base, name: _bitmap(texels)}))
     np.testing.assert_allclose(textured, plain, rtol=1e-5, atol=1e-6)
+    # The property shows in the image: another constant renders another image.
+    other = [0.8 * c for c in constant] if isinstance(constant, list) else 0.8 * constant
+    assert np.abs(_render(_scene({**base, name: _value(other)})) - plain).max() > 1e-3
 
 
 def test_a_checkerboard_renders_each_squares_constant_where_its_squares_are():
@@ -118,7 +147,7 @@ def test_a_bitmaps_texels_are_traversed_and_checked():
         lumo.Renderer([scene], ["mat.ks.data"])
 
 
-@pytest.mark.parametrize("plugin", ["lumo_hall", "lumo_blend"])
+@pytest.mark.parametrize("plugin", ["lumo_blend"])
 def test_the_bsdfs_without_textures_refuse_one_by_name(plugin):
     with pytest.raises(RuntimeError, match=rf"{plugin}: property 'ks' is a texture "
                                            rf"\(Checkerboard\); {plugin} takes a number"):
