@@ -161,7 +161,7 @@ def _misfit(problem: Problem, x) -> str | None:
     the fit stopped elsewhere (a local minimum, a start outside the basin)."""
     spec = problem.spec
     if (not all(t.synthetic for t in spec.targets) or spec.render.reseed
-            or spec.render.target_spp is not None or spec.render.target_seed is not None):
+            or not spec.render.own_samples):
         return None
     residuals = problem.residual_numpy(x)
     if residuals.size == 0:

@@ -110,7 +110,7 @@ class Problem:
         `target_spp` or `target_seed`, with those, by the scene's own sampler."""
         r, render = self.renderer, self.spec.render
         r.values.assign_vector(self.x_truth)
-        if render.target_spp is None and render.target_seed is None:
+        if render.own_samples:
             return r.render_all()
         return r.render_all(spp=render.target_spp or r.spp,
                             seed=r.seed if render.target_seed is None else render.target_seed)
@@ -181,13 +181,14 @@ class Problem:
         result = covariance(jacobian, residuals, self.labels, scales=scales, clusters=clusters)
         render = self.spec.render
         if render.reseed or (all(t.synthetic for t in self.spec.targets)
-                             and render.target_spp is None and render.target_seed is None):
+                             and render.own_samples):
             # New samples at every evaluation: no fixed draw to measure; targets
             # rendered with the fit's own samples: its noise is theirs, and cancels.
             return result
         # The fit's own noise: its residuals' change to another draw of its samples.
+        images = self.renderer.render(x)  # the Jacobian's pass left them cached
         redrawn = self.renderer.render_redrawn(x, seed=_other_seed(self.renderer.seed))
-        difference = (self.sqrt_w[:, None, None, None] * (redrawn - self.renderer.render(x)))
+        difference = self.sqrt_w[:, None, None, None] * (redrawn - images)
         return own_noise(result, jacobian, difference[self.masks], pixels, scales)
 
     def parameters_json(self, x, uncertainty=None) -> dict:

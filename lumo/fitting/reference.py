@@ -23,8 +23,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SpecError
-from lumo.plugins.protocol import TraceOnce
-from lumo.render.renderer import render_drawn_by, sampler_plugin
+from lumo.render.renderer import own_sampler, render_drawn_by
 from lumo.render.scene import load_scene, set_resolution
 
 _COMMENT = re.compile(r"<!--.*?-->", re.DOTALL)
@@ -54,10 +53,10 @@ def render_reference(spec, target, shape, *, field: str | None = None) -> np.nda
     if render.resolution is not None:
         set_resolution(mi.traverse(scene), render.resolution, path)
     seed = render.seed if render.target_seed is None else render.target_seed
-    sampler = spec.render.fit_sampler(spec.solver.method)
-    if (render.target_spp is None and render.target_seed is None and sampler is not None
-            and isinstance(scene.integrator(), TraceOnce)):
-        image = render_drawn_by(scene, seed, render.spp, sampler_plugin(sampler, render.spp))
+    sampler = (own_sampler([scene], render.fit_sampler(spec.solver.method), render.spp)
+               if render.own_samples else None)
+    if sampler is not None:
+        image = render_drawn_by(scene, seed, sampler.sample_count(), sampler)
     else:
         image = mi.render(scene, spp=render.target_spp or render.spp, seed=seed)
     dr.eval(image)

@@ -155,6 +155,12 @@ class RenderSpec:
     target_seed: int | None = None
     sampler: str = "auto"
 
+    @property
+    def own_samples(self) -> bool:
+        """Whether synthetic and reference targets are rendered with the fit's own
+        samples (neither `target_spp` nor `target_seed` given)."""
+        return self.target_spp is None and self.target_seed is None
+
     def fit_sampler(self, method: str) -> str | None:
         """The sampler plugin that draws a fit's own samples with `method`, or None:
         the scene's."""

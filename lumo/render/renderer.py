@@ -51,7 +51,7 @@ from lumo.render.scene import load_scene, set_resolution
 from lumo.render.sums import ResidualSums
 from lumo.render.values import Component, SceneValues
 
-__all__ = ["Component", "Renderer", "Traces", "render_drawn_by", "sampler_plugin"]
+__all__ = ["Component", "Renderer", "Traces", "own_sampler", "render_drawn_by"]
 
 
 class Traces:
@@ -140,10 +140,8 @@ class Renderer:
         self.spp = int(spp)
         self.seed = int(seed)
         self.reseed = bool(reseed)
-        self.sampler = None
-        if sampler is not None and all(isinstance(s.integrator(), TraceOnce)
-                                       for s in self.scenes):
-            self.sampler = sampler_plugin(sampler, self.spp)
+        self.sampler = own_sampler(self.scenes, sampler, self.spp)
+        if self.sampler is not None:
             # A sampler that takes squares (ldsampler, stratified) draws more samples.
             self.spp = self.sampler.sample_count()
         self.sampler_name = sampler if self.sampler is not None else None
@@ -403,8 +401,7 @@ class Renderer:
         `prb`'s replay of the paths, naive forward AD through `path` and `direct`): a
         primal render, then one forward render per component, whose key's value
         carries the tangent of that component alone."""
-        scene = self.scenes[i]
-        integrator = _differentiable(scene, any_integrator=True)
+        scene, integrator = self.scenes[i], self.scenes[i].integrator()
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         self.values.assign(values, only=i)
         with dr.suspend_grad():
@@ -478,12 +475,17 @@ def _differentiable(scene: mi.Scene, *, any_integrator: bool = False, file=None)
     return integrator
 
 
-def sampler_plugin(name: str, spp: int) -> mi.Sampler:
-    """Mitsuba's sampler plugin `name` with `spp` samples per pixel (which it may round).
+def own_sampler(scenes: Sequence[mi.Scene], name: str | None, spp: int) -> mi.Sampler | None:
+    """The sampler that draws a renderer's own samples in `scenes`: Mitsuba's sampler
+    plugin `name` with `spp` samples per pixel (which it may round), where every scene's
+    integrator is lumo's (`TraceOnce`; Mitsuba's draw from the sensor's sampler), else
+    None: each scene's own.
 
     Raises:
         ValueError: Mitsuba has no such sampler.
     """
+    if name is None or not all(isinstance(s.integrator(), TraceOnce) for s in scenes):
+        return None
     try:
         return mi.load_dict({"type": name, "sample_count": spp})
     except RuntimeError as exc:
