@@ -15,7 +15,7 @@ import numpy as np
 
 from lumo.fitting.problem import Problem
 from lumo.plugins import protocol
-from lumo.render.analysis import fitted_bsdf
+from lumo.render.analysis import fitted_bsdf, sample_reach
 
 ILL_CONDITIONED = 1e7  # condition number of the column-scaled Jacobian
 
@@ -183,11 +183,13 @@ WHITE_BELOW = 0.3
 
 def neighbour_correlation(problem: Problem, x) -> float | None:
     """The correlation of the residuals of horizontally neighbouring pixels (both
-    kept), over every target and channel; None where the residuals are 0."""
+    kept) that share no camera sample (`sample_reach` apart: adjacent under a box
+    filter), over every target and channel; None where the residuals are 0."""
+    lag = sample_reach(problem.renderer.scenes[0])
     r = problem.sqrt_w[:, None, None, None] * (problem.renderer.render(x) - problem.targets)
     r = np.where(problem.masks, r, 0.0)
-    both = problem.masks[:, :, 1:] & problem.masks[:, :, :-1]
-    left, right = r[:, :, :-1][both], r[:, :, 1:][both]
+    both = problem.masks[:, :, lag:] & problem.masks[:, :, :-lag]
+    left, right = r[:, :, :-lag][both], r[:, :, lag:][both]
     norm = float(np.sqrt(np.sum(left * left) * np.sum(right * right)))
     return None if norm == 0 else float(np.sum(left * right) / norm)
 

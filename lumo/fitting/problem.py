@@ -19,6 +19,7 @@ from lumo.fitting.reference import render_reference
 from lumo.fitting.spec import FitSpec
 from lumo.fitting.uncertainty import covariance, own_noise
 from lumo.io import read_exr
+from lumo.render.analysis import sample_reach
 from lumo.render.renderer import Renderer
 from lumo.render.scene import load_scene, outside_domain
 
@@ -172,6 +173,18 @@ class Problem:
         shape = self.masks.shape
         pixels = np.broadcast_to(np.arange(np.prod(shape[:3])).reshape(shape[:3] + (1,)),
                                  shape)[self.masks]
+        # Pixels that share camera samples (a filter wider than a box splats each into
+        # its neighbours) share their noise: the clusters are square tiles of the
+        # filter's reach (`sample_reach`). Measured on a prb scene with Mitsuba's
+        # default Gaussian filter, against targets with other samples: RMS z 2.0 by
+        # pixel and 1.5 by tiles of twice the reach (8 fits each), 1.48 by tiles of the
+        # reach (16 fits).
+        reach = sample_reach(self.renderer.scenes[0])
+        if reach > 1:
+            t, y, x_ = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]) // reach,
+                                   np.arange(shape[2]) // reach, indexing="ij")
+            tiles = (t * (shape[1] + 1) + y) * (shape[2] + 1) + x_
+            pixels = np.broadcast_to(tiles[..., None], shape)[self.masks]
         clusters = {"pixels": pixels}
         if not any(t.synthetic for t in self.spec.targets):
             index = np.arange(shape[0])[:, None, None, None]

@@ -29,12 +29,13 @@ label per residual), lumo uses instead the cluster-robust ("sandwich") covarianc
 
 over the `G` clusters (the rows `g` of `J` and `r`): each cluster counts as one draw,
 and the spread of their pulls on the parameters is the uncertainty. Clustered by pixel
-(its three channels share their samples), it is the heteroscedasticity-robust
-covariance of Monte Carlo and sensor noise, whatever each pixel's variance; clustered
-by target, each image's misfit counts as one draw. It needs more clusters than
-parameters (else `M` is singular) and is a rough estimate with few: given several
-clusterings, lumo takes the first with enough clusters, else the formula above, and
-says which (`covariance` and `clustered_by` in the JSON).
+(its three channels share their samples), it is the heteroscedasticity-robust covariance
+of Monte Carlo and sensor noise, whatever each pixel's variance (under a filter wider
+than a box, which splats a sample into several pixels, by tiles of pixels that share
+samples); clustered by target, each image's misfit counts as one draw. It needs more
+clusters than parameters (else `M` is singular) and is a rough estimate with few: given
+several clusterings, lumo takes the first with enough clusters, else the formula above,
+and says which (`covariance` and `clustered_by` in the JSON).
 """
 
 from __future__ import annotations

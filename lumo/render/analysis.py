@@ -15,6 +15,7 @@ Importing this module imports no JAX.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import drjit as dr
 import mitsuba as mi
@@ -122,6 +123,14 @@ def pixel_means(scene: mi.Scene) -> str | None:
     if not mi.is_rgb or mi.has_flag(film.flags(), mi.FilmFlags.Special):
         return f"the film is not an RGB one of variant {mi.variant()}"
     return None
+
+
+def sample_reach(scene: mi.Scene) -> int:
+    """How many pixels apart two pixels of the scene's film must be to share no camera
+    sample (its reconstruction filter splats a sample into every pixel within its
+    radius): 1 for a box filter, `ceil(2 radius)` for another."""
+    rfilter = scene.sensors()[0].film().rfilter()
+    return 1 if rfilter.is_box_filter() else max(1, math.ceil(2 * rfilter.radius()))
 
 
 def _sums(scene: mi.Scene, trace: str | None) -> str | None:

@@ -182,3 +182,21 @@ def test_a_noise_free_fit_or_a_misfit_does_not_blame_noise(root):
     assert neighbour_correlation(problem, problem.x_truth) > WHITE_BELOW
     misfit = lumo.fit(spec)
     assert "noise" not in misfit.reason, misfit.reason
+
+
+def test_pixels_that_share_samples_are_one_cluster(root, tmp_path):
+    # Mitsuba's default Gaussian filter (radius 2) splats a sample into the pixels
+    # within 2 of it: pixels 4 apart share none, and the clusters are 4 x 4 tiles.
+    text = (root / "scenes" / "cooktorrance_sphere.xml").read_text()
+    scene = tmp_path / "gaussian.xml"
+    scene.write_text(text.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'))
+    spec = _job(root, 0, "samples", resolution=24).replace(scene=scene)
+    problem = Problem(spec)
+    from lumo.render.analysis import sample_reach
+
+    assert sample_reach(problem.renderer.scenes[0]) == 4
+    uncertainty = problem.uncertainty(problem.x_truth)
+    tiles = {(t, y // 4, x // 4) for t, y, x in zip(*np.nonzero(problem.masks.any(-1)),
+                                                    strict=True)}
+    assert (uncertainty.clustered_by, uncertainty.clusters) == ("pixels", len(tiles))
+    assert len(tiles) < problem.masks.any(-1).sum() / 8
