@@ -65,11 +65,18 @@ def run(args) -> int:
             return "-"
         if isinstance(v, list):
             return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
-        return f"{v:.6g}"
+        return v if isinstance(v, str) else f"{v:.6g}"
 
     for name, p in result.parameters.items():
         err = errors[name]
         se = p.get("standard_error")
+        if p.get("map"):  # a texture map: its files, texels and the RMS error
+            h, w, c = p["shape"]
+            observed = "-" if p["observed"] is None else f"{p['observed']} of {h * w * c}"
+            table.add_row(f"{name} ({w}x{h}x{c} map)", fmt(p["truth"]), fmt(p["init"]),
+                          f"{p['value']}; texels observed: {observed}", fmt(se),
+                          "-" if err is None else f"{err:.2e} RMS")
+            continue
         if any(label == name or label.startswith(f"{name}[") for label in unidentifiable):
             se = "unidentifiable"
         elif se is not None and (result.uncertainty or {}).get("caveat"):

@@ -156,7 +156,8 @@ class Packing:
 
     def flatten(self, values) -> np.ndarray:
         """One vector from per-parameter values (floats or RGB tuples)."""
-        return np.concatenate([np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in values])
+        return np.concatenate([np.zeros(0)]
+                              + [np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in values])
 
     def unflatten(self, x) -> dict[str, float | list[float]]:
         """Per-parameter values (a float, or a list for RGB) from one vector."""

@@ -8,6 +8,7 @@ parameter moves them.
 
 from __future__ import annotations
 
+import pathlib
 import time
 
 import numpy as np
@@ -27,17 +28,17 @@ from lumo.render.scene import load_scene, outside_domain
 class Problem:
     """The scenes, the renderer, the targets and the packing of one fit."""
 
-    def __init__(self, spec: FitSpec):
+    def __init__(self, spec: FitSpec, scenes=None):
         self.spec = spec
-        self.packing = Packing(spec.parameters)
-        scenes = [load_scene(spec.scene, {**spec.scene_set, **t.set}) for t in spec.targets]
+        scenes = load_scenes(spec) if scenes is None else scenes
+        self.packing = Packing(self._scalar_parameters(scenes))
         self.renderer = Renderer(scenes, self.packing.keys, spp=spec.render.spp,
                                  seed=spec.render.seed, resolution=spec.render.resolution,
                                  reseed=spec.render.reseed, specialise=spec.render.specialise,
                                  sampler=spec.render.fit_sampler(spec.solver.method),
                                  source=spec.source)
         if self.renderer.size != sum(self.packing.sizes):
-            for p in spec.parameters:
+            for p in self.packing.parameters:
                 width = 3 if any(c.key == p.key and c.channel is not None
                                  for c in self.renderer.components) else 1
                 if width != len(np.atleast_1d(p.init)):
@@ -49,26 +50,46 @@ class Problem:
         scene_values = self.renderer.current_values()
         truth = []
         i = 0
-        for p, size in zip(spec.parameters, self.packing.sizes, strict=True):
+        for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
             truth.append(scene_values[i:i + size] if p.truth is None else p.truth)
             i += size
         self.x_truth = self.packing.flatten(truth)
-        self.x_init = self.packing.flatten([p.init for p in spec.parameters])
+        self.x_init = self.packing.flatten([p.init for p in self.packing.parameters])
+        self._prepare()
         self.targets, self.masks = self._targets()
         # Pixels that no fitted material reaches are constant in every parameter: they
         # leave the residual and the Jacobian (only when the scenes are traced once).
-        coverage = self.renderer.coverage()
+        coverage = self.renderer.coverage([p.key for p in spec.parameters])
         if coverage is not None:
             self.masks = self.masks & coverage
         self.sqrt_w = np.array([np.sqrt(t.weight) for t in spec.targets])
         self.renderer.renders = 0  # the targets' renders are not the fit's
+
+    def _scalar_parameters(self, scenes) -> tuple:
+        """The parameters the renderer holds (every one; a texel fit's scalars).
+
+        Raises:
+            SpecError: one whose init or truth is an image.
+        """
+        return refuse_images(self.spec, self.spec.parameters)
+
+    def _prepare(self) -> None:
+        """What a subclass readies before the targets are rendered."""
+
+    def render(self, x) -> np.ndarray:
+        """The images at the fit's vector `x`."""
+        return self.renderer.render(x)
+
+    def assign(self, x) -> None:
+        """Write the fit's vector `x` into every scene."""
+        self.renderer.values.assign_vector(x)
 
     def _targets(self):
         spec = self.spec
         synthetic = None
         # The render at the start gives the shape, and is the one that
         # `plain_render_seconds` (and the solver's first step) would make anyway.
-        shape = self.renderer.render(self.x_init).shape[1:]
+        shape = self.render(self.x_init).shape[1:]
         images, masks = [], []
         for i, t in enumerate(spec.targets):
             unclipped = None  # a photograph's pixels that are not clipped
@@ -110,14 +131,14 @@ class Problem:
         """The targets rendered at the truth: with the fit's own samples, or, given
         `target_spp` or `target_seed`, with those, by the scene's own sampler."""
         r, render = self.renderer, self.spec.render
-        r.values.assign_vector(self.x_truth)
+        self.assign(self.x_truth)
         if render.own_samples:
             return r.render_all()
         return r.render_all(spp=render.target_spp or r.spp,
                             seed=r.seed if render.target_seed is None else render.target_seed)
 
     def residual_numpy(self, x) -> np.ndarray:
-        images = self.renderer.render(x).astype(np.float64)
+        images = self.render(x).astype(np.float64)
         r = self.sqrt_w[:, None, None, None] * (images - self.targets)
         return r[self.masks]
 
@@ -127,18 +148,23 @@ class Problem:
 
     @property
     def labels(self) -> list[str]:
-        """A name per component: the parameter's, with `[r]`, `[g]`, `[b]` for RGB."""
+        """A name per component of the packing: the parameter's, with `[r]`, `[g]`,
+        `[b]` for RGB."""
         labels = []
-        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
+        for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
             labels += [p.name] if size == 1 else [f"{p.name}[{c}]" for c in "rgb"]
         return labels
 
     def relative_errors(self, x) -> dict[str, float] | None:
         """Per parameter, `max |x - truth| / |truth|` over its components; None if any
         truth is unknown."""
-        if any(p.truth is None for p in self.spec.parameters):
+        return self.scalar_errors(x, self.x_truth)
+
+    def scalar_errors(self, x, x_truth) -> dict[str, float] | None:
+        """`relative_errors` of the packing's parameters, `x` and `x_truth` theirs."""
+        if any(p.truth is None for p in self.packing.parameters):
             return None
-        values, truths = self.packing.unflatten(x), self.packing.unflatten(self.x_truth)
+        values, truths = self.packing.unflatten(x), self.packing.unflatten(x_truth)
         return {name: float(np.max(np.abs(np.subtract(values[name], truths[name]))
                                    / np.maximum(np.abs(truths[name]), 1e-30)))
                 for name in values}
@@ -147,7 +173,7 @@ class Problem:
         """The time of one plain render of every target at the initial values (the
         unit of render equivalents); measured here, not counted as the fit's."""
         renders = self.renderer.renders
-        self.renderer.render(self.x_init)  # compiled already by `_targets`: a cache hit
+        self.render(self.x_init)  # compiled already by `_targets`
         times = []
         for _ in range(repeats):
             t = time.perf_counter()
@@ -220,6 +246,43 @@ class Problem:
             out[p.name] = {"value": values[p.name], "init": inits[p.name], "truth": truth,
                            "standard_error": se, "key": p.key}
         return out
+
+
+def refuse_images(spec: FitSpec, parameters) -> tuple:
+    """`parameters`, none of which may take an image for its init or truth (only a
+    bitmap's texels do).
+
+    Raises:
+        SpecError: naming the parameter's field.
+    """
+    for p in parameters:
+        for label in ("init", "truth"):
+            if isinstance(getattr(p, label), pathlib.Path):
+                raise SpecError(f"'{p.key}' takes a number, not an image: it is not a "
+                                f"bitmap texture's texels", file=spec.source,
+                                field=f"parameters.{p.name}.{label}")
+    return tuple(parameters)
+
+
+def load_scenes(spec: FitSpec) -> list:
+    """One scene per target, its `set` values applied."""
+    return [load_scene(spec.scene, {**spec.scene_set, **t.set}) for t in spec.targets]
+
+
+def load_problem(spec: FitSpec) -> Problem:
+    """The fit's problem: a `TexelProblem` where a parameter is a bitmap's texels
+    (`lumo.fitting.texels`), else a `Problem`."""
+    import mitsuba as mi
+
+    from lumo.fitting.texels import texel_shape
+
+    scenes = load_scenes(spec)
+    params = mi.traverse(scenes[0])
+    if any(texel_shape(params, p.key) is not None for p in spec.parameters):
+        from lumo.fitting.texture_fit import TexelProblem
+
+        return TexelProblem(spec, scenes)
+    return Problem(spec, scenes)
 
 
 def _other_seed(seed: int) -> int:

@@ -37,6 +37,10 @@ class FitResult:
         images, targets: the final renders and the targets, `(targets, h, w, c)`.
         analysis: what the scene needs and what the fit left out (`lumo inspect`'s
             lines for the first target's scene).
+        maps: per texture-map parameter (`lumo.fitting.texture_fit`), its fitted
+            `texels` `(h, w, c)`, their standard errors `std` (NaN where unobserved;
+            None where not computed) and the `observed` mask; `parameters` names the
+            files `save` writes them to (`<name>.exr`, `<name>_std.exr`).
     """
 
     status: str
@@ -57,6 +61,7 @@ class FitResult:
     source: str | None = None
     analysis: tuple[str, ...] = ()
     setup_seconds: float = 0.0
+    maps: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict, repr=False)
 
     @property
     def values(self) -> dict[str, Any]:
@@ -66,6 +71,9 @@ class FitResult:
         """`max |value - truth| / |truth|` per parameter, None where truth is unknown."""
         errors: dict[str, float | None] = {}
         for name, p in self.parameters.items():
+            if p.get("map"):  # the RMS relative error over its observed texels
+                errors[name] = p.get("relative_error")
+                continue
             if p["truth"] is None:
                 errors[name] = None
                 continue
@@ -97,9 +105,14 @@ class FitResult:
         }
 
     def save(self, directory) -> pathlib.Path:
-        """Write `result.json` and the final renders and residuals (EXR) to `directory`."""
+        """Write `result.json`, the final renders and residuals (EXR) and each map's
+        texels and standard errors (`<name>.exr`, `<name>_std.exr`) to `directory`."""
         directory = pathlib.Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
+        for name, texels in self.maps.items():
+            write_exr(directory / f"{name}.exr", texels["texels"])
+            if texels["std"] is not None:
+                write_exr(directory / f"{name}_std.exr", texels["std"])
         if self.images is not None:
             for i, image in enumerate(self.images):
                 write_exr(directory / f"render_{i}.exr", image)

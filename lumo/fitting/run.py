@@ -23,11 +23,12 @@ from threadpoolctl import threadpool_limits
 
 from lumo.errors import SpecError
 from lumo.fitting.diagnosis import diagnose, disclaim
-from lumo.fitting.problem import Problem
+from lumo.fitting.problem import Problem, load_problem
 from lumo.fitting.residuals import Residuals
 from lumo.fitting.result import FitResult
 from lumo.fitting.solvers import Solution, prepare, solve_adam, solve_optimistix
 from lumo.fitting.spec import FitSpec, load_spec, validate_spec
+from lumo.fitting.texture_fit import TexelProblem, fit_texels
 from lumo.render import backend
 from lumo.render.analysis import analyse
 from lumo.render.arrays import aligned
@@ -66,7 +67,9 @@ def _one_blas_thread():
 
 
 def _fit(spec: FitSpec, on_step) -> FitResult:
-    problem = Problem(spec)
+    problem = load_problem(spec)
+    if isinstance(problem, TexelProblem):
+        return fit_texels(problem, on_step)
     renderer, packing = problem.renderer, problem.packing
     u0 = packing.to_unconstrained(problem.x_init)
     render_seconds = problem.plain_render_seconds()

@@ -26,6 +26,12 @@ The format (paths are relative to the fit file):
     truth = 0.4                             #   optional
     transform = "fold"                      #   optional: bounded | fold | log | identity
 
+    [parameters.kd]                         # a bitmap texture's texels (h x w x c)
+    key = "mat.kd.data"
+    init = 0.3                              #   every texel, or an image ("kd0.exr")
+    bounds = [0.0, 1.0]                     #   per texel
+    truth = "kd_truth.exr"                  #   optional: the true texels' image
+
     [solver]
     method = "lm"                           # lm | gn | dogleg | bfgs | adam
     max_steps = 50
@@ -91,18 +97,21 @@ class ParameterSpec:
     """One fitted parameter (`[parameters.NAME]`).
 
     Attributes:
-        name: its name in results; key: the `mi.traverse` key (a Float or Color3f).
-        init: the start (a float, or three for a colour); bounds: `(lo, hi)`.
-        truth: the known answer, for synthetic targets and errors (None: unknown).
+        name: its name in results; key: the `mi.traverse` key (a Float or Color3f, or
+            a bitmap texture's texels, `mat.kd.data`: `lumo.fitting.texels`).
+        init: the start (a float, or three for a colour; for texels, every texel's, or
+            the path of an image of them); bounds: `(lo, hi)` (per texel).
+        truth: the known answer, for synthetic targets and errors (None: unknown; for
+            texels a number or an image's path).
         transform: `bounded`, `fold`, `log` or `identity` (`lumo.fitting.params`);
             None takes `default_transform(bounds)`, as a fit file does.
     """
 
     name: str
     key: str
-    init: Scalar
+    init: Scalar | pathlib.Path
     bounds: tuple[float, float]
-    truth: Scalar | None = None
+    truth: Scalar | pathlib.Path | None = None
     transform: str | None = None  # None: `default_transform(bounds)`, as in a fit file
 
     def __post_init__(self):
@@ -279,6 +288,13 @@ def _components(value: Scalar) -> tuple[float, ...]:
     return value if isinstance(value, tuple) else (value,)
 
 
+def _value_or_image(r: _Reader, value: Any, field: str) -> Scalar | pathlib.Path:
+    """A number, an RGB triple, or the path of an EXR image (a string ending `.exr`)."""
+    if isinstance(value, str) and value.lower().endswith(".exr"):
+        return r.path(value, field)
+    return r.scalar_or_vector(value, field)
+
+
 def _optional_name(r: _Reader, table: dict, key: str, field: str) -> str | None:
     """A plugin name (a non-empty string), or None where the key is absent."""
     value = table.get(key)
@@ -369,15 +385,19 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
         lo, hi = (r.number(b, f"{field}.bounds") for b in bounds)
         if not lo < hi:
             r.fail(f"{field}.bounds", f"lo must be < hi, got [{lo}, {hi}]")
-        init = r.scalar_or_vector(p["init"], f"{field}.init")
-        truth = r.scalar_or_vector(p["truth"], f"{field}.truth") if "truth" in p else None
+        # A texture map's init and truth may be images (`lumo.fitting.texels`, which
+        # checks them against the map and the bounds).
+        init = _value_or_image(r, p["init"], f"{field}.init")
+        truth = _value_or_image(r, p["truth"], f"{field}.truth") if "truth" in p else None
         for label, value in (("init", init), ("truth", truth)):
-            if value is None:
+            if value is None or isinstance(value, pathlib.Path):
                 continue
             for v in _components(value):
                 if not lo <= v <= hi:
                     r.fail(f"{field}.{label}", f"{v} lies outside the bounds [{lo}, {hi}]")
-        if truth is not None and len(_components(truth)) != len(_components(init)):
+        if (truth is not None and not isinstance(truth, pathlib.Path)
+                and not isinstance(init, pathlib.Path)
+                and len(_components(truth)) != len(_components(init))):
             r.fail(f"{field}.truth", "must have as many components as init")
         transform = p.get("transform", default_transform((lo, hi)))
         if transform not in TRANSFORMS:
@@ -485,7 +505,9 @@ def spec_data(spec: FitSpec) -> dict[str, Any]:
                                  "transform": p.transform}
         for name in ("init", "truth"):
             value = getattr(p, name)
-            if value is not None:
+            if isinstance(value, pathlib.Path):
+                entry[name] = str(value)
+            elif value is not None:
                 entry[name] = list(value) if isinstance(value, tuple) else value
         data["parameters"][p.name] = entry
     if isinstance(data["render"].get("resolution"), tuple):

@@ -50,6 +50,7 @@ class Analysis:
     # where the integrator's is unbounded or unknown
     trace_once: str | None  # why a fit cannot trace once and reuse it; None if it can
     sums: str | None  # why a fit's step cannot keep its sums in Dr.Jit; None if it can
+    texels: bool = False  # whether a fitted key is a bitmap's texels
 
     def lines(self) -> list[str]:
         w, h = self.resolution
@@ -65,9 +66,15 @@ class Analysis:
                + (f"no ({self.trace_once})" if self.trace_once is not None
                   else "yes" if not self.recursion else
                   "the first hits and their shadow rays; mirror and refracted rays anew")]
-        out.append("a fit's step: " + (
-            "its sums in Dr.Jit (|r|^2, J^T r, J^T J; no image or Jacobian to the host)"
-            if self.sums is None else f"images and Jacobians to the host ({self.sums})"))
+        if self.texels:
+            out.append("a fit's step (texels): the residuals and their sparse Jacobian per "
+                       "camera sample to the host, the normal equations by conjugate "
+                       "gradients" if self.trace_once is None else
+                       f"a fit's step (texels): Adam only ({self.trace_once})")
+        else:
+            out.append("a fit's step: " + (
+                "its sums in Dr.Jit (|r|^2, J^T r, J^T J; no image or Jacobian to the host)"
+                if self.sums is None else f"images and Jacobians to the host ({self.sums})"))
         seen = [m.id for m in self.materials if m.coverage > 0]
         if len(seen) == 1:
             out.append(f"shading: calls {seen[0]} directly (the only material seen)")
@@ -215,4 +222,6 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         integrator=_kind(scene.integrator()),
         resolution=resolution,
         fitted_coverage=fitted_coverage,
+        texels=any(k in params and k.endswith(".data")
+                   and isinstance(params.properties[k][2], mi.Texture) for k in fitted_keys),
     )

@@ -215,17 +215,19 @@ class Renderer:
         not yet)."""
         return self.traces.get(i, self.seed, self.spp)
 
-    def coverage(self) -> np.ndarray | None:
+    def coverage(self, keys: Sequence[str] | None = None) -> np.ndarray | None:
         """Per target, the pixels `(targets, height, width, channels)` that some camera
-        sample reaches through a fitted material's first hit: the only pixels any
-        fitted parameter moves. None unless every scene is traced once and its pixels
-        depend on their first hits alone (`lumo.plugins.scene.local_only`)."""
+        sample reaches through the first hit of a material that a fitted parameter
+        (`keys`, default the renderer's) belongs to: the only pixels they move. None
+        unless every scene is traced once and its pixels depend on their first hits
+        alone (`lumo.plugins.scene.local_only`)."""
         if not all(self.traceable) or not all(local_only(s) for s in self.scenes):
             return None
         masks = []
         for i, (scene, params) in enumerate(zip(self.scenes, self.params, strict=True)):
             traced = self.traced(i)
-            fitted = [fitted_bsdf(scene, params, key) for key in self.keys]
+            fitted = [fitted_bsdf(scene, params, key)
+                      for key in (self.keys if keys is None else keys)]
             with dr.suspend_grad():
                 hits = mi.Bool(False)
                 for bsdf in fitted:

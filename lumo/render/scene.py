@@ -62,8 +62,13 @@ def outside_domain(params: mi.SceneParameters, key: str, values) -> str | None:
     """Why `values` (a number, or a colour's channels) leave the domain that the BSDF
     holding `key` declares for it (`lumo.plugins.protocol.Domain`), or None if they do
     not (or it declares none)."""
-    name = key.rpartition(".")[2]
-    allowed = protocol.domain(params.properties[key][2], name)
+    owner, name = params.properties[key][2], key.rpartition(".")[2]
+    if isinstance(owner, mi.Texture) and name == "data":
+        # A bitmap's texels (`mat.kd.data`): the domain of the property they texture.
+        prefix, _, name = key.removesuffix(".data").rpartition(".")
+        owner = next((props[2] for k, props in params.properties.items()
+                      if k.startswith(f"{prefix}.") and isinstance(props[2], mi.BSDF)), owner)
+    allowed = protocol.domain(owner, name)
     values = list(values) if isinstance(values, list | tuple) else [values]
     if allowed is None or all(allowed.contains(float(v)) for v in values):
         return None

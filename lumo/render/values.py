@@ -50,11 +50,14 @@ class SceneValues:
                 check_key(params, key, file=source)
             value = self.params[0][key]
             if not dr.is_array_v(value):
+                shown = " ".join(repr(value).split())
+                shown = shown if len(shown) <= 60 else shown[:57] + "..."
                 raise SceneError(
                     f"parameter '{key}' is a plain {type(value).__name__} in Mitsuba "
-                    f"({value!r}), which Mitsuba does not differentiate (its "
+                    f"({shown}), which Mitsuba does not differentiate (its "
                     f"{self.params[0].properties[key][2].class_name()} keeps it outside "
-                    f"Dr.Jit); lumo fits Float and Color3f values", file=source)
+                    f"Dr.Jit); lumo fits Float and Color3f values and bitmaps' texels "
+                    f"(`<texture>.data`)", file=source)
             if isinstance(value, mi.Color3f):
                 self.components += [Component(key, c) for c in range(3)]
             elif isinstance(value, mi.Float) and dr.width(value) == 1:
@@ -62,8 +65,8 @@ class SceneValues:
             elif isinstance(self.params[0].properties[key][2], mi.Texture):
                 raise SceneError(
                     f"parameter '{key}' is a texture's texels ({dr.width(value)} values); "
-                    f"lumo fits one value per parameter (Float or Color3f), not a "
-                    f"texture map", file=source)
+                    f"a Renderer's keys take one value each (Float or Color3f): `lumo.fit` "
+                    f"fits texels (lumo.fitting.texels)", file=source)
             else:
                 raise SceneError(
                     f"parameter '{key}' is a {type(value).__name__} of width "

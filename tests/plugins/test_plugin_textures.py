@@ -8,9 +8,9 @@ number.
 2. A textured scene traces once, and the trace gives `mi.render`'s image; its other
    parameters fit, the texture held.
 3. A bitmap's texels are `mi.traverse`'s `<bsdf>.<property>.data`; texels outside the
-   property's domain are refused, naming the property; a fit of texels is refused (a
-   texture map is not one value). `lumo_blend` takes numbers only, and refuses a
-   texture by name.
+   property's domain are refused, naming the property; a `Renderer` refuses them as a
+   key (it takes one value per key; `lumo.fit` fits texels). `lumo_blend` takes
+   numbers only, and refuses a texture by name.
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ def test_a_bitmaps_texels_are_traversed_and_checked():
                                            r"texel, got texels from -0.5 to 0.4"):
         _scene({"type": "lumo_phong", "ks": _bitmap([[[0.4], [-0.5]]])})
     with pytest.raises(lumo.SceneError, match=r"'mat.ks.data' is a texture's texels \(4 "
-                                              r"values\).*not a texture map"):
+                                              r"values\).*`lumo.fit` fits texels"):
         lumo.Renderer([scene], ["mat.ks.data"])
 
 

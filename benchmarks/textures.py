@@ -1,0 +1,206 @@
+"""Texture maps: time to an RMS relative error of 1e-3 on the observed texels, lumo's
+`lm` (the sparse Jacobian and its normal equations, `lumo.fitting.sparse`) against
+Mitsuba's usual workflow (`adam` with `prb`, reverse mode), on the same job, in one run;
+with peak memory, and a step's cost in render equivalents against a fit of the same
+scene's constants.
+
+    .venv/bin/python benchmarks/textures.py [--sizes 64 256 512] [--adam-seconds 300]
+
+The job, at each texture size S: `scenes/phong_textured_plane.xml` (a square filling
+the view, S x S pixels, 4 spp), a kd map (RGB) and a ks map of S x S texels with one
+exponent n (truth 12), `scenes/textures/make_maps.py`'s maps at that size; three point
+lights (targets, rendered at the truth with the fit's own samples); every texel starts
+flat (kd 0.3, ks 0.4), n at 8. Unknowns: 4 S^2 + 1 (16 385, 262 145 and 1 048 577).
+
+- lumo: `method = "lm"` (the fit's sampler, multijitter).
+- Adam: `method = "adam"`, `adam_integrator = "prb"`, the scene's sampler; its
+  learning rate is the best of `--learning-rates` at the smallest size (each run for
+  `--adam-seconds` at most), then that rate at the larger sizes. A run that does not
+  reach the threshold within `--adam-seconds` gives a bound: its ratio is "> x".
+
+Each job runs in a process of its own (`--job`), after one untimed warm-up fit at a
+small size in that process (Dr.Jit's kernels); its peak memory is that process's peak
+resident set (`ru_maxrss`), printed with the peak of a process that only loaded the
+scene and targets (`--job base`), the difference being the fit's own.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import pathlib
+import resource
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+THRESHOLD = 1e-3
+
+
+def _maps(size: int) -> dict[str, np.ndarray]:
+    spec = importlib.util.spec_from_file_location(
+        "make_maps", ROOT / "scenes" / "textures" / "make_maps.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.maps(size)
+
+
+def job_spec(size: int, directory: pathlib.Path, method: str, learning_rate: float = 0.05,
+             max_steps: int = 100, constants: bool = False):
+    import lumo
+    from lumo.io import write_exr
+
+    paths = {}
+    for name, texels in _maps(size).items():
+        if name.startswith("phong_"):
+            paths[name] = write_exr(directory / f"{name}_{size}.exr", texels)
+    kd, ks = paths["phong_kd"], paths["phong_ks"]
+    n = lumo.ParameterSpec("n", "mat.n", 8.0, (1.0, 1000.0), 12.0)
+    scene = ROOT / "scenes" / "phong_textured_plane.xml"
+    if constants:  # the same scene with constants: kd (RGB), ks and n, optimistix's lm
+        xml = scene.read_text()
+        start, end = xml.index('        <texture type="bitmap" name="kd">'), xml.index(
+            '        <float name="n"')
+        scene = directory / "constants.xml"
+        scene.write_text(xml[:start] + '        <rgb name="kd" value="0.2, 0.3, 0.4"/>\n'
+                         '        <float name="ks" value="0.5"/>\n' + xml[end:])
+        parameters = (lumo.ParameterSpec("kd", "mat.kd", (0.3,) * 3, (0.0, 1.0),
+                                         (0.2, 0.3, 0.4)),
+                      lumo.ParameterSpec("ks", "mat.ks", 0.4, (0.0, 1.0), 0.5), n)
+    else:
+        parameters = (lumo.ParameterSpec("kd", "mat.kd.data", 0.3, (0.0, 1.0), kd),
+                      lumo.ParameterSpec("ks", "mat.ks.data", 0.4, (0.0, 1.0), ks), n)
+    lights = ({"light_x": 1, "light_y": 1}, {"light_x": -1, "light_y": 0.5},
+              {"light_x": 0, "light_y": -1})
+    return lumo.FitSpec(
+        scene=scene,
+        targets=tuple(lumo.TargetSpec(synthetic=True, set=dict(light)) for light in lights),
+        parameters=parameters,
+        scene_set={"kd_map": str(kd), "ks_map": str(ks), "resolution": size, "n": 12},
+        solver=lumo.fitting.spec.SolverSpec(method=method, max_steps=max_steps,
+                                            learning_rate=learning_rate,
+                                            adam_integrator="prb" if method == "adam" else None),
+        render=lumo.fitting.spec.RenderSpec(spp=4))
+
+
+def _reached(history) -> tuple[float | None, int | None, dict]:
+    """The first entry whose maps are all within the threshold: its seconds, step."""
+    for entry in history:
+        errors = entry["errors"] or {}
+        if all(errors.get(name) is not None and errors[name] <= THRESHOLD
+               for name in ("kd", "ks")):
+            return entry["seconds"], entry["step"], errors
+    return None, None, history[-1]["errors"]
+
+
+def run_job(args) -> dict:
+    import lumo
+    from lumo.fitting.problem import load_problem
+
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = pathlib.Path(tmp)
+        if args.job == "base":
+            load_problem(job_spec(args.size, directory, "lm"))
+            return {"peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+        lumo.fit(job_spec(16, directory, args.job, args.learning_rate, max_steps=3,
+                          constants=args.constants))  # warm
+        spec = job_spec(args.size, directory, args.job, args.learning_rate,
+                        max_steps=args.max_steps, constants=args.constants)
+        if args.job == "adam":
+            spec = _capped(spec, args.adam_seconds)
+        result = lumo.fit(spec)
+    seconds, step, errors = _reached(result.history)
+    return {"method": args.job, "size": args.size, "status": result.status,
+            "steps": result.steps, "seconds": result.seconds,
+            "render_seconds": result.render_seconds,
+            "reached_seconds": seconds, "reached_step": step, "errors": errors,
+            "final_errors": result.history[-1]["errors"],
+            "render_equivalents_per_step": result.seconds / result.render_seconds
+            / max(result.steps, 1),
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _capped(spec, seconds: float):
+    """Adam's steps within `seconds`: as many as its first steps' pace allows, measured
+    on a short run of the same job (the pace does not change over a run)."""
+    import lumo
+
+    probe = lumo.fit(dataclasses.replace(spec, solver=dataclasses.replace(
+        spec.solver, max_steps=5)))
+    pace = probe.seconds / max(probe.steps, 1)
+    steps = max(10, int(seconds / pace))
+    return spec.replace(solver=dataclasses.replace(spec.solver, max_steps=steps))
+
+
+def _subprocess(*argv) -> dict:
+    out = subprocess.run([sys.executable, __file__, *map(str, argv)], check=True,
+                         capture_output=True, text=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 512])
+    parser.add_argument("--adam-seconds", type=float, default=300.0)
+    parser.add_argument("--learning-rates", type=float, nargs="+", default=[0.02, 0.05, 0.1])
+    parser.add_argument("--job", choices=["lm", "adam", "base"])
+    parser.add_argument("--size", type=int)
+    parser.add_argument("--learning-rate", type=float, default=0.05)
+    parser.add_argument("--max-steps", type=int, default=100)
+    parser.add_argument("--constants", action="store_true")
+    args = parser.parse_args()
+    if args.job:
+        print(json.dumps(run_job(args)))
+        return
+    rows = []
+    best_rate = None
+    for size in args.sizes:
+        base = _subprocess("--job", "base", "--size", size)["peak_mb"]
+        lm = _subprocess("--job", "lm", "--size", size)
+        constants = _subprocess("--job", "lm", "--size", size, "--constants")
+        rates = [best_rate] if best_rate is not None else args.learning_rates
+        adams = [_subprocess("--job", "adam", "--size", size, "--learning-rate", rate,
+                             "--max-steps", 100000, "--adam-seconds", args.adam_seconds)
+                 | {"learning_rate": rate} for rate in rates]
+        adam = min(adams, key=lambda a: (a["reached_seconds"] is None,
+                                         a["reached_seconds"] or 0.0,
+                                         max(v for v in a["final_errors"].values()
+                                             if v is not None)))
+        best_rate = adam["learning_rate"]
+        rows.append((size, base, lm, adam, constants))
+        _print(rows, args)
+
+
+def _print(rows, args) -> None:
+    print(f"\ntime to RMS relative error {THRESHOLD:g} on the observed texels of kd and ks "
+          f"(plane, S x S texels and pixels, 3 lights, 4 spp; Adam capped at "
+          f"{args.adam_seconds:g} s)")
+    head = ("S", "unknowns", "lm s", "lm steps", "adam s (lr)", "adam steps", "ratio",
+            "lm peak MB", "adam peak MB", "base MB", "RE/step lm", "RE/step const")
+    print(" | ".join(head))
+    for size, base, lm, adam, constants in rows:
+        if adam["reached_seconds"] is None:
+            worst = max(v for v in adam["final_errors"].values() if v is not None)
+            adam_s = f"> {adam['seconds']:.1f} (err {worst:.2g}; lr {adam['learning_rate']:g})"
+            ratio = (f"> {adam['seconds'] / lm['reached_seconds']:.0f}x"
+                     if lm["reached_seconds"] else "-")
+        else:
+            adam_s = f"{adam['reached_seconds']:.1f} (lr {adam['learning_rate']:g})"
+            ratio = (f"{adam['reached_seconds'] / lm['reached_seconds']:.0f}x"
+                     if lm["reached_seconds"] else "-")
+        lm_s = "not reached" if lm["reached_seconds"] is None else f"{lm['reached_seconds']:.2f}"
+        print(" | ".join(str(v) for v in (
+            size, 4 * size * size + 1, lm_s, lm["reached_step"], adam_s, adam["steps"], ratio,
+            f"{lm['peak_mb']:.0f}", f"{adam['peak_mb']:.0f}", f"{base:.0f}",
+            f"{lm['render_equivalents_per_step']:.1f}",
+            f"{constants['render_equivalents_per_step']:.1f}")))
+    sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()

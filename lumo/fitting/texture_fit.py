@@ -1,0 +1,366 @@
+"""A fit whose parameters include texture maps: a bitmap's texels (`mat.kd.data`).
+
+The fit's vector is every map's texels (row-major, channels last), then the scalar
+parameters in physical units. `lm` steps with `lumo.fitting.sparse`'s Levenberg-
+Marquardt on the sparse Jacobian of `lumo.fitting.texels`; `adam` is Mitsuba's Adam on
+the same vector (the texels through their transform, `fold` for a range from 0), the
+usual Mitsuba workflow.
+
+A texel that no residual depends on (no camera sample reads it, or only where the
+material it textures does not reach the image) is unobserved: it keeps its init, has
+no standard error, and is named, not fitted. Per texel the standard error holds its
+neighbours fixed (its block of the normal matrix); the scalars' have every texel
+marginalised (`lumo.fitting.sparse.covariance`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import drjit as dr
+import mitsuba as mi
+import numpy as np
+
+from lumo.errors import SpecError
+from lumo.fitting.params import TRANSFORMS
+from lumo.fitting.problem import Problem, refuse_images
+from lumo.fitting.result import FitResult
+from lumo.fitting.solvers import Solution, solve_adam
+from lumo.fitting.sparse import Linearised, covariance, levenberg_marquardt
+from lumo.fitting.texels import (
+    TexelJacobian,
+    TexelMap,
+    check_traceable,
+    groups,
+    map_spec_errors,
+    observed_rms_error,
+    read_texels,
+    texel_shape,
+)
+from lumo.render.analysis import analyse
+from lumo.render.arrays import aligned
+
+
+class TexelProblem(Problem):
+    """A `Problem` whose vector starts with the texels of its maps (`maps`)."""
+
+    def _scalar_parameters(self, scenes) -> tuple:
+        spec = self.spec
+        params = mi.traverse(scenes[0])
+        self.maps: list[TexelMap] = []
+        offset = 0
+        scalars = []
+        for p in spec.parameters:
+            shape = texel_shape(params, p.key)
+            if shape is None:
+                scalars.append(p)
+                continue
+            if shape[2] not in (1, 3):
+                raise SpecError(f"'{p.key}' has {shape[2]} channels; lumo fits maps of 1 or 3",
+                                file=spec.source, field=f"parameters.{p.name}.key")
+            for other in scenes[1:]:
+                if texel_shape(mi.traverse(other), p.key) != shape:
+                    raise SpecError(f"'{p.key}' has other texels in another target's scene",
+                                    file=spec.source, field=f"parameters.{p.name}.key")
+            self.maps.append(TexelMap(p, shape, offset))
+            offset += self.maps[-1].size
+        self.texel_count = offset
+        map_spec_errors(spec, [m.parameter for m in self.maps])
+        self.observed_texels: np.ndarray | None = None  # known after the first Jacobian
+        return refuse_images(spec, scalars)
+
+    def _prepare(self) -> None:
+        spec, source = self.spec, self.spec.source
+        if spec.solver.method == "lm":
+            check_traceable(self.renderer, [p.key for p in spec.parameters], file=source)
+        inits, truths = [], []
+        params = self.renderer.params[0]
+        for m in self.maps:
+            p, field = m.parameter, f"parameters.{m.name}"
+            inits.append(read_texels(p.init, m.shape, p.bounds, file=source,
+                                     field=f"{field}.init").reshape(-1))
+            truths.append(np.asarray(params[m.key], dtype=np.float64).reshape(-1)
+                          if p.truth is None else
+                          read_texels(p.truth, m.shape, p.bounds, file=source,
+                                      field=f"{field}.truth").reshape(-1))
+        self.x_init = np.concatenate(inits + [self.x_init])
+        self.x_truth = np.concatenate(truths + [self.x_truth])
+        self.lo = np.concatenate([np.full(m.size, m.parameter.bounds[0]) for m in self.maps]
+                                 + [np.array([p.bounds[0] for p in self._scalar_entries()])])
+        self.hi = np.concatenate([np.full(m.size, m.parameter.bounds[1]) for m in self.maps]
+                                 + [np.array([p.bounds[1] for p in self._scalar_entries()])])
+
+    def _scalar_entries(self):
+        for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
+            yield from [p] * size
+
+    # ------------------------------------------------------------ the scenes' values
+    def write_texels(self, x) -> None:
+        """Write the texels of `x` into every scene."""
+        for params in self.renderer.params:
+            for m in self.maps:
+                params[m.key] = mi.TensorXf(np.asarray(x[m.span], dtype=np.float32)
+                                            .reshape(m.shape))
+            params.update()
+
+    def assign(self, x) -> None:
+        self.write_texels(x)
+        self.renderer.values.assign_vector(x[self.texel_count:])
+
+    def render(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        self.write_texels(x)
+        self.renderer.forget()  # its cache knows the scalars only
+        return self.renderer.render(x[self.texel_count:])
+
+    # ------------------------------------------------------------- what it reports
+    def observed(self, J: Linearised) -> np.ndarray:
+        """Per texel entry, whether a residual depends on it."""
+        return J.diagonal()[:self.texel_count] > 0
+
+    def errors(self, x, observed: np.ndarray | None) -> dict[str, float] | None:
+        """Per map, the RMS relative error over its `observed` texels (None where its
+        truth is unknown, or what is observed is not known); per scalar, as a
+        `Problem`'s."""
+        out = {}
+        for m in self.maps:
+            out[m.name] = (None if m.parameter.truth is None or observed is None else
+                           observed_rms_error(x[m.span], self.x_truth[m.span],
+                                              observed[m.span]))
+        t = self.texel_count
+        scalars = self.scalar_errors(x[t:], self.x_truth[t:])
+        out.update(scalars or {p.name: None for p in self.packing.parameters})
+        return out if any(v is not None for v in out.values()) else None
+
+    def relative_errors(self, x) -> dict[str, float] | None:
+        return self.errors(x, self.observed_texels)
+
+    def linearise(self, jacobian: TexelJacobian, x) -> Linearised:
+        r = self.residual_numpy(x)  # writes the texels
+        return jacobian.linearise(r, np.asarray(x[self.texel_count:], dtype=np.float64))
+
+
+def fit_texels(problem: TexelProblem, on_step) -> FitResult:
+    """Fit a `TexelProblem` with `lm` or `adam` (`lumo.fit` calls this)."""
+    spec, renderer = problem.spec, problem.renderer
+    t = problem.texel_count
+    render_seconds = problem.plain_render_seconds()
+    jacobian = (TexelJacobian(renderer, problem.maps, problem.masks, problem.sqrt_w)
+                if all(renderer.traceable) else None)
+    # What the targets observe, from the Jacobian at the start (not the fit's time).
+    if jacobian is not None:
+        problem.observed_texels = problem.observed(problem.linearise(jacobian, problem.x_init))
+    renderer.renders = 0
+    start = time.perf_counter() - renderer.trace_seconds
+
+    def record(x, loss, at=None) -> dict:
+        now, renders = (time.perf_counter(), renderer.renders) if at is None else at
+        seconds = now - start
+        return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
+                "renders": renders, "loss": float(loss),
+                "values": problem.packing.unflatten(x[t:]),
+                "errors": problem.relative_errors(x)}
+
+    if spec.solver.method == "adam":
+        solution, iterations = _adam(problem, record, on_step), None
+    else:
+        solution, iterations = _lm(problem, jacobian, record, on_step)
+    seconds = time.perf_counter() - start
+    x = solution.u
+    images = problem.render(x)
+    renders = renderer.renders
+    loss = problem.loss(x)
+    maps, uncertainty, reason = _analysis(problem, jacobian, x, loss, solution, iterations)
+    parameters = _parameters_json(problem, x, maps, uncertainty)
+    return FitResult(
+        status=solution.status, reason=reason, steps=solution.steps, renders=renders,
+        seconds=seconds, render_seconds=render_seconds,
+        settings={"spp": renderer.spp, "seed": spec.render.seed,
+                  "sampler": renderer.sampler_name or "scene",
+                  "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
+                  "targets": len(spec.targets)},
+        residual_count=int(problem.masks.sum()), parameters=parameters,
+        uncertainty=uncertainty, history=solution.history, method=spec.solver.method,
+        loss=loss, images=images, targets=problem.targets.astype(np.float32),
+        source=None if spec.source is None else str(spec.source),
+        analysis=tuple(analyse(renderer.scenes[0], [p.key for p in spec.parameters]).lines()),
+        maps=maps)
+
+
+def _lm(problem: TexelProblem, jacobian: TexelJacobian, record, on_step):
+    history = []
+
+    def hook(x, loss):
+        history.append(record(x, loss))
+        history[-1]["step"] = len(history) - 1
+        if on_step:
+            on_step(history[-1])
+
+    solver = problem.spec.solver
+    # The loss of the targets' float32 rounding: a step predicted to gain less is lost
+    # in the renders' own.
+    scaled = problem.sqrt_w[:, None, None, None] * problem.targets
+    floor = 0.5 * float(np.sum((np.finfo(np.float32).eps * scaled[problem.masks]) ** 2))
+    outcome = levenberg_marquardt(
+        problem.x_init, problem.lo, problem.hi, lambda x: problem.linearise(jacobian, x),
+        problem.residual_numpy, groups(problem.maps), max_steps=solver.max_steps,
+        rtol=solver.rtol, atol=solver.atol, on_step=hook, floor=floor)
+    return Solution(outcome.x, outcome.status, outcome.steps, history), outcome.iterations
+
+
+def _adam(problem: TexelProblem, record, on_step):
+    """Mitsuba's Adam on the texels (through their transforms) and the scalars' `u`,
+    rendered by `mi.render` (with `[solver] adam_integrator` where given) and
+    differentiated in reverse mode."""
+    renderer, packing, spec = problem.renderer, problem.packing, problem.spec
+    t = problem.texel_count
+    maps = problem.maps
+    targets = [aligned(x.astype(np.float32), mi.TensorXf) for x in problem.targets]
+    weights = [aligned((w * w * m).astype(np.float32), mi.TensorXf)
+               for w, m in zip(problem.sqrt_w, problem.masks, strict=True)]
+    name = spec.solver.adam_integrator
+    try:
+        integrator = None if name is None else mi.load_dict({"type": name})
+    except RuntimeError as exc:
+        raise SpecError(f"Mitsuba has no integrator {name!r}", file=spec.source,
+                        field="solver.adam_integrator") from exc
+    u0 = np.concatenate([_unconstrained(m, problem.x_init[m.span]) for m in maps]
+                        + [packing.to_unconstrained(problem.x_init[t:])])
+
+    def texels_of(u, xp):
+        return [TRANSFORMS[m.parameter.transform].to_physical(
+            u[m.span] if xp is np else dr.gather(mi.Float, u, dr.arange(mi.UInt32, m.offset,
+                                                                      m.offset + m.size)),
+            *m.parameter.bounds, xp) for m in maps]
+
+    def loss_and_backward(u):
+        # A render and a reverse pass per scene, each from its own graph from `u`: one
+        # `dr.backward` over several scenes whose textures hold the same texels gives
+        # the gradient of the last scene's render alone (measured: Mitsuba 3.9, Dr.Jit
+        # 1.5), and one over graphs sharing a node consumes that node's edges.
+        total = 0.0
+        seed = renderer.next_seed()
+        for i, (scene, params) in enumerate(zip(renderer.scenes, renderer.params, strict=True)):
+            for x, m in zip(texels_of(u, dr), maps, strict=True):
+                params[m.key] = mi.TensorXf(x, m.shape)
+            params.update()
+            if renderer.size:
+                components = [dr.gather(mi.Float, u, t + k) for k in range(renderer.size)]
+                renderer.assign(packing.to_physical(components, dr), only=i)
+            image = mi.render(scene, params, spp=renderer.spp, seed=seed, integrator=integrator)
+            loss = 0.5 * dr.sum(weights[i] * dr.square(image - targets[i]), axis=None)
+            dr.backward(loss)
+            total += float(np.asarray(loss).reshape(-1)[0])
+        renderer.renders += 2 * len(renderer.scenes)
+        return total
+
+    def physical(u) -> np.ndarray:
+        scalars = np.array([float(v) for v in packing.to_physical(list(u[t:]), np)])
+        return np.concatenate([np.asarray(x, dtype=np.float64) for x in texels_of(u, np)]
+                              + [scalars])
+
+    def entry(u, loss):
+        x = physical(np.asarray(u, dtype=np.float64))
+        return record(x, problem.loss(x) if loss is None else loss)
+
+    solver = spec.solver
+    solution = solve_adam(loss_and_backward, u0, max_steps=solver.max_steps,
+                          learning_rate=solver.learning_rate, rtol=solver.rtol,
+                          atol=solver.atol, record=entry, on_step=on_step)
+    for params in renderer.params:  # the scenes' texels plain again, off the AD graph
+        for m in maps:
+            params[m.key] = dr.detach(params[m.key])
+        params.update()
+    return dataclasses.replace(solution, u=physical(solution.u))
+
+
+def _unconstrained(m: TexelMap, x: np.ndarray) -> np.ndarray:
+    """A map's texels in the unconstrained coordinates of its transform
+    (`lumo.fitting.params.Packing.to_unconstrained`, vectorised)."""
+    p = m.parameter
+    lo, hi = p.bounds
+    if p.transform in ("identity", "fold"):
+        return np.clip(x, lo, hi) if p.transform == "fold" else x.copy()
+    v, a, b = (np.log(x), np.log(lo), np.log(hi)) if p.transform == "log" else (x, lo, hi)
+    s = np.clip((v - a) / (b - a), 1e-9, 1 - 1e-9)
+    return np.log(s / (1 - s))
+
+
+def _analysis(problem: TexelProblem, jacobian, x, loss, solution, iterations):
+    """The maps' fitted texels and standard errors, the scalars' standard errors, and
+    the reason the fit gives."""
+    maps = {}
+    if jacobian is None:
+        # No sparse Jacobian (a scene that does not trace once): values, no errors.
+        for m in problem.maps:
+            maps[m.name] = {"texels": x[m.span].reshape(m.shape),
+                            "std": None, "observed": None}
+        return maps, None, f"the fit ended {solution.status} after {solution.steps} steps"
+    J = problem.linearise(jacobian, x)
+    observed = problem.observed(J)
+    free = int(np.count_nonzero(J.diagonal() > 0))
+    dof = max(J.r.shape[0] - free, 1)
+    sigma2 = 2.0 * loss / dof
+    cov = covariance(J, groups(problem.maps), sigma2)
+    for m in problem.maps:
+        std = np.sqrt(cov.texels[m.span])
+        maps[m.name] = {"texels": x[m.span].reshape(m.shape), "std": std.reshape(m.shape),
+                        "observed": observed[m.span].reshape(m.shape)}
+    scalar_se = np.sqrt(np.clip(np.diag(cov.globals), 0.0, None)) if cov.globals.size else []
+    uncertainty = {
+        "labels": problem.labels,
+        "standard_errors": [float(s) for s in scalar_se],
+        "residual_sigma": float(np.sqrt(sigma2)),
+        "covariance": "gauss-newton: per texel its block of the normal matrix (neighbours "
+                      "held); the scalars' Schur complement (texels marginalised)",
+        "texels": {m.name: {"texels": int(m.size), "observed": int(observed[m.span].sum())}
+                   for m in problem.maps},
+        "unidentifiable": [],
+        "meaningful": True,
+        "caveat": None,
+    }
+    unobserved = {m.name: int(m.size - observed[m.span].sum()) for m in problem.maps}
+    parts = [f"the fit ended {solution.status} after {solution.steps} steps"]
+    if iterations is not None:
+        parts[0] += f" ({iterations} conjugate-gradient iterations)"
+    named = [f"{n}: {k} of {m.size}" for (n, k), m in zip(unobserved.items(), problem.maps,
+                                                          strict=True) if k]
+    if named:
+        parts.append("texels no pixel sees keep their init and have no standard error ("
+                     + ", ".join(named) + ")")
+    return maps, uncertainty, "; ".join(parts)
+
+
+def _plain(value):
+    """A spec's value as JSON holds it: a path as a string, a colour as a list."""
+    if value is None or isinstance(value, float | int):
+        return value
+    return list(value) if isinstance(value, tuple) else str(value)
+
+
+def _parameters_json(problem: TexelProblem, x, maps, uncertainty) -> dict:
+    """`result.json`'s parameters: a map's value is its texels' file (`<name>.exr`),
+    its standard errors' `<name>_std.exr`; a scalar's as a `Problem` gives them."""
+    t = problem.texel_count
+    out = {}
+    errors = problem.relative_errors(x)
+    for m in problem.maps:
+        p, entry = m.parameter, maps[m.name]
+        out[p.name] = {
+            "value": f"{p.name}.exr", "init": _plain(p.init), "truth": _plain(p.truth),
+            "standard_error": None if entry["std"] is None else f"{p.name}_std.exr",
+            "key": p.key, "map": True, "shape": list(m.shape),
+            "observed": None if entry["observed"] is None else int(entry["observed"].sum()),
+            "relative_error": None if errors is None else errors.get(p.name),
+        }
+    values = problem.packing.unflatten(x[t:])
+    inits = problem.packing.unflatten(problem.x_init[t:])
+    ses = None if uncertainty is None else uncertainty["standard_errors"]
+    i = 0
+    for p, size in zip(problem.packing.parameters, problem.packing.sizes, strict=True):
+        se = None if ses is None else (ses[i] if size == 1 else ses[i:i + size])
+        i += size
+        out[p.name] = {"value": values[p.name], "init": inits[p.name],
+                       "truth": _plain(p.truth), "standard_error": se, "key": p.key}
+    return out
