@@ -81,7 +81,8 @@ def job_spec(size: int, directory: pathlib.Path, method: str, learning_rate: flo
         scene=scene,
         targets=tuple(lumo.TargetSpec(synthetic=True, set=dict(light)) for light in lights),
         parameters=parameters,
-        scene_set={"kd_map": str(kd), "ks_map": str(ks), "resolution": size, "n": 12},
+        scene_set={"resolution": size, "n": 12,
+                   **({} if constants else {"kd_map": str(kd), "ks_map": str(ks)})},
         solver=lumo.fitting.spec.SolverSpec(method=method, max_steps=max_steps,
                                             learning_rate=learning_rate,
                                             adam_integrator="prb" if method == "adam" else None),
@@ -126,13 +127,14 @@ def run_job(args) -> dict:
 
 
 def _capped(spec, seconds: float):
-    """Adam's steps within `seconds`: as many as its first steps' pace allows, measured
-    on a short run of the same job (the pace does not change over a run)."""
+    """Adam's steps within `seconds`: as many as its pace allows, measured on a short
+    run of the same job past its first steps (which compile its kernels)."""
     import lumo
 
     probe = lumo.fit(dataclasses.replace(spec, solver=dataclasses.replace(
-        spec.solver, max_steps=5)))
-    pace = probe.seconds / max(probe.steps, 1)
+        spec.solver, max_steps=12)))
+    history = probe.history
+    pace = (history[-1]["seconds"] - history[2]["seconds"]) / (len(history) - 3)
     steps = max(10, int(seconds / pace))
     return spec.replace(solver=dataclasses.replace(spec.solver, max_steps=steps))
 

@@ -71,7 +71,7 @@ class Problem:
         Raises:
             SpecError: one whose init or truth is an image.
         """
-        return refuse_images(self.spec, self.spec.parameters)
+        return check_scalars(self.spec, self.spec.parameters)
 
     def _prepare(self) -> None:
         """What a subclass readies before the targets are rendered."""
@@ -248,14 +248,18 @@ class Problem:
         return out
 
 
-def refuse_images(spec: FitSpec, parameters) -> tuple:
-    """`parameters`, none of which may take an image for its init or truth (only a
-    bitmap's texels do).
+def check_scalars(spec: FitSpec, parameters) -> tuple:
+    """`parameters`, none of which may take an image for its init or truth, or a
+    smoothness (only a bitmap's texels do).
 
     Raises:
         SpecError: naming the parameter's field.
     """
     for p in parameters:
+        if p.smoothness:
+            raise SpecError(f"'{p.key}' is one value, not a bitmap texture's texels: it "
+                            f"takes no smoothness", file=spec.source,
+                            field=f"parameters.{p.name}.smoothness")
         for label in ("init", "truth"):
             if isinstance(getattr(p, label), pathlib.Path):
                 raise SpecError(f"'{p.key}' takes a number, not an image: it is not a "

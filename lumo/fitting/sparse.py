@@ -18,10 +18,10 @@ border.
   projected onto the bounds, its linear systems solved by `solve_normal`. optimistix's
   solvers take JAX functions and factor dense matrices; this Jacobian is a host sparse
   matrix, so the step is written here.
-- `covariance`: per texel, the inverse of its block (its standard errors with its
-  neighbours held); for the globals, the inverse of the Schur complement
-  `G^T G - G^T T (T^T T)^-1 T^T G` (their standard errors with every texel
-  marginalised).
+- `covariance`: per texel, its marginal variance (a dense inverse, for a few thousand
+  texels) or the inverse of its block (its variance with its neighbours held), and
+  their ratio, its variance inflation factor; for the globals, the inverse of the
+  Schur complement `G^T G - G^T T (T^T T)^-1 T^T G` (every texel marginalised).
 """
 
 from __future__ import annotations
@@ -128,9 +128,19 @@ class Solve:
     converged: bool = True
 
 
-# Up to this many free texel entries, the texel block is factorised (SuperLU, SciPy's);
-# above, it is solved by block-preconditioned conjugate gradients.
-DIRECT_LIMIT = 100_000
+# Up to this many free texel entries, the texel block is factorised (SuperLU, SciPy's,
+# with its minimum-degree ordering of A + A^T); above, it is solved by block-
+# preconditioned conjugate gradients. Measured on benchmarks/textures.py's plane (a
+# well-conditioned block): 16 385 unknowns, a fit in 11.7 s factorised, 1.1 s by CG.
+# The ill-conditioned blocks of small maps (a sphere's silhouette) favour the factor.
+DIRECT_LIMIT = 5_000
+PERMC = "MMD_AT_PLUS_A"
+# The damping's start, relative to the normal matrix's diagonal. Measured on the plane
+# at 128^2 texels: steps to an RMS error of 1e-3 are 7 from 1e-3 (Madsen, Nielsen and
+# Tingleff's value for a start far from the solution), 3 from 1e-5 and from 1e-7; the
+# texels enter the residuals linearly, and a refused step raises it.
+LAMBDA0 = 1e-5
+MIN_SCALING = 1e-3
 
 
 class _TexelSolver:
@@ -146,7 +156,7 @@ class _TexelSolver:
         self.record = Solve(direct=len(self.index) <= direct_limit)
         self.t = t
         if self.record.direct:
-            self.factor = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A")
+            self.factor = spla.splu(A.tocsc(), permc_spec=PERMC)
             return
         # The preconditioner: each texel's damped block inverted (over its free entries).
         position = np.full(t, -1)
@@ -191,7 +201,7 @@ class _TexelSolver:
 
 def solve_normal(normal: Normal, b: np.ndarray, damping: np.ndarray, free: np.ndarray,
                  groups: Groups, *, rtol: float = 1e-6, maxiter: int = 500,
-                 direct_limit: int = DIRECT_LIMIT) -> tuple[np.ndarray, Solve]:
+                 direct_limit: int | None = None) -> tuple[np.ndarray, Solve]:
     """`x` with `(J^T J + diag(damping)) x = b` over the `free` columns (the others
     0), by the arrow's Schur complement: the texel block solved for the right-hand
     side and the border's columns (`_TexelSolver`), then the globals' small dense
@@ -199,7 +209,7 @@ def solve_normal(normal: Normal, b: np.ndarray, damping: np.ndarray, free: np.nd
     t = normal.tt.shape[0]
     free = np.asarray(free, dtype=bool)
     texels = _TexelSolver(normal, damping, free, groups, rtol=rtol, maxiter=maxiter,
-                          direct_limit=direct_limit)
+                          direct_limit=DIRECT_LIMIT if direct_limit is None else direct_limit)
     g_free = np.flatnonzero(free[t:])
     border = normal.tg[:, g_free]
     solved = texels.solve(np.concatenate([b[:t, None], border], axis=1))
@@ -213,6 +223,16 @@ def solve_normal(normal: Normal, b: np.ndarray, damping: np.ndarray, free: np.nd
     else:
         x[:t] = solved[:, 0]
     return x, texels.record
+
+
+def _scaling(diag: np.ndarray) -> np.ndarray:
+    """The damping's scaling `D`: the normal matrix's diagonal, held to at least
+    `MIN_SCALING` times its mean over the free entries (Ceres clamps it too): an entry
+    the targets barely see, whose scaled step would be as long as a well-seen one's,
+    moves only as far as its information takes it."""
+    free = diag > 0
+    floor = MIN_SCALING * (float(np.mean(diag[free])) if free.any() else 1.0)
+    return np.maximum(diag, floor)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,7 +271,7 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     cost = 0.5 * float(J.r @ J.r)
     if on_step:
         on_step(x, cost)
-    lam, nu = 1e-3, 2.0
+    lam, nu = LAMBDA0, 2.0
     steps = iterations = 0
     status = "max_steps_reached"
     normal = Normal.of(J)
@@ -259,7 +279,7 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
         diag = normal.diagonal()
         free = diag > 0
         gradient = J.rmatvec(J.r)
-        step, solve = solve_normal(normal, -gradient, lam * np.maximum(diag, 1e-30), free,
+        step, solve = solve_normal(normal, -gradient, lam * _scaling(diag), free,
                                    groups, rtol=linear_rtol)
         iterations += solve.iterations
         trial = np.clip(x + step, lo, hi)
@@ -295,33 +315,64 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
 
 @dataclasses.dataclass(frozen=True)
 class Covariance:
-    """Per texel column, its variance with its neighbours held (its block's inverse;
-    NaN where unobserved, or where its block is singular: the targets do not determine
-    that texel's channels apart); the globals' covariance with every texel
-    marginalised."""
+    """Per texel column its variance (NaN where unobserved): `marginal` (every other
+    texel and the globals marginalised) where the free texels are few enough to invert
+    their block (`MARGINAL_LIMIT`), else with its neighbours held (its block's
+    inverse, a lower bound); `conditional`, always the latter. The globals' covariance
+    with every texel marginalised."""
 
     texels: np.ndarray
+    conditional: np.ndarray
     globals: np.ndarray
+    marginal: bool
+
+    def inflation(self) -> np.ndarray | None:
+        """Per texel column, its variance inflation factor: marginal over conditional
+        variance, how much of its information it shares with its neighbours and the
+        globals (1: none); None where the marginal variances are not computed."""
+        if not self.marginal:
+            return None
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.texels / self.conditional
+
+
+# Up to this many free texel entries, their marginal variances come from the dense
+# inverse of the texel block (a 4 000 x 4 000 inverse takes about a second).
+MARGINAL_LIMIT = 4_000
 
 
 def covariance(J: Linearised, groups: Groups, sigma2: float, *, rtol: float = 1e-8,
                ridge: float = 1e-12) -> Covariance:
-    """`sigma2` times the inverse normal matrix's texel block diagonals and the
-    globals' Schur complement (see the module's docstring). Texel directions that the
-    targets do not determine are held by a `ridge` (relative to each texel's diagonal)
-    in the Schur complement: they do not take the globals' variance to infinity."""
+    """`sigma2` times the inverse normal matrix's texel variances and the globals'
+    Schur complement (see the module's docstring). Texel directions that the targets do
+    not determine are held by a `ridge` (relative to each texel's diagonal): their
+    variance is large and finite, and they do not take the globals' to infinity."""
     normal = Normal.of(J)
     t, g = J.sizes
-    variances = np.full(t, np.nan)
+    conditional = np.full(t, np.nan)
     for group, entries in zip(groups.blocks, normal.blocks(groups), strict=True):
         inverse, determined = _inverse_blocks(entries)
         diagonal = np.einsum("nii->ni", inverse)
-        seen = (np.einsum("nii->ni", entries) > 0) & determined[:, None]
-        variances[group] = np.where(seen, sigma2 * diagonal, np.nan)
-    if g == 0:
-        return Covariance(variances, np.zeros((0, 0)))
+        seen = np.einsum("nii->ni", entries) > 0
+        conditional[group] = np.where(seen, sigma2 * np.where(
+            determined[:, None], diagonal, np.inf), np.nan)
     diag = normal.tt.diagonal()
-    texels = _TexelSolver(normal, np.concatenate([ridge * diag, np.zeros(g)]), diag > 0,
-                          groups, rtol=rtol, maxiter=2000, direct_limit=DIRECT_LIMIT)
-    schur = normal.gg - normal.tg.T @ texels.solve(normal.tg)
-    return Covariance(variances, sigma2 * np.linalg.pinv(schur))
+    free = np.flatnonzero(diag > 0)
+    damping = np.concatenate([ridge * diag, np.zeros(g)])
+    marginal = len(free) <= MARGINAL_LIMIT
+    if marginal:
+        A = normal.tt[free][:, free].toarray() + np.diag(ridge * diag[free])
+        inverse = np.linalg.inv(A)
+        border = inverse @ normal.tg[free]
+        schur = normal.gg - normal.tg[free].T @ border
+        covariance_g = np.linalg.pinv(schur)
+        texels = np.full(t, np.nan)
+        texels[free] = sigma2 * (np.diag(inverse)
+                                 + np.einsum("ij,jk,ik->i", border, covariance_g, border))
+        return Covariance(texels, conditional, sigma2 * covariance_g, True)
+    if g == 0:
+        return Covariance(conditional, conditional, np.zeros((0, 0)), False)
+    solver = _TexelSolver(normal, damping, diag > 0, groups, rtol=rtol, maxiter=2000,
+                          direct_limit=DIRECT_LIMIT)
+    schur = normal.gg - normal.tg.T @ solver.solve(normal.tg)
+    return Covariance(conditional, conditional, sigma2 * np.linalg.pinv(schur), False)

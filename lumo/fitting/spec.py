@@ -31,6 +31,7 @@ The format (paths are relative to the fit file):
     init = 0.3                              #   every texel, or an image ("kd0.exr")
     bounds = [0.0, 1.0]                     #   per texel
     truth = "kd_truth.exr"                  #   optional: the true texels' image
+    smoothness = 0.0                        #   optional: weight of neighbours' differences
 
     [solver]
     method = "lm"                           # lm | gn | dogleg | bfgs | adam
@@ -105,6 +106,8 @@ class ParameterSpec:
             texels a number or an image's path).
         transform: `bounded`, `fold`, `log` or `identity` (`lumo.fitting.params`);
             None takes `default_transform(bounds)`, as a fit file does.
+        smoothness: for texels, the weight `w` of extra residuals `sqrt(w) (x_a - x_b)`
+            over every pair of side-by-side texels of each channel (0: none).
     """
 
     name: str
@@ -113,6 +116,7 @@ class ParameterSpec:
     bounds: tuple[float, float]
     truth: Scalar | pathlib.Path | None = None
     transform: str | None = None  # None: `default_transform(bounds)`, as in a fit file
+    smoothness: float = 0.0
 
     def __post_init__(self):
         if self.transform is None:
@@ -224,7 +228,7 @@ _TOP = {"scene", "targets", "parameters", "solver", "render"}
 _SCENE = {"file", "set"}
 _TARGET = {"image", "synthetic", "set", "mask", "weight", "noise", "noise_seed", "reference",
            "reference_set"}
-_PARAMETER = {"key", "init", "bounds", "truth", "transform"}
+_PARAMETER = {"key", "init", "bounds", "truth", "transform", "smoothness"}
 _SOLVER = {f.name for f in dataclasses.fields(SolverSpec)}
 _RENDER = {f.name for f in dataclasses.fields(RenderSpec)}
 
@@ -409,7 +413,11 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
             r.fail(f"{field}.transform", f"log needs bounds above 0, got [{lo}, {hi}]")
         if transform in ("bounded", "fold") and not (math.isfinite(lo) and math.isfinite(hi)):
             r.fail(f"{field}.transform", f"{transform} needs finite bounds")
-        parameters.append(ParameterSpec(name, p["key"], init, (lo, hi), truth, transform))
+        smoothness = r.number(p.get("smoothness", 0.0), f"{field}.smoothness")
+        if smoothness < 0:
+            r.fail(f"{field}.smoothness", f"must be >= 0, got {smoothness}")
+        parameters.append(ParameterSpec(name, p["key"], init, (lo, hi), truth, transform,
+                                        smoothness))
 
     solver_data = r.table(data, "solver", "solver")
     r.keys(solver_data, _SOLVER, "solver")
@@ -503,6 +511,8 @@ def spec_data(spec: FitSpec) -> dict[str, Any]:
     for p in spec.parameters:
         entry: dict[str, Any] = {"key": p.key, "bounds": list(p.bounds),
                                  "transform": p.transform}
+        if p.smoothness:
+            entry["smoothness"] = p.smoothness
         for name in ("init", "truth"):
             value = getattr(p, name)
             if isinstance(value, pathlib.Path):

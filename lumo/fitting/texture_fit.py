@@ -16,15 +16,17 @@ marginalised (`lumo.fitting.sparse.covariance`).
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
+import scipy.sparse as sp
 
 from lumo.errors import SpecError
 from lumo.fitting.params import TRANSFORMS
-from lumo.fitting.problem import Problem, refuse_images
+from lumo.fitting.problem import Problem, check_scalars
 from lumo.fitting.result import FitResult
 from lumo.fitting.solvers import Solution, solve_adam
 from lumo.fitting.sparse import Linearised, covariance, levenberg_marquardt
@@ -40,6 +42,11 @@ from lumo.fitting.texels import (
 )
 from lumo.render.analysis import analyse
 from lumo.render.arrays import aligned
+
+# A texel's variance inflation factor above which it is named not determined, and its
+# standard error's ratio to its map's median.
+INFLATION_LIMIT = 100.0
+RELATIVE_LIMIT = 1000.0
 
 
 class TexelProblem(Problem):
@@ -68,7 +75,8 @@ class TexelProblem(Problem):
         self.texel_count = offset
         map_spec_errors(spec, [m.parameter for m in self.maps])
         self.observed_texels: np.ndarray | None = None  # known after the first Jacobian
-        return refuse_images(spec, scalars)
+        self.determined_texels: np.ndarray | None = None  # known after the analysis
+        return check_scalars(spec, scalars)
 
     def _prepare(self) -> None:
         spec, source = self.spec, self.spec.source
@@ -116,8 +124,34 @@ class TexelProblem(Problem):
 
     # ------------------------------------------------------------- what it reports
     def observed(self, J: Linearised) -> np.ndarray:
-        """Per texel entry, whether a residual depends on it."""
-        return J.diagonal()[:self.texel_count] > 0
+        """Per texel entry, whether a pixel's residual depends on it (not counting
+        the smoothness terms')."""
+        data = J.texels[:int(self.masks.sum())]
+        return np.asarray(data.multiply(data).sum(axis=0)).reshape(-1) > 0
+
+    @property
+    def smoothing(self) -> sp.csr_matrix:
+        """The smoothness residuals' matrix `(pairs, texels)`: per map with a weight
+        `w`, `sqrt(w) (x_a - x_b)` for every two side-by-side texels in each channel."""
+        if not hasattr(self, "_smoothing"):
+            parts = []
+            for m in self.maps:
+                w = m.parameter.smoothness
+                if not w:
+                    continue
+                a, b = (m.offset + i for i in neighbours(m.shape))
+                rows = np.arange(len(a))
+                parts.append(sp.csr_matrix(
+                    (np.sqrt(w) * np.r_[np.ones(len(a)), -np.ones(len(a))],
+                     (np.r_[rows, rows], np.r_[a, b])), shape=(len(a), self.texel_count)))
+            self._smoothing = (sp.vstack(parts).tocsr() if parts
+                               else sp.csr_matrix((0, self.texel_count)))
+        return self._smoothing
+
+    def residual_numpy(self, x) -> np.ndarray:
+        """The pixels' residuals, then the smoothness terms'."""
+        data = Problem.residual_numpy(self, x)
+        return np.concatenate([data, self.smoothing @ np.asarray(x[:self.texel_count])])
 
     def errors(self, x, observed: np.ndarray | None) -> dict[str, float] | None:
         """Per map, the RMS relative error over its `observed` texels (None where its
@@ -138,7 +172,13 @@ class TexelProblem(Problem):
 
     def linearise(self, jacobian: TexelJacobian, x) -> Linearised:
         r = self.residual_numpy(x)  # writes the texels
-        return jacobian.linearise(r, np.asarray(x[self.texel_count:], dtype=np.float64))
+        m = int(self.masks.sum())
+        J = jacobian.linearise(r[:m], np.asarray(x[self.texel_count:], dtype=np.float64))
+        if not self.smoothing.shape[0]:
+            return J
+        return Linearised(r, sp.vstack([J.texels, self.smoothing]).tocsr(),
+                          np.vstack([J.globals, np.zeros((self.smoothing.shape[0],
+                                                          J.globals.shape[1]))]))
 
 
 def fit_texels(problem: TexelProblem, on_step) -> FitResult:
@@ -228,6 +268,10 @@ def _adam(problem: TexelProblem, record, on_step):
     u0 = np.concatenate([_unconstrained(m, problem.x_init[m.span]) for m in maps]
                         + [packing.to_unconstrained(problem.x_init[t:])])
 
+    # Per map with a smoothness, its side-by-side texel entries (`neighbours`) and weight.
+    pairs = {k: (*(mi.UInt32(i) for i in neighbours(m.shape)), m.parameter.smoothness)
+             for k, m in enumerate(maps) if m.parameter.smoothness}
+
     def texels_of(u, xp):
         return [TRANSFORMS[m.parameter.transform].to_physical(
             u[m.span] if xp is np else dr.gather(mi.Float, u, dr.arange(mi.UInt32, m.offset,
@@ -253,6 +297,14 @@ def _adam(problem: TexelProblem, record, on_step):
             dr.backward(loss)
             total += float(np.asarray(loss).reshape(-1)[0])
         renderer.renders += 2 * len(renderer.scenes)
+        if pairs:  # the smoothness terms, `0.5 |S x|^2`, on the physical texels
+            loss = mi.Float(0.0)
+            for k, (a, b, w) in pairs.items():
+                x = texels_of(u, dr)[k]
+                loss += 0.5 * w * dr.sum(dr.square(dr.gather(mi.Float, x, a)
+                                                   - dr.gather(mi.Float, x, b)))
+            dr.backward(loss)
+            total += float(np.asarray(loss).reshape(-1)[0])
         return total
 
     def physical(u) -> np.ndarray:
@@ -275,6 +327,15 @@ def _adam(problem: TexelProblem, record, on_step):
     return dataclasses.replace(solution, u=physical(solution.u))
 
 
+def neighbours(shape) -> tuple[np.ndarray, np.ndarray]:
+    """Every two side-by-side texels of a map (left and right, above and below) in
+    each channel, as flat indices `(a, b)`."""
+    index = np.arange(math.prod(shape)).reshape(shape)
+    pairs = [(index[:, :-1], index[:, 1:]), (index[:-1], index[1:])]
+    return (np.concatenate([p[0].reshape(-1) for p in pairs]),
+            np.concatenate([p[1].reshape(-1) for p in pairs]))
+
+
 def _unconstrained(m: TexelMap, x: np.ndarray) -> np.ndarray:
     """A map's texels in the unconstrained coordinates of its transform
     (`lumo.fitting.params.Packing.to_unconstrained`, vectorised)."""
@@ -295,40 +356,78 @@ def _analysis(problem: TexelProblem, jacobian, x, loss, solution, iterations):
         # No sparse Jacobian (a scene that does not trace once): values, no errors.
         for m in problem.maps:
             maps[m.name] = {"texels": x[m.span].reshape(m.shape),
-                            "std": None, "observed": None}
+                            "std": None, "observed": None, "determined": None}
         return maps, None, f"the fit ended {solution.status} after {solution.steps} steps"
     J = problem.linearise(jacobian, x)
     observed = problem.observed(J)
     free = int(np.count_nonzero(J.diagonal() > 0))
-    dof = max(J.r.shape[0] - free, 1)
-    sigma2 = 2.0 * loss / dof
+    pixels = J.r[:int(problem.masks.sum())]
+    dof = max(pixels.shape[0] - free, 1)
+    sigma2 = float(pixels @ pixels) / dof
     cov = covariance(J, groups(problem.maps), sigma2)
+    t = problem.texel_count
+    inflation = cov.inflation()
+    # Determined: a standard error within half its bounds' width (the targets say more
+    # than the bounds do), and, where the marginal variances are known, a variance that
+    # its neighbours and the scalars inflate at most a hundredfold (the textbook mark
+    # of severe collinearity): a texel seen only with its neighbours (a pixel's samples
+    # that read several texels give their mean) is not determined apart from them.
+    std = np.sqrt(cov.texels)
+    determined = observed & (std <= 0.5 * (problem.hi[:t] - problem.lo[:t]))
+    # ... and information at least a millionth of the map's median texel's (a standard
+    # error within a thousand times the median): with targets that have no noise the
+    # residual sigma, and every standard error, shrinks to the renders' rounding, and
+    # this alone tells a texel that a highlight never reaches.
     for m in problem.maps:
-        std = np.sqrt(cov.texels[m.span])
-        maps[m.name] = {"texels": x[m.span].reshape(m.shape), "std": std.reshape(m.shape),
-                        "observed": observed[m.span].reshape(m.shape)}
+        seen = observed[m.span]
+        if seen.any():
+            median = np.median(std[m.span][seen])
+            determined[m.span] &= std[m.span] <= RELATIVE_LIMIT * median
+    if inflation is not None:
+        with np.errstate(invalid="ignore"):
+            determined &= np.isfinite(inflation) & (inflation <= INFLATION_LIMIT)
+    problem.determined_texels = determined
+    for m in problem.maps:
+        maps[m.name] = {"texels": x[m.span].reshape(m.shape),
+                        "std": std[m.span].reshape(m.shape),
+                        "observed": observed[m.span].reshape(m.shape),
+                        "determined": determined[m.span].reshape(m.shape)}
     scalar_se = np.sqrt(np.clip(np.diag(cov.globals), 0.0, None)) if cov.globals.size else []
+    texels = {}
+    for m in problem.maps:
+        texels[m.name] = {"texels": int(m.size), "observed": int(observed[m.span].sum()),
+                          "determined": int(determined[m.span].sum())}
     uncertainty = {
         "labels": problem.labels,
         "standard_errors": [float(s) for s in scalar_se],
         "residual_sigma": float(np.sqrt(sigma2)),
-        "covariance": "gauss-newton: per texel its block of the normal matrix (neighbours "
-                      "held); the scalars' Schur complement (texels marginalised)",
-        "texels": {m.name: {"texels": int(m.size), "observed": int(observed[m.span].sum())}
-                   for m in problem.maps},
+        "covariance": "gauss-newton; texels " + (
+            "marginal (every other texel and the scalars marginalised)" if cov.marginal
+            else "conditional: each with its neighbours held (its block of the normal "
+                 "matrix), a lower bound") + "; the scalars with every texel marginalised",
+        "texels": texels,
         "unidentifiable": [],
-        "meaningful": True,
-        "caveat": None,
+        "meaningful": solution.status == "successful",
+        "caveat": None if solution.status == "successful" else (
+            f"the fit ended {solution.status}, not at a minimum: these describe the "
+            f"Jacobian where it stopped"),
     }
-    unobserved = {m.name: int(m.size - observed[m.span].sum()) for m in problem.maps}
     parts = [f"the fit ended {solution.status} after {solution.steps} steps"]
-    if iterations is not None:
+    if iterations:
         parts[0] += f" ({iterations} conjugate-gradient iterations)"
-    named = [f"{n}: {k} of {m.size}" for (n, k), m in zip(unobserved.items(), problem.maps,
-                                                          strict=True) if k]
-    if named:
+    unseen = [f"{m.name}: {m.size - texels[m.name]['observed']} of {m.size}"
+              for m in problem.maps if texels[m.name]["observed"] < m.size]
+    if unseen:
         parts.append("texels no pixel sees keep their init and have no standard error ("
-                     + ", ".join(named) + ")")
+                     + ", ".join(unseen) + ")")
+    mixed = [f"{m.name}: {texels[m.name]['observed'] - texels[m.name]['determined']} of "
+             f"{texels[m.name]['observed']}" for m in problem.maps
+             if texels[m.name]["determined"] < texels[m.name]["observed"]]
+    if mixed:
+        parts.append("observed texels the targets do not determine (a standard error over "
+                     f"half the bounds' width or {RELATIVE_LIMIT:g} times the map's median"
+                     + ("" if inflation is None else ", or a variance its neighbours "
+                        f"inflate over {INFLATION_LIMIT:g} times") + "): " + ", ".join(mixed))
     return maps, uncertainty, "; ".join(parts)
 
 
@@ -352,7 +451,13 @@ def _parameters_json(problem: TexelProblem, x, maps, uncertainty) -> dict:
             "standard_error": None if entry["std"] is None else f"{p.name}_std.exr",
             "key": p.key, "map": True, "shape": list(m.shape),
             "observed": None if entry["observed"] is None else int(entry["observed"].sum()),
+            "determined": None if entry["determined"] is None
+            else int(entry["determined"].sum()),
             "relative_error": None if errors is None else errors.get(p.name),
+            "relative_error_determined": (
+                None if entry["determined"] is None or p.truth is None else
+                observed_rms_error(x[m.span], problem.x_truth[m.span],
+                                   entry["determined"].reshape(-1))),
         }
     values = problem.packing.unflatten(x[t:])
     inits = problem.packing.unflatten(problem.x_init[t:])

@@ -6,9 +6,10 @@
   plane's diffuse colour, smooth (sinusoids across the map), and its specular weight, a
   4 x 4 checkerboard of 0.2 and 0.6 softened over a texel or two.
 - `teapot_roughness.exr` (one channel): the Cook-Torrance teapot's roughness, 0.12 to
-  0.4 in bands along `v`.
+  0.4 in bands along `v`: `size / 4` rows of 2 texels round the teapot.
 
-`maps(size)` gives them at any size (the benchmark's); the files are 32 x 32 texels.
+`maps(size)` gives them at any size (the benchmark's); the files are at size 32 (the
+teapot's 8 x 2 texels).
 """
 
 import pathlib
@@ -31,7 +32,10 @@ def maps(size: int = SIZE) -> dict[str, np.ndarray]:
     # A checkerboard whose edges ramp over about a twelfth of a square.
     ramp = np.tanh(6 * np.sin(8 * np.pi * uu)) * np.tanh(6 * np.sin(8 * np.pi * vv))
     ks = 0.4 + 0.2 * ramp
-    roughness = 0.26 + 0.14 * np.sin(2 * np.pi * 3 * vv)
+    # Bands along v: rows of the map (8 at the default size), 2 texels round.
+    bands = (np.arange(max(size // 4, 2)) + 0.5) / max(size // 4, 2)
+    roughness = np.repeat((0.26 + 0.14 * np.sin(2 * np.pi * 1.5 * bands))[:, None], 2,
+                          axis=1)
     return {"phong_kd": kd.astype(np.float32), "phong_ks": ks[..., None].astype(np.float32),
             "teapot_roughness": roughness[..., None].astype(np.float32)}
 

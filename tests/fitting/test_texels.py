@@ -147,9 +147,14 @@ def test_normal_solve_matches_dense(root, truth_files, direct):
     cov = covariance(Linearised(J.r, J.texels, J.globals), groups(problem.maps), 1.0,
                      ridge=0.0)
     inverse = np.linalg.inv(dense.T @ dense)
-    np.testing.assert_allclose(cov.globals, inverse[-1:, -1:], rtol=1e-6)
+    # (n's variance is large here, 1e8: two lights and a 16 x 16 film; the inverses
+    # of a matrix so conditioned agree to about 1e-5 in float64.)
+    np.testing.assert_allclose(cov.globals, inverse[-1:, -1:], rtol=1e-4)
+    assert cov.marginal
+    np.testing.assert_allclose(cov.texels, np.diag(inverse)[:-1], rtol=1e-4)
     # Per texel, the variance with its neighbours held is at most the marginal one.
-    assert np.all(cov.texels <= np.diag(inverse)[:-1] * (1 + 1e-9))
+    assert np.all(cov.conditional <= cov.texels * (1 + 1e-9))
+    assert np.all(cov.inflation() >= 1 - 1e-9)
 
 
 # ---------------------------------------------------------------------------- recovery
@@ -251,3 +256,37 @@ def test_maps_need_lm_or_adam_and_a_scene_traced_once(root, truth_files, tmp_pat
         lumo.fit(spec)
     text = _one_line(exc)
     assert "gaussian" in text.lower() and "adam" in text
+
+
+# -------------------------------------------------------------------------- smoothness
+def test_smoothness_adds_neighbour_differences(root, truth_files):
+    """`smoothness = w` adds `sqrt(w) (x_a - x_b)` over side-by-side texels to the
+    residuals: the loss gains `0.5 w` times their sum of squares, the Jacobian their
+    rows, and a heavier weight gives a smoother map."""
+    def spec(w):
+        kd = lumo.ParameterSpec("kd", "mat.kd.data", 0.5, (0.0, 1.0), truth_files["kd"],
+                                smoothness=w)
+        return _spec(root, truth_files, parameters=(kd,), lights=LIGHTS[:1], resolution=16,
+                     max_steps=20)
+
+    plain, smooth = load_problem(spec(0.0)), load_problem(spec(0.5))
+    x = smooth.x_truth
+    texels = x[:smooth.texel_count].reshape(12, 12, 3)
+    differences = (np.sum(np.diff(texels, axis=0) ** 2)
+                   + np.sum(np.diff(texels, axis=1) ** 2))
+    assert smooth.loss(x) == pytest.approx(plain.loss(x) + 0.25 * differences, rel=1e-9)
+    J = _jacobian(smooth, x)
+    assert J.texels.shape[0] == int(smooth.masks.sum()) + 2 * 11 * 12 * 3
+    variation = []
+    for w in (0.0, 1e-3, 1e-1):
+        kd = lumo.fit(spec(w)).maps["kd"]["texels"]
+        variation.append(np.abs(np.diff(kd, axis=0)).sum() + np.abs(np.diff(kd, axis=1)).sum())
+    assert variation[0] > variation[1] > variation[2]
+
+
+def test_smoothness_is_for_maps_only(root, truth_files):
+    n = lumo.ParameterSpec("n", "mat.n", 8.0, (1.0, 1000.0), 12.0, smoothness=1.0)
+    kd = lumo.ParameterSpec("kd", "mat.kd.data", 0.5, (0.0, 1.0), truth_files["kd"])
+    with pytest.raises(lumo.SpecError) as exc:
+        lumo.fit(_spec(root, truth_files, parameters=(kd, n), max_steps=1))
+    assert "parameters.n.smoothness" in _one_line(exc)
