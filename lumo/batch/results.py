@@ -90,6 +90,8 @@ def _text(value: Any) -> str | None:
 
 
 def _plain(value: Any) -> Any:
+    if isinstance(value, pathlib.Path):  # a map's init or truth image
+        return str(value)
     return list(value) if isinstance(value, tuple) else value
 
 

@@ -180,6 +180,11 @@ def summary_rows(results) -> list[dict[str, Any]]:
                "settings": _setting_label(r)}
         for name, p in r["parameters"].items():
             row[name] = p["value"]
+            if p.get("map"):  # a texture map: its file, its size and the texels observed
+                h, w, c = p["shape"]
+                observed = "?" if p.get("observed") is None else p["observed"]
+                row[name] = (f"{p['value']} ({w}x{h}x{c}, {observed} of {h * w * c} "
+                             f"texels observed)")
             row[f"{name}_se"] = p.get("standard_error")
             row[f"{name}_error"] = (r.get("relative_errors") or {}).get(name)
         unidentifiable = (r.get("uncertainty") or {}).get("unidentifiable") or []
