@@ -152,3 +152,30 @@ def test_the_bsdfs_without_textures_refuse_one_by_name(plugin):
     with pytest.raises(RuntimeError, match=rf"{plugin}: property 'ks' is a texture "
                                            rf"\(Checkerboard\); {plugin} takes a number"):
         mi.load_dict({"type": plugin, "ks": {"type": "checkerboard"}})
+
+
+def test_a_bitmap_reads_as_mitsubas_own_diffuse():
+    """lumo_phong's diffuse lobe with the energy normalisation is Lambert's `kd / pi`,
+    Mitsuba's `diffuse`: the same bitmap on either, read at the sphere's `uv` (every
+    wrap of the bilinear lookup round the sphere), gives the same image within float32
+    rounding."""
+    rng = np.random.default_rng(4)
+    texels = rng.uniform(0.05, 0.95, (7, 10, 3))
+
+    def render(bsdf):
+        scene = mi.load_dict({
+            "type": "scene", "integrator": {"type": "lumo_whitted"},
+            "sensor": {"type": "orthographic", "to_world": mi.ScalarTransform4f().look_at(
+                origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+                "film": {"type": "hdrfilm", "width": 48, "height": 48,
+                         "rfilter": {"type": "box"}}},
+            "sphere": {"type": "sphere", "bsdf": bsdf},
+            "light": {"type": "point", "position": [2, 2, 4],
+                      "intensity": {"type": "rgb", "value": 25}}})
+        return _render(scene)
+
+    lumo_image = render({"type": "lumo_phong", "kd": _bitmap(texels), "ks": 0.0,
+                         "normalization": "energy"})
+    mitsuba_image = render({"type": "diffuse", "reflectance": _bitmap(texels)})
+    assert mitsuba_image.max() > 0.1
+    np.testing.assert_allclose(lumo_image, mitsuba_image, rtol=1e-5, atol=1e-6)
