@@ -14,7 +14,8 @@ border.
   conjugate gradients (SciPy's `cg`) preconditioned by the inverse of its diagonal
   blocks: one per texel (its channels in every map of its size, `Groups`).
 - `levenberg_marquardt`: Madsen, Nielsen and Tingleff's Levenberg-Marquardt (their
-  damping update, Marquardt's scaling by the normal matrix's diagonal) with steps
+  damping update, Marquardt's scaling by the normal matrix's diagonal, held from
+  below) with steps
   projected onto the bounds, its linear systems solved by `solve_normal`. optimistix's
   solvers take JAX functions and factor dense matrices; this Jacobian is a host sparse
   matrix, so the step is written here.
@@ -254,8 +255,9 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                         floor: float = 0.0, linear_rtol: float = 1e-6) -> Outcome:
     """Minimise `0.5 |r(x)|^2` within the bounds `[lo, hi]` (per entry).
 
-    A step solves `(J^T J + lam D) d = -J^T r`, `D` the normal matrix's diagonal, and
-    is clipped to the bounds; it is taken where it does not raise the loss (as lumo's
+    A step solves `(J^T J + lam D) d = -J^T r`, `D` the normal matrix's diagonal
+    (`_scaling`: held to `MIN_SCALING` of its mean), `lam` from `LAMBDA0`, and is
+    clipped to the bounds; it is taken where it does not raise the loss (as lumo's
     optimistix `lm`), and `lam` follows Madsen, Nielsen and Tingleff (down by
     `max(1/3, 1 - (2 rho - 1)^3)` on a taken step, up by 2, 4, 8, ... on a refused
     one). Columns no residual depends on are left at `x0`. It ends `successful` when a

@@ -8,8 +8,10 @@ usual Mitsuba workflow.
 
 A texel that no residual depends on (no camera sample reads it, or only where the
 material it textures does not reach the image) is unobserved: it keeps its init, has
-no standard error, and is named, not fitted. Per texel the standard error holds its
-neighbours fixed (its block of the normal matrix); the scalars' have every texel
+no standard error, and is named, not fitted. An observed texel whose standard error,
+or its variance's inflation by its neighbours, says the targets do not pin it down is
+named not determined (`_analysis`). Standard errors per texel are marginal for a few
+thousand free texels, else with the neighbours held; the scalars' have every texel
 marginalised (`lumo.fitting.sparse.covariance`).
 """
 

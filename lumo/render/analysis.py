@@ -68,8 +68,9 @@ class Analysis:
                   "the first hits and their shadow rays; mirror and refracted rays anew")]
         if self.texels:
             out.append("a fit's step (texels): the residuals and their sparse Jacobian per "
-                       "camera sample to the host, the normal equations by conjugate "
-                       "gradients" if self.trace_once is None else
+                       "camera sample to the host, the normal equations through the "
+                       "scalars' Schur complement (the texel block factorised, or by "
+                       "conjugate gradients)" if self.trace_once is None else
                        f"a fit's step (texels): Adam only ({self.trace_once})")
         else:
             out.append("a fit's step: " + (
