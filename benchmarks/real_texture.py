@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib.util
 import pathlib
 import tempfile
 import time
 
-import mitsuba as mi
 import numpy as np
 
 import lumo
@@ -54,16 +54,16 @@ def hemisphere(path: pathlib.Path, cx: float, cy: float, r: float, width: int,
     a, b = index[:-1, :-1].ravel(), index[:-1, 1:].ravel()
     c, d = index[1:, 1:].ravel(), index[1:, :-1].ravel()
     faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    normals = np.stack([x, y, z], -1).reshape(-1, 3)
-    mesh = mi.Mesh("ball", len(positions), len(faces), has_vertex_normals=True,
-                   has_vertex_texcoords=True)
-    params = mi.traverse(mesh)
-    params["vertex_positions"] = mi.Float(positions.astype(np.float32).ravel())
-    params["vertex_normals"] = mi.Float(normals.astype(np.float32).ravel())
-    params["vertex_texcoords"] = mi.Float(uv.astype(np.float32).ravel())
-    params["faces"] = mi.UInt32(faces.astype(np.uint32).ravel())
-    params.update()
-    mesh.write_ply(str(path))
+    _meshes().write_ply(path, positions, uv, faces, np.stack([x, y, z], -1).reshape(-1, 3))
+
+
+def _meshes():
+    """`scenes/meshes/make_meshes.py`, for its `write_ply`."""
+    spec = importlib.util.spec_from_file_location(
+        "make_meshes", ROOT / "scenes" / "meshes" / "make_meshes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def scene(directory: pathlib.Path, mesh: pathlib.Path, kd_map: bool) -> pathlib.Path:

@@ -252,7 +252,8 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                         residual: Callable[[np.ndarray], np.ndarray], groups: Groups, *,
                         max_steps: int, rtol: float, atol: float,
                         on_step: Callable[[np.ndarray, float], None] | None = None,
-                        floor: float = 0.0, linear_rtol: float = 1e-6) -> Outcome:
+                        floor: float = 0.0, linear_rtol: float = 1e-6,
+                        first: Linearised | None = None) -> Outcome:
     """Minimise `0.5 |r(x)|^2` within the bounds `[lo, hi]` (per entry).
 
     A step solves `(J^T J + lam D) d = -J^T r`, `D` the normal matrix's diagonal
@@ -266,10 +267,11 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     whose predicted reduction of the loss is below `floor` (the loss that the renders'
     rounding alone gives), else `max_steps_reached`.
 
-    `on_step(x, loss)` is called at each point whose Jacobian is evaluated.
+    `on_step(x, loss)` is called at each point whose Jacobian is evaluated; `first`
+    is `linearise(x0)` where the caller has it.
     """
     x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
-    J = linearise(x)
+    J = linearise(x) if first is None else first
     cost = 0.5 * float(J.r @ J.r)
     if on_step:
         on_step(x, cost)

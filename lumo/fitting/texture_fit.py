@@ -190,11 +190,16 @@ def fit_texels(problem: TexelProblem, on_step) -> FitResult:
     render_seconds = problem.plain_render_seconds()
     jacobian = (TexelJacobian(renderer, problem.maps, problem.masks, problem.sqrt_w)
                 if all(renderer.traceable) else None)
-    # What the targets observe, from the Jacobian at the start (not the fit's time).
-    if jacobian is not None:
+    # What the targets observe, from the Jacobian at the start: lm's first step, and
+    # for adam not its own work (before its clock starts).
+    first = None
+    if jacobian is not None and spec.solver.method == "adam":
         problem.observed_texels = problem.observed(problem.linearise(jacobian, problem.x_init))
     renderer.renders = 0
     start = time.perf_counter() - renderer.trace_seconds
+    if jacobian is not None and spec.solver.method != "adam":
+        first = problem.linearise(jacobian, problem.x_init)
+        problem.observed_texels = problem.observed(first)
 
     def record(x, loss, at=None) -> dict:
         now, renders = (time.perf_counter(), renderer.renders) if at is None else at
@@ -207,7 +212,7 @@ def fit_texels(problem: TexelProblem, on_step) -> FitResult:
     if spec.solver.method == "adam":
         solution, iterations = _adam(problem, record, on_step), None
     else:
-        solution, iterations = _lm(problem, jacobian, record, on_step)
+        solution, iterations = _lm(problem, jacobian, first, record, on_step)
     seconds = time.perf_counter() - start
     x = solution.u
     images = problem.render(x)
@@ -230,7 +235,8 @@ def fit_texels(problem: TexelProblem, on_step) -> FitResult:
         maps=maps)
 
 
-def _lm(problem: TexelProblem, jacobian: TexelJacobian, record, on_step):
+def _lm(problem: TexelProblem, jacobian: TexelJacobian, first: Linearised, record,
+        on_step):
     history = []
 
     def hook(x, loss):
@@ -247,7 +253,7 @@ def _lm(problem: TexelProblem, jacobian: TexelJacobian, record, on_step):
     outcome = levenberg_marquardt(
         problem.x_init, problem.lo, problem.hi, lambda x: problem.linearise(jacobian, x),
         problem.residual_numpy, groups(problem.maps), max_steps=solver.max_steps,
-        rtol=solver.rtol, atol=solver.atol, on_step=hook, floor=floor)
+        rtol=solver.rtol, atol=solver.atol, on_step=hook, floor=floor, first=first)
     return Solution(outcome.x, outcome.status, outcome.steps, history), outcome.iterations
 
 

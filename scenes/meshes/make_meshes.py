@@ -199,9 +199,10 @@ def pebble():
 
 
 def write_ply(path: pathlib.Path, vertices: np.ndarray, uv: np.ndarray,
-              faces: np.ndarray) -> None:
-    """Write a mesh with its vertex normals (`vertex_normals`) as binary PLY."""
-    normals = vertex_normals(vertices, faces)
+              faces: np.ndarray, normals: np.ndarray | None = None) -> None:
+    """Write a mesh with its vertex normals (`normals`, else `vertex_normals`) as
+    binary PLY."""
+    normals = vertex_normals(vertices, faces) if normals is None else normals
     mesh = mi.Mesh(path.stem, len(vertices), len(faces), has_vertex_normals=True,
                    has_vertex_texcoords=True)
     params = mi.traverse(mesh)
