@@ -189,6 +189,7 @@ class TexelJacobian:
         rows[masks] = np.arange(int(masks.sum()))
         self.rows = rows.reshape(masks.shape[0], -1, masks.shape[-1])
         self._footprints: dict[tuple[int, int], Footprint] = {}
+        self._samples: dict[int, tuple] = {}
 
     def _footprint(self, i: int, m: int) -> Footprint:
         if (i, m) not in self._footprints:
@@ -197,6 +198,20 @@ class TexelJacobian:
             self._footprints[i, m] = footprint(texture, traced.si, self.maps[m].shape)
         return self._footprints[i, m]
 
+    def _pixels(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Scene `i`'s camera samples, as the trace fixes them: each one's pixel (a box
+        filter puts it in the pixel it lies in), `sqrt(w)` over its pixel's sample
+        count, and the sensor's weight per channel `(3, samples)`."""
+        if i not in self._samples:
+            traced = self.renderer.traced(i)
+            width = self.renderer.scenes[i].sensors()[0].film().crop_size()[0]
+            pos = np.asarray(traced.pos).astype(np.int64)
+            pixel = pos[1] * width + pos[0]
+            count = np.bincount(pixel, minlength=self.rows.shape[1]).astype(np.float64)
+            self._samples[i] = (pixel, self.sqrt_w[i] / np.maximum(count[pixel], 1.0),
+                                np.asarray(traced.weight, dtype=np.float64).reshape(3, -1))
+        return self._samples[i]
+
     def linearise(self, residuals: np.ndarray, x_globals: np.ndarray) -> Linearised:
         """The Jacobian at the values the scenes hold (the texels written, the globals
         `x_globals`), with the `residuals` there."""
@@ -204,15 +219,9 @@ class TexelJacobian:
         m_rows = int(self.masks.sum())
         texel_parts, global_columns = [], np.zeros((m_rows, renderer.size))
         for i, scene in enumerate(renderer.scenes):
-            traced = renderer.traced(i)
-            params = renderer.params[i]
-            width = scene.sensors()[0].film().crop_size()[0]
-            pos = np.asarray(traced.pos).astype(np.int64)
-            pixel = pos[1] * width + pos[0]
-            count = np.bincount(pixel, minlength=self.rows.shape[1]).astype(np.float64)
-            scale = self.sqrt_w[i] / np.maximum(count[pixel], 1.0)
-            weight = np.asarray(traced.weight, dtype=np.float64).reshape(3, -1)
-            grads = self._sample_tangents(i, scene, traced, params, x_globals)
+            pixel, scale, weight = self._pixels(i)
+            grads = self._sample_tangents(i, scene, renderer.traced(i), renderer.params[i],
+                                          x_globals)
             j = 0
             for m, texel_map in enumerate(self.maps):
                 fp = self._footprint(i, m)
@@ -288,11 +297,13 @@ class TexelJacobian:
 
     def _pixel_sums(self, i, pixel, scale, weight, grad) -> np.ndarray:
         """A global component's column: its samples' tangents summed per residual."""
-        column = np.zeros(int(self.masks.sum()))
+        size = int(self.masks.sum())
+        column = np.zeros(size)
         for channel in range(3):
             row = self.rows[i, pixel, channel]
             keep = row >= 0
-            np.add.at(column, row[keep], (scale * weight[channel] * grad[channel])[keep])
+            column += np.bincount(row[keep], minlength=size,
+                                  weights=(scale * weight[channel] * grad[channel])[keep])
         return column
 
 
