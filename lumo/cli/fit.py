@@ -25,6 +25,7 @@ def run(args) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
+    from lumo.fitting.result import check_output
     from lumo.fitting.run import fit
     from lumo.fitting.spec import default_spec_path, load_spec
     from lumo.render import backend
@@ -33,6 +34,8 @@ def run(args) -> int:
     backend.set_variant(args.variant)
     path = pathlib.Path(args.fit) if args.fit else default_spec_path()
     spec = load_spec(path)
+    if args.output:  # refused before the fit, not after it
+        check_output(args.output, spec.inputs)
     console = Console(stderr=False)
     method = args.method or spec.solver.method
     console.print(f"[bold]lumo fit[/bold] {path} ({method})")

@@ -8,7 +8,28 @@ from typing import Any
 
 import numpy as np
 
+from lumo.errors import LumoError
 from lumo.io import write_exr, write_json
+
+
+def check_output(directory, inputs, written=("result.json",)) -> None:
+    """Refuse an output folder where a fit's files (`written`) would go over what the
+    fit read (`inputs`, its scene first): one of those files, or anything in its
+    scene's folder (where the scene's textures and meshes live, under names a fit's
+    output may take).
+
+    Raises:
+        LumoError: naming the folder or the file.
+    """
+    inputs = [pathlib.Path(p).resolve() for p in inputs]
+    here = pathlib.Path(directory).resolve()
+    if inputs and here == inputs[0].parent:
+        raise LumoError(f"{directory}: the scene's own folder; write the fit's output to a "
+                        f"folder of its own (-o)")
+    for name in written:
+        if (here / name).resolve() in inputs:
+            raise LumoError(f"{pathlib.Path(directory) / name}: the fit reads this file; "
+                            f"write the fit's output to another folder (-o)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +83,7 @@ class FitResult:
     analysis: tuple[str, ...] = ()
     setup_seconds: float = 0.0
     maps: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict, repr=False)
+    inputs: tuple[str, ...] = ()  # the files the fit read: `save` never writes over them
 
     @property
     def values(self) -> dict[str, Any]:
@@ -104,10 +126,19 @@ class FitResult:
             "analysis": list(self.analysis),
         }
 
+    def _check_output(self, directory: pathlib.Path) -> None:
+        written = ["result.json"] + [f"{name}{end}" for name in self.maps
+                                     for end in (".exr", "_std.exr")]
+        if self.images is not None:
+            written += [f"{kind}_{i}.exr" for i in range(len(self.images))
+                        for kind in ("render", "residual")]
+        check_output(directory, self.inputs, written)
+
     def save(self, directory) -> pathlib.Path:
         """Write `result.json`, the final renders and residuals (EXR) and each map's
         texels and standard errors (`<name>.exr`, `<name>_std.exr`) to `directory`."""
         directory = pathlib.Path(directory)
+        self._check_output(directory)
         directory.mkdir(parents=True, exist_ok=True)
         for name, texels in self.maps.items():
             write_exr(directory / f"{name}.exr", texels["texels"])

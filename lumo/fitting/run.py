@@ -142,6 +142,7 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
         images=images,
         targets=problem.targets.astype(np.float32),
         source=None if spec.source is None else str(spec.source),
+        inputs=spec.inputs,
         analysis=tuple(analyse(renderer.scenes[0], packing.keys).lines()),
     )
 

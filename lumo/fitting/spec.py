@@ -204,6 +204,17 @@ class FitSpec:
     def replace(self, **changes) -> FitSpec:
         return dataclasses.replace(self, **changes)
 
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        """The files the fit reads: its scene first, then its fit file, targets,
+        masks, references and images of parameters (a map's init or truth)."""
+        files = [self.scene, self.source]
+        for t in self.targets:
+            files += [t.image, t.mask, t.reference]
+        for p in self.parameters:
+            files += [v for v in (p.init, p.truth) if isinstance(v, pathlib.Path)]
+        return tuple(str(f) for f in files if f is not None)
+
 
 def default_transform(bounds: tuple[float, float]) -> str:
     """`log` for a positive range spanning two decades or more (an exponent `n`),

@@ -231,6 +231,7 @@ def fit_texels(problem: TexelProblem, on_step) -> FitResult:
         uncertainty=uncertainty, history=solution.history, method=spec.solver.method,
         loss=loss, images=images, targets=problem.targets.astype(np.float32),
         source=None if spec.source is None else str(spec.source),
+        inputs=spec.inputs,
         analysis=tuple(analyse(renderer.scenes[0], [p.key for p in spec.parameters]).lines()),
         maps=maps)
 

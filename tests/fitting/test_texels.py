@@ -18,6 +18,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import drjit as dr
@@ -290,3 +291,18 @@ def test_smoothness_is_for_maps_only(root, truth_files):
     with pytest.raises(lumo.SpecError) as exc:
         lumo.fit(_spec(root, truth_files, parameters=(kd, n), max_steps=1))
     assert "parameters.n.smoothness" in _one_line(exc)
+
+
+def test_output_never_writes_over_what_the_fit_read(root, truth_files):
+    """A map's output is `<name>.exr`: over a file the fit reads (a map named as its own
+    truth's file), or in the scene's folder (where its textures live), `save` refuses,
+    and the user's files are unchanged."""
+    result = lumo.fit(_spec(root, truth_files, max_steps=2))
+    kd_truth = truth_files["kd"]
+    before = kd_truth.read_bytes()
+    clash = dataclasses.replace(result, maps={kd_truth.stem: result.maps["kd"]})
+    with pytest.raises(lumo.LumoError, match="the fit reads this file"):
+        clash.save(kd_truth.parent)
+    with pytest.raises(lumo.LumoError, match="the scene's own folder"):
+        result.save(root / "scenes")
+    assert kd_truth.read_bytes() == before
