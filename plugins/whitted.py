@@ -67,11 +67,21 @@ _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
 
 
 def _concat(*arrays):
-    """Dr.Jit arrays of one type end to end (component by component for vectors)."""
+    """Dr.Jit arrays of one type end to end (component by component for vectors), as
+    `dr.concat` lays them, but with each array's offset an opaque value: `dr.concat`'s
+    literal offsets are the widths of the ray tree's levels, which `eta` changes, and
+    each new width would compile the kernel that computes the level again."""
     if dr.depth_v(arrays[0]) > 1:
-        return type(arrays[0])(*[dr.concat([a[i] for a in arrays])
+        return type(arrays[0])(*[_concat(*[a[i] for a in arrays])
                                  for i in range(len(arrays[0]))])
-    return dr.concat(list(arrays))
+    out = dr.empty(type(arrays[0]), sum(dr.width(a) for a in arrays))
+    offset = 0
+    for a in arrays:
+        width = dr.width(a)
+        dr.scatter(out, a, dr.arange(mi.UInt32, width) + dr.opaque(mi.UInt32, offset),
+                   mode=dr.ReduceMode.Permute)
+        offset += width
+    return out
 
 
 class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
@@ -314,7 +324,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         keep = _concat(*keeps)
         # A traced child's place among the compacted ones: the traced ones before it.
         position = dr.prefix_sum(dr.select(keep, mi.UInt32(1), mi.UInt32(0)))
-        positions = [dr.gather(mi.UInt32, position, dr.arange(mi.UInt32, count) + k * count)
+        positions = [dr.gather(mi.UInt32, position,
+                               dr.arange(mi.UInt32, count) + dr.opaque(mi.UInt32, k * count))
                      for k in range(len(_DELTA))]
         o, d, index = _concat(*origins), _concat(*directions), _concat(index, index)
         # Scheduled, so that the compaction's launch computes them with this level
@@ -352,6 +363,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                     return dr.gather(mi.Point2f, u, index)
 
                 local += self._local(scene, si, bsdf, next_2d, si.is_valid(), filters)
+            # Computed in the next level's compaction launch, all channels together.
+            dr.schedule(local)
             levels.append((link, local))
             if not shade:
                 break
@@ -360,15 +373,50 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         below = None  # the radiance each ray of the level above receives from its children
         for link, local in reversed(levels):
             radiance = local if below is None else local + below
+            # Evaluated before the gathers read it: a gather evaluates its source one
+            # channel at a time, in a kernel each that computes the whole level.
+            dr.eval(radiance)
             below = mi.Spectrum(0.0)
             for weight, keep, position in link:
-                below += dr.select(keep, weight * dr.gather(mi.Spectrum, radiance, position,
-                                                            keep), 0.0)
+                below += dr.select(keep, weight * _gather(radiance, position, keep), 0.0)
         return mi.Spectrum(0.0) if below is None else below
 
     def to_string(self):
         return (f"WhittedIntegrator[ambient={self.ambient}, shadows={self.shadows}, "
                 f"max_depth={self.max_depth}, max_blockers={self.max_blockers}]")
+
+
+class _GatherSpectrum(dr.CustomOp):
+    """`dr.gather(mi.Spectrum, source, index, active)` whose derivative evaluates the
+    source's tangent (or gathers the output's gradient) all channels at once: Dr.Jit's
+    own gather evaluates an unevaluated source one channel at a time, and in forward
+    mode the tangent of a level's radiance is unevaluated when the gather is reached,
+    so each channel would cost a kernel that recomputes the level's derivative."""
+
+    def eval(self, source, index, active):
+        self.index, self.active, self.width = index, active, dr.width(source)
+        return dr.gather(mi.Spectrum, source, index, active)
+
+    def forward(self):
+        tangent = mi.Spectrum(self.grad_in("source"))
+        dr.eval(tangent)
+        self.set_grad_out(dr.gather(mi.Spectrum, tangent, self.index, self.active))
+
+    def backward(self):
+        gradient = dr.zeros(mi.Spectrum, self.width)
+        dr.scatter_add(gradient, self.grad_out(), self.index, self.active)
+        self.set_grad_in("source", gradient)
+
+    def name(self):
+        return "gather_spectrum"
+
+
+def _gather(source, index, active):
+    """The children's radiance read by their parents (`_GatherSpectrum` where `source`
+    carries derivatives)."""
+    if dr.grad_enabled(source):
+        return dr.custom(_GatherSpectrum, source, index, active)
+    return dr.gather(mi.Spectrum, source, index, active)
 
 
 _PER_SAMPLE = ("si", "valid", "emitted", "weight", "pos", "wavelengths")
