@@ -4,10 +4,16 @@ Each function reads one property of a `mi.Properties` and raises a `ValueError` 
 the plugin, the property and the bad value; Mitsuba's loader then reports it with the
 scene file, and `lumo.load_scene` turns it into a `SceneError`. The classes come from
 the active variant at call time (`mi.Color3f` differs between variants).
+
+Values are opaque (`dr.opaque`): a kernel reads them from memory instead of carrying
+them as literals, so scenes that differ only in their values (another exponent, another
+colour, a lobe on or off in `lumo_hall`) share their compiled kernels. The reflection
+BSDFs leave a zero lobe out themselves (`lumo.plugins._mixture.in_use`).
 """
 
 from __future__ import annotations
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 
@@ -51,7 +57,7 @@ def _plain(props, plugin: str, name: str, kind: str):
 def color(props, plugin: str, name: str, default):
     """An RGB property (a number means grey), every channel >= 0."""
     if name not in props:
-        return mi.Color3f(default)
+        return dr.opaque(mi.Color3f, default)
     value = _plain(props, plugin, name, "an RGB value or a number")
     if isinstance(value, float | int):
         value = [float(value)] * 3
@@ -61,7 +67,7 @@ def color(props, plugin: str, name: str, default):
         shown = ", ".join(f"{c:g}" for c in value)
         raise ValueError(f"{plugin}: property '{name}' must be >= 0 in every channel, "
                          f"got [{shown}]")
-    return mi.Color3f(*value)
+    return dr.opaque(mi.Color3f, value)
 
 
 def number(props, plugin: str, name: str, default, domain: Domain):
@@ -69,7 +75,7 @@ def number(props, plugin: str, name: str, default, domain: Domain):
     value = float(_plain(props, plugin, name, "a number") if name in props else default)
     if not domain.contains(value):
         raise ValueError(f"{plugin}: property '{name}' must be {domain}, got {value}")
-    return mi.Float(value)
+    return dr.opaque(mi.Float, value)
 
 
 def choice(props, plugin: str, name: str, default: str, choices) -> str:

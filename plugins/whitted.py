@@ -94,6 +94,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         if isinstance(ambient, float | int):
             ambient = float(ambient)
         self.ambient = mi.Color3f(ambient)
+        dr.make_opaque(self.ambient)  # scenes that differ in it share their kernels
         # Fixed at load (the integrator exposes no parameters): decided once.
         self._ambient_on = bool(dr.any(dr.max(self.ambient) > 0))
         self.shadows = bool(props.get("shadows", True))

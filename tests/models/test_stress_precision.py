@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import itertools
 
+import drjit as dr
 import mitsuba as mi
 import numpy as np
 import pytest
@@ -61,6 +62,15 @@ def vec(a):
     return mi.Vector3f(a[:, 0], a[:, 1], a[:, 2])
 
 
+def value(x):
+    """A parameter as the plugins hold it: opaque, so every value shares one kernel."""
+    return dr.opaque(mi.Float, x)
+
+
+def colour(x):
+    return dr.opaque(mi.Color3f, x)
+
+
 def error(got, ref):
     scale = np.abs(ref).max()
     assert scale > 0
@@ -88,7 +98,7 @@ def test_phong(n):
     rng = np.random.default_rng(int(n))
     v, l = pairs(rng, min(0.3, 3 / np.sqrt(n)))
     for lobe, normalization in itertools.product(phong.LOBES, phong.NORMALIZATIONS):
-        got = phong.phong(vec(v), vec(l), mi.Color3f(0.0), mi.Float(1.0), mi.Float(n), lobe,
+        got = phong.phong(vec(v), vec(l), colour(0.0), value(1.0), value(n), lobe,
                           normalization).numpy()[0]
         err = error(got, ref_phong(v, l, 1.0, n, lobe, normalization))
         assert err <= max(2e-7 * (1 + n), 1e-5), (lobe, normalization, err)
@@ -100,8 +110,8 @@ def test_cook_torrance(m):
     v, l = pairs(rng, min(0.3, 3 * m))
     for eta, options in itertools.product(ETAS, itertools.product(
             ct.CONVENTIONS, ("beckmann", "ggx"), ("exact", "schlick"), ("vcavity", "smith"))):
-        got = ct.cook_torrance(vec(v), vec(l), mi.Color3f(0.0), mi.Float(1.0), mi.Float(m),
-                               mi.Float(eta), *options).numpy()[0]
+        got = ct.cook_torrance(vec(v), vec(l), colour(0.0), value(1.0), value(m),
+                               value(eta), *options).numpy()[0]
         ref = ref_cook_torrance(v, l, np.zeros(3), 1.0, float(f32(m)), float(f32(eta)),
                                 *options)[:, 0]
         err = error(got, ref)
@@ -117,8 +127,8 @@ def test_hall(n, eta):
     v[::2, 2] *= -1
     l[1::3, 2] *= -1
     kd, kdt = np.array([0.3, 0.2, 0.1]), np.array([0.1, 0.2, 0.3])
-    got = hall.hall(vec(v), vec(l), mi.Color3f(*kd.tolist()), mi.Float(0.4), mi.Float(n),
-                    mi.Color3f(*kdt.tolist()), mi.Float(0.5), mi.Float(n), mi.Float(eta)).numpy()
+    got = hall.hall(vec(v), vec(l), colour(kd.tolist()), value(0.4), value(n),
+                    colour(kdt.tolist()), value(0.5), value(n), value(eta)).numpy()
     ref = ref_hall(v.T, l.T, f32(kd), float(f32(0.4)), n, f32(kdt), 0.5, n, float(f32(eta)))
     err = error(got, ref)
     assert err <= max(2e-7 * (1 + n), 1e-5 * (np.sqrt(1 + n) if eta < 1.01 else 1)), err

@@ -193,7 +193,10 @@ def test03_refracted_direction_is_attached_to_eta():
     params.update()
     v = dr.normalize(mi.Vector3f(0.5, 0.0, 0.8))
     bs, _ = bsdf.sample(ONLY_T, interaction(v), mi.Float(0.5), mi.Point2f(0.5, 0.5))
-    dr.forward(eta)
+    # Propagated to the direction itself: the sample's weight reads it too, so after a
+    # plain `dr.forward` it is an interior node, whose derivative is cleared.
+    dr.set_grad(eta, 1.0)
+    dr.forward_to(bs.wo)
     # T_x = -v_x / eta, so d T_x / d eta = v_x / eta^2.
     np.testing.assert_allclose(dr.grad(bs.wo.x).numpy(), v.x.numpy() / 1.5**2, rtol=1e-5)
     # Leave no attached parameter behind: the BSDF stays registered until collected.
