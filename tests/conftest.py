@@ -1,4 +1,3 @@
-import gc
 import pathlib
 
 import pytest
@@ -6,14 +5,6 @@ import pytest
 import lumo  # noqa: F401  (activates the variant and registers the plugins)
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(autouse=True)
-def _free_earlier_scenes():
-    """Earlier tests' scenes freed before each test: a BSDF call through pointers traces
-    every live BSDF, so a test's kernels would depend on what ran before it, and miss
-    Dr.Jit's kernel cache."""
-    gc.collect()
 
 
 @pytest.fixture(scope="session")
