@@ -7,6 +7,27 @@ from collections.abc import Callable
 
 import numpy as np
 
+# The fewest pixels a coarse fit's subset keeps (`coarse_mask`): a few parameters'
+# worth of equations many times over, and far below the pixels of a large target.
+COARSE_PIXELS = 16384
+
+
+def coarse_mask(mask: np.ndarray) -> tuple[int, np.ndarray] | None:
+    """The pixels of a coarse fit's first steps: of `mask` `(targets, height, width,
+    channels)`, the kept pixels on every `stride`-th row and column, `stride` the
+    largest power of 2 that keeps at least `COARSE_PIXELS` of them; `(stride, mask)`,
+    or None where even every second row and column keeps fewer (a coarse fit would
+    not pay)."""
+    kept = np.any(mask, axis=-1)
+    stride = 1
+    while int(kept[:, ::2 * stride, ::2 * stride].sum()) >= COARSE_PIXELS:
+        stride *= 2
+    if stride == 1:
+        return None
+    coarse = np.zeros_like(mask)
+    coarse[:, ::stride, ::stride] = mask[:, ::stride, ::stride]
+    return stride, coarse
+
 
 class Residuals:
     """A fit's weighted residuals `sqrt(w) (render(x) - targets)` at the masked pixels,
@@ -35,6 +56,7 @@ class Residuals:
     def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
         self.renderer = renderer
         self.hook = hook
+        self._kept = None
         targets = np.asarray(targets, dtype=np.float64)
         scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
                                 targets.shape)
@@ -63,9 +85,24 @@ class Residuals:
         return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
                 np.einsum("ji,ki->jk", J, J))
 
+    def normal(self, x, keep: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+        """`(|r|^2, g, J^T J)` at `x`, and the hook told. `keep`: the next call, if at
+        the same `x`, returns these again without evaluating or telling the hook (the
+        solver's first evaluation where it goes on from a point already evaluated)."""
+        x = np.asarray(x, dtype=np.float64)
+        kept, self._kept = self._kept, None
+        if kept is not None and np.array_equal(kept[0], x):
+            return kept[1]
+        sums = self._host_sums(x) if self.sums is None else self.sums(x)
+        if self.hook is not None:
+            self.hook(x, 0.5 * sums[0])
+        if keep:
+            self._kept = (x.copy(), sums)
+        return sums
+
     def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
         """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
-        squares, g, gram = self._host_sums(x) if self.sums is None else self.sums(x)
+        squares, g, gram = self.normal(x)
         p = g.shape[0]
         reduced = np.zeros(p + 1)
         reduced_jac = np.zeros((p + 1, p))
@@ -77,6 +114,4 @@ class Residuals:
         lam, V = np.linalg.eigh(gram)
         # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
         reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)
-        if self.hook is not None:
-            self.hook(x, 0.5 * squares)
         return reduced, reduced_jac

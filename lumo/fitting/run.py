@@ -24,7 +24,7 @@ from threadpoolctl import threadpool_limits
 from lumo.errors import SpecError
 from lumo.fitting.diagnosis import diagnose, disclaim
 from lumo.fitting.problem import Problem, load_problem
-from lumo.fitting.residuals import Residuals
+from lumo.fitting.residuals import Residuals, coarse_mask
 from lumo.fitting.result import FitResult
 from lumo.fitting.solvers import Solution, prepare, solve_adam, solve_optimistix
 from lumo.fitting.spec import FitSpec, load_spec, validate_spec
@@ -148,32 +148,74 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
 
 
 def _optimistix(problem: Problem, u0, record, on_step):
+    """The solve; where the targets have many pixels (`coarse_mask`) and the sums stay in
+    Dr.Jit, first on a regular subset of them (every `stride`-th row and column), then
+    from there on all of them, within `max_steps` in all: the final values, status and
+    standard errors are the full problem's. A coarse step's history entry says its
+    `coarse` stride, and its loss is the subset's scaled by the pixels it stands for."""
     history: list[dict] = []
-    steps: list[tuple] = []  # (x, loss, (time, renders)) of the steps not recorded yet
+    steps: list[tuple] = []  # (x, loss, (time, renders), stride) of the steps not recorded yet
+    level = {"stride": None, "scale": 1.0}
 
     def hook(x, loss):
         # Once per Jacobian, i.e. once per solver step, at the point it evaluates. The
         # entries are made after the solve, unless a caller watches the steps.
-        steps.append((np.array(x, dtype=np.float64), loss,
-                      (time.perf_counter(), problem.renderer.renders)))
+        steps.append((np.array(x, dtype=np.float64), loss * level["scale"],
+                      (time.perf_counter(), problem.renderer.renders), level["stride"]))
         if on_step:
             entries()
             on_step(history[-1])
 
     def entries():
-        for x, loss, at in steps:
+        for x, loss, at, stride in steps:
             history.append(record(None, loss, x=x, at=at))
             history[-1]["step"] = len(history) - 1
+            if stride is not None:
+                history[-1]["coarse"] = stride
         steps.clear()
 
-    residuals = Residuals(problem.renderer, problem.targets, problem.sqrt_w, problem.masks,
-                          hook)
+    def residuals(mask):
+        return Residuals(problem.renderer, problem.targets, problem.sqrt_w, mask, hook)
+
     spec = problem.spec.solver
-    u, status, count = solve_optimistix(u0, residuals.reduced, *problem.packing.arrays(),
-                                        method=spec.method, max_steps=spec.max_steps,
-                                        rtol=spec.rtol, atol=spec.atol)
+    full = residuals(problem.masks)
+    u, count = u0, 0
+    coarse = coarse_mask(problem.masks) if spec.coarse and full.sums is not None else None
+    if coarse is not None:
+        stride, mask = coarse
+        level.update(stride=stride, scale=problem.masks.sum() / mask.sum())
+        u, status, count = _solve(problem, u, residuals(mask), spec.max_steps)
+        level.update(stride=None, scale=1.0)
+        if status == "successful" and _converged(problem, u, full):
+            entries()
+            return Solution(u, status, count + 1, history)
+    u, status, more = _solve(problem, u, full, max(spec.max_steps - count, 1))
     entries()
-    return Solution(u, status, count, history)
+    return Solution(u, status, count + more, history)
+
+
+def _solve(problem: Problem, u0, residuals: Residuals, max_steps: int):
+    spec = problem.spec.solver
+    return solve_optimistix(u0, residuals.reduced, *problem.packing.arrays(),
+                            method=spec.method, max_steps=max_steps, rtol=spec.rtol,
+                            atol=spec.atol)
+
+
+def _converged(problem: Problem, u, residuals: Residuals) -> bool:
+    """Whether the full problem's Gauss-Newton step from `u` (one evaluation, which the
+    solver reuses where it goes on) moves `u` by less than the solver's tolerance,
+    `atol + rtol |u|`: the full problem's minimum, to that tolerance. (Not its test on
+    `|r|` too: near a noise-free minimum the linearised decrease of `|r|` is below what
+    float32 renders resolve, and no step can realise it.) Where it is not, the solver
+    goes on from `u`."""
+    spec, packing = problem.spec.solver, problem.packing
+    x = np.array([float(v) for v in packing.to_physical(list(u), np)])
+    _, g, gram = residuals.normal(x, keep=True)
+    step = -np.linalg.lstsq(gram, g, rcond=None)[0]
+    bounds = np.array([p.bounds for p, size in zip(packing.parameters, packing.sizes,
+                                                   strict=True) for _ in range(size)])
+    moved = packing.to_unconstrained(np.clip(x + step, bounds[:, 0], bounds[:, 1]))
+    return bool(np.all(np.abs(moved - u) <= spec.atol + spec.rtol * np.abs(u)))
 
 
 def _adam(problem: Problem, u0, record, on_step):

@@ -41,6 +41,8 @@ The format (paths are relative to the fit file):
     learning_rate = 0.05                    # optional, adam only
     adam_integrator = "prb"                 # optional, adam only: render with this
                                             #   Mitsuba integrator (default the scene's)
+    coarse = true                           # optional: steps on a subset of the pixels
+                                            #   first, where there are many
 
     [render]
     spp = 4
@@ -131,7 +133,8 @@ class ParameterSpec:
 class SolverSpec:
     """`[solver]`: the method (`lumo.fitting.solvers.METHODS`), its step limit and
     tolerances, Adam's learning rate and the integrator Adam renders with (None: the
-    scene's)."""
+    scene's), and whether an optimistix fit of many pixels takes its first steps on a
+    subset of them (`coarse`; `lumo.fitting.residuals.coarse_mask` says when)."""
 
     method: str = "lm"
     max_steps: int = 100
@@ -139,6 +142,7 @@ class SolverSpec:
     atol: float = 1e-8
     learning_rate: float = 0.05
     adam_integrator: str | None = None
+    coarse: bool = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -282,6 +286,11 @@ class _Reader:
                 self.fail(field, f"expected a number or 3 numbers (RGB), got {value!r}")
             return tuple(self.number(v, field) for v in value)
         return self.number(value, field)
+
+    def boolean(self, value: Any, field: str) -> bool:
+        if not isinstance(value, bool):
+            self.fail(field, f"expected true or false, got {value!r}")
+        return value
 
     def integer(self, value: Any, field: str, minimum: int) -> int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -442,6 +451,7 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
         atol=r.number(solver_data.get("atol", 1e-8), "solver.atol"),
         learning_rate=r.number(solver_data.get("learning_rate", 0.05), "solver.learning_rate"),
         adam_integrator=_optional_name(r, solver_data, "adam_integrator", "solver"),
+        coarse=r.boolean(solver_data.get("coarse", True), "solver.coarse"),
     )
 
     render_data = r.table(data, "render", "render")
@@ -453,12 +463,8 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
         if not isinstance(resolution, list) or len(resolution) != 2:
             r.fail("render.resolution", f"expected [width, height], got {resolution!r}")
         resolution = tuple(r.integer(v, "render.resolution", 1) for v in resolution)
-    reseed = render_data.get("reseed", False)
-    if not isinstance(reseed, bool):
-        r.fail("render.reseed", f"expected true or false, got {reseed!r}")
-    specialise = render_data.get("specialise", True)
-    if not isinstance(specialise, bool):
-        r.fail("render.specialise", f"expected true or false, got {specialise!r}")
+    reseed = r.boolean(render_data.get("reseed", False), "render.reseed")
+    specialise = r.boolean(render_data.get("specialise", True), "render.specialise")
     sampler = render_data.get("sampler", "auto")
     if sampler not in SAMPLERS:
         r.fail("render.sampler", f"expected one of {', '.join(SAMPLERS)}, got {sampler!r}"

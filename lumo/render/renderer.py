@@ -163,6 +163,7 @@ class Renderer:
         self.values.assign([dr.opaque(mi.Float, v) for v in self.values.current()])
         self.freeze = bool(freeze)
         self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
+        self._sums_allowed: dict[tuple, bool] = {}  # (seed, spp) -> `residual_sums` applies
         self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
         self.traces = Traces(self.scenes, self.traceable, self.sampler)
         # Passes through the integrator, per target: a primal render, a reverse pass, or
@@ -437,8 +438,11 @@ class Renderer:
         """A fit's sums over its residual `r = scale (image - targets)` and their
         Jacobian, computed in Dr.Jit (`lumo.render.sums.ResidualSums`); None unless
         every scene allows it."""
-        if targets.shape[-1] != 3 or not all(ResidualSums.allowed(self, i)
-                                             for i in range(len(self.scenes))):
+        key = (self.seed, self.spp)  # what the traces are of
+        if key not in self._sums_allowed:
+            self._sums_allowed[key] = all(ResidualSums.allowed(self, i)
+                                          for i in range(len(self.scenes)))
+        if targets.shape[-1] != 3 or not self._sums_allowed[key]:
             return None
         return ResidualSums(self, targets, scale)
 

@@ -38,17 +38,17 @@ class ResidualSums:
     targets)` (per target, pixel and channel; a scale of 0 leaves a pixel out), from
     the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit.
 
-    One frozen pass (`dr.freeze`, recorded on its first call) for all targets where
-    they shade alike (`_shading_groups`: the same BSDF parameters, called directly, and the same
-    integrator; their traces joined end to end), else one per target: the BSDFs at the
-    cached hits and forward mode per parameter give each camera sample's radiance and
-    tangents; each pixel's value is the mean of its samples (the film's, with a box
-    filter: a camera sample's pixel is the one it falls in, and the samples of a pixel
-    are consecutive); then every sum's terms per pixel, in Float64, and their sums per
-    image row. The host adds the rows (NumPy), so that the sums do not depend on
-    Dr.Jit's thread count (its reductions over long blocks do). Pixels that no weight
-    keeps (masked, or reached by no fitted material) are left out with their samples,
-    which the pass gathers from the trace as it shades them.
+    One frozen pass (`dr.freeze`, recorded on its first call) for all targets where they
+    shade alike (`_shading_groups`: the same BSDF parameters, called directly, and the
+    same integrator; their traces joined end to end, up to `JOINED_SAMPLES`), else one
+    per target: the BSDFs at the cached hits and forward mode per parameter give each
+    camera sample's radiance and tangents; each pixel's value is the mean of its samples
+    (the film's, with a box filter: a camera sample's pixel is the one it falls in, and
+    the samples of a pixel are consecutive); then every sum's terms per pixel, in
+    Float64, and their sums per image row. The host adds the rows (NumPy), so that the
+    sums do not depend on Dr.Jit's thread count (its reductions over long blocks do).
+    Pixels that no weight keeps (masked, or reached by no fitted material) are left out
+    with their samples, which the pass gathers from the trace as it shades them.
     """
 
     def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
@@ -78,9 +78,10 @@ class ResidualSums:
                 target = np.concatenate([target.take(kept, axis=0), np.zeros((padding, 3))])
                 kept = np.concatenate([kept, np.full(padding, kept[0])]).astype(np.uint32)
                 spp = traced.spp
-                samples = (np.repeat(kept * np.uint32(spp), spp)
-                           + np.tile(np.arange(spp, dtype=np.uint32), len(kept)))
-                index = aligned(samples, mi.UInt32)
+                sample = dr.arange(mi.UInt32, len(kept) * spp)
+                index = dr.gather(mi.UInt32, aligned(kept, mi.UInt32), sample // spp) * spp
+                index += sample % spp
+                dr.eval(index)
             else:
                 index = None
             data.append((scenes, [aligned(weight[:, c]) for c in range(3)],
@@ -211,10 +212,16 @@ class ResidualSums:
         return float(total[0]), g, gram
 
 
+# The most camera samples whose traces `ResidualSums` joins for one pass: past it, a
+# pass per target costs no more per sample, and joining would copy every trace.
+JOINED_SAMPLES = 1 << 20
+
+
 def _shading_groups(renderer: Renderer) -> list[list[int]]:
     """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
     directly, with the same type and parameter values, under the same integrator,
-    without filtered shadow rays; else each alone."""
+    without filtered shadow rays, and their samples are at most `JOINED_SAMPLES`; else
+    each alone."""
     def shading(i):
         traced = renderer.traced(i)
         if not isinstance(traced.shader, mi.BSDF) or traced.filters[0]:
@@ -225,6 +232,8 @@ def _shading_groups(renderer: Renderer) -> list[list[int]]:
                 str(renderer.scenes[i].integrator()), values)
 
     count = len(renderer.scenes)
+    if sum(dr.width(renderer.traced(i).valid) for i in range(count)) > JOINED_SAMPLES:
+        return [[i] for i in range(count)]
     first = shading(0)
     if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):
         return [list(range(count))]

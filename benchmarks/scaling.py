@@ -1,0 +1,146 @@
+"""A fit's seconds, render equivalents and peak memory against pixels x samples x
+targets, lumo (`lm`) against Mitsuba's usual workflow (`adam` with `prb`), as a table
+and a log-log figure.
+
+    .venv/bin/python benchmarks/scaling.py [--sizes 64 128 256 512] [--targets 3]
+        [--spp 8] [--coarse on off] [--adam-steps 100] [-o DIR]
+
+The job: the Cook-Torrance sphere (`scenes/cooktorrance_sphere.xml`, its kd the truth's),
+`ks`, `roughness` and `eta` fitted from `fits/cooktorrance_sphere.toml`'s starts, from
+noise-free synthetic targets (rendered at the truth with the fit's own samples) under
+`--targets` lights spread from 20 to 100 degrees off the camera.
+
+Each configuration runs in a process of its own (`--job`): the same fit twice, the first
+untimed (the kernels, the solver's compilation, Dr.Jit's memory allocated), the second
+measured, as the second fit of a batch would run; the process's peak resident set
+(`ru_maxrss`) is its peak memory. lumo's seconds and render equivalents are the fit's
+own (`FitResult.seconds`, over one plain render of every target). Adam runs
+`--adam-steps` steps at its default learning rate (its time grows with the steps; its
+error at the end is printed, not matched), its render equivalents over the same plain
+render. `--coarse on off` runs lumo both with and without its coarse steps (`[solver]
+coarse`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import resource
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps: int):
+    import lumo
+
+    spec = lumo.load_spec(ROOT / "fits" / "cooktorrance_sphere.toml")
+    angles = [20.0] if targets == 1 else [20.0 + 80.0 * k / (targets - 1)
+                                          for k in range(targets)]
+    parameters = tuple(p for p in spec.parameters if p.name != "kd")
+    solver = dataclasses.replace(spec.solver, method=method, coarse=coarse)
+    if method == "adam":
+        solver = dataclasses.replace(solver, adam_integrator="prb", max_steps=steps)
+    return spec.replace(
+        scene_set={**spec.scene_set, "resolution": size},
+        targets=tuple(lumo.TargetSpec(synthetic=True, set={"light_angle": a})
+                      for a in angles),
+        parameters=parameters, solver=solver,
+        render=dataclasses.replace(spec.render, spp=spp))
+
+
+def run_job(args) -> dict:
+    import lumo
+
+    job = json.loads(args.job)
+    spec = job_spec(**job)
+    lumo.fit(spec)  # kernels compiled, memory allocated: as for a batch's second fit
+    result = lumo.fit(spec)
+    errors = result.relative_errors() or {}
+    return {**job, "seconds": result.seconds, "render_seconds": result.render_seconds,
+            "equivalents": result.seconds / result.render_seconds, "steps": result.steps,
+            "status": result.status, "error": max(errors.values(), default=float("nan")),
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 128, 256, 512])
+    parser.add_argument("--targets", type=int, nargs="+", default=[3])
+    parser.add_argument("--spp", type=int, nargs="+", default=[8])
+    parser.add_argument("--coarse", nargs="+", choices=("on", "off"), default=["on"])
+    parser.add_argument("--adam-steps", type=int, default=0,
+                        help="run Adam with prb for this many steps (0: not at all)")
+    parser.add_argument("-o", "--output", type=pathlib.Path, default=None,
+                        help="write scaling.json and scaling.png here")
+    parser.add_argument("--job", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.job:
+        print(json.dumps(run_job(args)))
+        return
+
+    jobs = []
+    for targets in args.targets:
+        for spp in args.spp:
+            for size in args.sizes:
+                for coarse in args.coarse:
+                    jobs.append(dict(size=size, targets=targets, spp=spp, method="lm",
+                                     coarse=coarse == "on", steps=0))
+                if args.adam_steps:
+                    jobs.append(dict(size=size, targets=targets, spp=spp, method="adam",
+                                     coarse=False, steps=args.adam_steps))
+    print("| method | film | targets | spp | samples | steps | status | max rel. error "
+          "| fit seconds | render equivalents | peak RSS MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    for job in jobs:
+        out = subprocess.run([sys.executable, __file__, "--job", json.dumps(job)],
+                             capture_output=True, text=True, cwd=ROOT)
+        if out.returncode != 0:
+            print(f"job {job} failed:\n{out.stderr[-2000:]}", file=sys.stderr)
+            continue
+        row = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(row)
+        name = row["method"] + ("" if row["method"] != "lm" else
+                                " coarse" if row["coarse"] else " full")
+        samples = row["size"] ** 2 * row["spp"] * row["targets"]
+        print(f"| {name} | {row['size']}x{row['size']} | {row['targets']} | {row['spp']} "
+              f"| {samples:.2e} | {row['steps']} | {row['status']} | {row['error']:.1e} "
+              f"| {row['seconds']:.3f} | {row['equivalents']:.1f} | {row['peak_mb']:.0f} |",
+              flush=True)
+    if args.output is not None and rows:
+        args.output.mkdir(parents=True, exist_ok=True)
+        (args.output / "scaling.json").write_text(json.dumps(rows, indent=1))
+        _figure(rows, args.output / "scaling.png")
+        print(f"wrote {args.output / 'scaling.json'} and {args.output / 'scaling.png'}")
+
+
+def _figure(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    series = sorted({(r["method"], r["coarse"]) for r in rows})
+    for method, coarse in series:
+        mine = sorted((r for r in rows if (r["method"], r["coarse"]) == (method, coarse)),
+                      key=lambda r: r["size"] ** 2 * r["spp"] * r["targets"])
+        samples = [r["size"] ** 2 * r["spp"] * r["targets"] for r in mine]
+        label = "adam (prb)" if method == "adam" else f"lumo lm{' coarse' if coarse else ''}"
+        axes[0].loglog(samples, [r["seconds"] for r in mine], "o-", label=label)
+        axes[1].loglog(samples, [r["peak_mb"] for r in mine], "o-", label=label)
+    axes[0].set(xlabel="pixels x samples x targets", ylabel="fit seconds")
+    axes[1].set(xlabel="pixels x samples x targets", ylabel="peak RSS (MB)")
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()

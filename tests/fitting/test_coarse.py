@@ -1,0 +1,78 @@
+"""Coarse to fine: a fit of many pixels takes its first steps on every `stride`-th row and
+column, then finishes on all of them, and ends where the fit on all pixels ends.
+
+The threshold (`COARSE_PIXELS`) is lowered here so that the suite's small films take
+the coarse path; `benchmarks/scaling.py` measures it at the sizes where it is on.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import lumo
+from lumo.errors import SpecError
+from lumo.fitting import residuals
+from lumo.fitting.residuals import coarse_mask
+
+
+def test_the_subset_is_every_strideth_row_and_column_of_the_kept_pixels(monkeypatch):
+    mask = np.zeros((2, 64, 64, 3), dtype=bool)
+    mask[:, 8:56, 8:56] = True  # 2 x 48 x 48 = 4608 kept pixels
+    monkeypatch.setattr(residuals, "COARSE_PIXELS", 250)
+    stride, coarse = coarse_mask(mask)
+    assert stride == 4  # 2 x 12 x 12 = 288 >= 250; every 8th would keep 2 x 6 x 6 = 72
+    rows, cols = np.nonzero(coarse[0, ..., 0])
+    assert set(rows % 4) == {0} and set(cols % 4) == {0}
+    assert not np.any(coarse & ~mask) and int(coarse[..., 0].sum()) == 288
+    monkeypatch.setattr(residuals, "COARSE_PIXELS", 1153)  # even every 2nd keeps 1152
+    assert coarse_mask(mask) is None
+
+
+def _cooktorrance(root, coarse: bool, **target):
+    spec = lumo.load_spec(root / "fits" / "cooktorrance_sphere.toml")
+    targets = tuple(dataclasses.replace(t, **target) for t in spec.targets)
+    return spec.replace(targets=targets,
+                        solver=dataclasses.replace(spec.solver, coarse=coarse))
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_a_coarse_start_ends_where_the_full_fit_ends(root, monkeypatch, noise):
+    """Noise-free, the coarse optimum is the full one and one evaluation on every pixel
+    confirms it; with noise the coarse optimum is another, and the solver goes on from
+    it. Either way the values and the status are the full problem's, and with noise its
+    standard errors."""
+    full = lumo.fit(_cooktorrance(root, False, noise=noise))
+    monkeypatch.setattr(residuals, "COARSE_PIXELS", 2048)
+    fitted = lumo.fit(_cooktorrance(root, True, noise=noise))
+    strides = [entry.get("coarse") for entry in fitted.history]
+    assert strides[0] == 2 and strides[-1] is None  # 3410 of the 13625 pixels kept
+    assert "coarse" not in full.history[-1]
+    assert fitted.status == full.status == "successful"
+    tolerance = 1e-6 if noise == 0 else 1e-4
+    for name, p in fitted.parameters.items():
+        value, other = np.asarray(p["value"]), np.asarray(full.parameters[name]["value"])
+        np.testing.assert_allclose(value, other, rtol=tolerance, err_msg=name)
+        if noise > 0:  # noise-free, both are float32's rounding, not an uncertainty
+            np.testing.assert_allclose(p["standard_error"],
+                                       full.parameters[name]["standard_error"], rtol=0.05,
+                                       err_msg=name)
+    if noise == 0:
+        assert max(fitted.relative_errors().values()) < 1e-6
+        assert strides.count(None) == 1  # the full problem evaluated once
+    else:
+        assert strides.count(None) > 1
+
+
+def test_the_switch_is_read_and_checked(tmp_path, root):
+    text = (root / "fits" / "phong_sphere.toml").read_text().replace(
+        "../scenes", str(root / "scenes"))
+    path = tmp_path / "fit.toml"
+    path.write_text(text.replace("[solver]", "[solver]\ncoarse = false", 1))
+    assert lumo.load_spec(path).solver.coarse is False
+    assert lumo.load_spec(root / "fits" / "phong_sphere.toml").solver.coarse is True
+    path.write_text(text.replace("[solver]", "[solver]\ncoarse = 1", 1))
+    with pytest.raises(SpecError, match="solver.coarse.*expected true or false, got 1"):
+        lumo.load_spec(path)
