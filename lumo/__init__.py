@@ -50,6 +50,8 @@ def fit(spec, **kwargs):
         method, max_steps: override `[solver] method` and `max_steps`.
         variant: the Mitsuba variant (default: the active one, else `LUMO_VARIANT`).
         on_step: called after every step with its history entry (for progress).
+        scheduler: a Dask scheduler's address or a `distributed.Client`: the targets
+            are sharded over its workers (`lumo.fitting.shards`).
 
     Returns:
         A `FitResult`; a fit that does not converge says so in its `status`.

@@ -12,7 +12,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterator
 
-from lumo.batch.records import BatchError, FitOutcome, Task, one_line
+from lumo.batch.records import FitOutcome, Task, one_line
 from lumo.batch.worker import Worker
 
 _thread = threading.local()
@@ -39,22 +39,6 @@ def _dask_fit(task: Task, init: dict, threads_per_host: dict[str, int]) -> FitOu
         worker.kill()
         worker = _thread.worker = Worker(init)
         return worker.run(task)
-
-
-@contextlib.contextmanager
-def connect(address: str, timeout: float = 30):
-    """A Dask client of the scheduler at `address`, closed on leaving."""
-    from distributed import Client
-
-    try:
-        client = Client(address, timeout=timeout, set_as_default=False)
-    except (OSError, ValueError, TypeError) as exc:
-        raise BatchError(f"--scheduler: cannot reach a Dask scheduler at {address}: "
-                         f"{one_line(exc)}") from exc
-    try:
-        yield client
-    finally:
-        client.close()
 
 
 def run_dask(tasks: list[Task], client, init: dict,

@@ -22,7 +22,7 @@ import threading
 from collections.abc import Iterable
 from typing import Any
 
-from lumo.batch.cluster import connect, run_dask
+from lumo.batch.cluster import run_dask
 from lumo.batch.display import Display
 from lumo.batch.pool import run_local
 from lumo.batch.records import FAILED, BatchError, FitOutcome, Task
@@ -35,6 +35,7 @@ from lumo.batch.results import (
     summary_row,
     write_outcome,
 )
+from lumo.fitting.shards import connect
 from lumo.fitting.suite import Case, collect_cases
 
 __all__ = ["DEFAULT_FIT_FUNCTION", "EXIT_FAILED", "FAILED", "BatchError", "BatchReport",

@@ -16,6 +16,8 @@ def add_parser(commands) -> None:
     p.add_argument("--method", choices=METHODS, help="override [solver] method")
     p.add_argument("--max-steps", type=int, help="override [solver] max_steps")
     p.add_argument("--quiet", action="store_true", help="no progress display")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="shard the targets over the workers of this Dask scheduler")
     common(p)
     p.set_defaults(run=run)
 
@@ -49,7 +51,8 @@ def run(args) -> int:
         def on_step(entry):
             progress.update(task, completed=entry["step"], loss=entry["loss"])
 
-        result = fit(spec, method=args.method, max_steps=args.max_steps, on_step=on_step)
+        result = fit(spec, method=args.method, max_steps=args.max_steps, on_step=on_step,
+                     scheduler=args.scheduler)
 
     if not args.quiet:
         for line in result.analysis:
@@ -90,6 +93,13 @@ def run(args) -> int:
     console.print(table)
     if result.status != "successful":
         console.print(f"{result.status}: {result.reason}")
+    cluster = result.settings.get("cluster")
+    if cluster:
+        console.print(f"targets sharded over {len(cluster['shards'])} Dask workers: "
+                      f"{cluster['shards']}")
+        if cluster["lost"] is not None:
+            console.print(f"a worker was lost at evaluation {cluster['lost']}; the fit went "
+                          f"on in this process ({cluster['error']})")
     if unidentifiable:
         names = ", ".join(sorted(unidentifiable))
         console.print(f"the targets carry no information about: {names}")

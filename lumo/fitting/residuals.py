@@ -7,26 +7,28 @@ from collections.abc import Callable
 
 import numpy as np
 
-# The fewest pixels a coarse fit's subset keeps (`coarse_mask`): a few parameters'
+# The fewest pixels a coarse fit's subset keeps (`coarse_stride`): a few parameters'
 # worth of equations many times over, and far below the pixels of a large target.
 COARSE_PIXELS = 16384
 
 
-def coarse_mask(mask: np.ndarray) -> tuple[int, np.ndarray] | None:
-    """The pixels of a coarse fit's first steps: of `mask` `(targets, height, width,
-    channels)`, the kept pixels on every `stride`-th row and column, `stride` the
-    largest power of 2 that keeps at least `COARSE_PIXELS` of them; `(stride, mask)`,
-    or None where even every second row and column keeps fewer (a coarse fit would
-    not pay)."""
+def coarse_stride(mask: np.ndarray) -> int | None:
+    """The stride of a coarse fit's first steps on the kept pixels of `mask` `(targets,
+    height, width, channels)`: the largest power of 2 whose every `stride`-th row and
+    column keeps at least `COARSE_PIXELS` of them; None where even every second row
+    and column keeps fewer (a coarse fit would not pay)."""
     kept = np.any(mask, axis=-1)
     stride = 1
     while int(kept[:, ::2 * stride, ::2 * stride].sum()) >= COARSE_PIXELS:
         stride *= 2
-    if stride == 1:
-        return None
+    return None if stride == 1 else stride
+
+
+def strided(mask: np.ndarray, stride: int) -> np.ndarray:
+    """The kept pixels of `mask` on every `stride`-th row and column."""
     coarse = np.zeros_like(mask)
     coarse[:, ::stride, ::stride] = mask[:, ::stride, ::stride]
-    return stride, coarse
+    return coarse
 
 
 class Residuals:

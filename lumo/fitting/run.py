@@ -24,8 +24,9 @@ from threadpoolctl import threadpool_limits
 from lumo.errors import SpecError
 from lumo.fitting.diagnosis import diagnose, disclaim
 from lumo.fitting.problem import Problem, load_problem
-from lumo.fitting.residuals import Residuals, coarse_mask
+from lumo.fitting.residuals import Residuals, coarse_stride, strided
 from lumo.fitting.result import FitResult
+from lumo.fitting.shards import ClusterSums, Shards, connect
 from lumo.fitting.solvers import Solution, prepare, solve_adam, solve_optimistix
 from lumo.fitting.spec import FitSpec, load_spec, validate_spec
 from lumo.fitting.texture_fit import TexelProblem, fit_texels
@@ -36,7 +37,7 @@ from lumo.render.arrays import aligned
 
 def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
         max_steps: int | None = None, variant: str | None = None,
-        on_step: Callable[[dict], None] | None = None) -> FitResult:
+        on_step: Callable[[dict], None] | None = None, scheduler=None) -> FitResult:
     """`lumo.fit`: its docstring says what this takes, gives and raises."""
     if not isinstance(spec, FitSpec):
         spec = load_spec(spec)
@@ -53,7 +54,10 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
     else:
         backend.ensure_variant()
     with _one_blas_thread():
-        return _fit(spec, on_step)
+        if scheduler is None or not isinstance(scheduler, str):
+            return _fit(spec, on_step, scheduler)
+        with connect(scheduler) as client:
+            return _fit(spec, on_step, client)
 
 
 def _one_blas_thread():
@@ -66,8 +70,13 @@ def _one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _fit(spec: FitSpec, on_step) -> FitResult:
+def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     problem = load_problem(spec)
+    if client is not None and (isinstance(problem, TexelProblem)
+                               or spec.solver.method == "adam"):
+        raise SpecError("a fit across a Dask cluster takes the optimistix methods and no "
+                        "texel parameters", file=spec.source,
+                        field="solver.method" if spec.solver.method == "adam" else "parameters")
     if isinstance(problem, TexelProblem):
         return fit_texels(problem, on_step)
     renderer, packing = problem.renderer, problem.packing
@@ -97,10 +106,11 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
                 "values": packing.unflatten(x),
                 "errors": problem.relative_errors(x)}
 
+    cluster: dict = {}  # a fit across a cluster: its shards, and a worker lost
     if spec.solver.method == "adam":
         solution = _adam(problem, u0, record, on_step)
     else:
-        solution = _optimistix(problem, u0, record, on_step)
+        solution = _optimistix(problem, u0, record, on_step, client, cluster)
     seconds = time.perf_counter() - start
 
     x = physical(solution.u)
@@ -132,7 +142,7 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
         settings={"spp": renderer.spp, "seed": spec.render.seed,
                   "sampler": renderer.sampler_name or "scene",
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
-                  "targets": len(spec.targets)},
+                  "targets": len(spec.targets), **cluster},
         residual_count=int(problem.masks.sum()),
         parameters=problem.parameters_json(x, uncertainty),
         uncertainty=None if uncertainty is None else uncertainty.to_json(),
@@ -147,12 +157,15 @@ def _fit(spec: FitSpec, on_step) -> FitResult:
     )
 
 
-def _optimistix(problem: Problem, u0, record, on_step):
-    """The solve; where the targets have many pixels (`coarse_mask`) and the sums stay in
+def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None):
+    """The solve; where the targets have many pixels (`coarse_stride`) and the sums stay in
     Dr.Jit, first on a regular subset of them (every `stride`-th row and column), then
     from there on all of them, within `max_steps` in all: the final values, status and
     standard errors are the full problem's. A coarse step's history entry says its
-    `coarse` stride, and its loss is the subset's scaled by the pixels it stands for."""
+    `coarse` stride, and its loss is the subset's scaled by the pixels it stands for.
+    With a Dask `client`, the sums come from shards of the targets on its workers
+    (`lumo.fitting.shards`), and `cluster` gets `cluster`: the shards' targets, and the
+    evaluation at which a worker was lost and the fit went on here."""
     history: list[dict] = []
     steps: list[tuple] = []  # (x, loss, (time, renders), stride) of the steps not recorded yet
     level = {"stride": None, "scale": 1.0}
@@ -174,17 +187,32 @@ def _optimistix(problem: Problem, u0, record, on_step):
                 history[-1]["coarse"] = stride
         steps.clear()
 
-    def residuals(mask):
-        return Residuals(problem.renderer, problem.targets, problem.sqrt_w, mask, hook)
-
     spec = problem.spec.solver
+    shards, state = None, {"evaluations": 0, "lost": None, "error": None}
+
+    def sharded(made: Residuals, stride=None) -> Residuals:
+        # Its sums from the shards; its own where a worker is lost.
+        if shards is not None:
+            local = made._host_sums if made.sums is None else made.sums
+            made.sums = ClusterSums(shards, stride, lambda: local, state)
+        return made
+
+    def residuals(mask, stride=None):
+        return sharded(Residuals(problem.renderer, problem.targets, problem.sqrt_w, mask,
+                                 hook), stride)
+
     full = residuals(problem.masks)
+    stride = coarse_stride(problem.masks) if spec.coarse and full.sums is not None else None
+    if client is not None:
+        shards = Shards(client, problem.spec, stride)
+        sharded(full)
+        cluster["cluster"] = state
+        state["shards"] = shards.parts
     u, count = u0, 0
-    coarse = coarse_mask(problem.masks) if spec.coarse and full.sums is not None else None
-    if coarse is not None:
-        stride, mask = coarse
+    if stride is not None:
+        mask = strided(problem.masks, stride)
         level.update(stride=stride, scale=problem.masks.sum() / mask.sum())
-        u, status, count = _solve(problem, u, residuals(mask), spec.max_steps)
+        u, status, count = _solve(problem, u, residuals(mask, stride), spec.max_steps)
         level.update(stride=None, scale=1.0)
         if status == "successful" and _converged(problem, u, full):
             entries()

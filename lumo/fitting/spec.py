@@ -134,7 +134,7 @@ class SolverSpec:
     """`[solver]`: the method (`lumo.fitting.solvers.METHODS`), its step limit and
     tolerances, Adam's learning rate and the integrator Adam renders with (None: the
     scene's), and whether an optimistix fit of many pixels takes its first steps on a
-    subset of them (`coarse`; `lumo.fitting.residuals.coarse_mask` says when)."""
+    subset of them (`coarse`; `lumo.fitting.residuals.coarse_stride` says when)."""
 
     method: str = "lm"
     max_steps: int = 100

@@ -15,20 +15,21 @@ import pytest
 import lumo
 from lumo.errors import SpecError
 from lumo.fitting import residuals
-from lumo.fitting.residuals import coarse_mask
+from lumo.fitting.residuals import coarse_stride, strided
 
 
 def test_the_subset_is_every_strideth_row_and_column_of_the_kept_pixels(monkeypatch):
     mask = np.zeros((2, 64, 64, 3), dtype=bool)
     mask[:, 8:56, 8:56] = True  # 2 x 48 x 48 = 4608 kept pixels
     monkeypatch.setattr(residuals, "COARSE_PIXELS", 250)
-    stride, coarse = coarse_mask(mask)
+    stride = coarse_stride(mask)
+    coarse = strided(mask, stride)
     assert stride == 4  # 2 x 12 x 12 = 288 >= 250; every 8th would keep 2 x 6 x 6 = 72
     rows, cols = np.nonzero(coarse[0, ..., 0])
     assert set(rows % 4) == {0} and set(cols % 4) == {0}
     assert not np.any(coarse & ~mask) and int(coarse[..., 0].sum()) == 288
     monkeypatch.setattr(residuals, "COARSE_PIXELS", 1153)  # even every 2nd keeps 1152
-    assert coarse_mask(mask) is None
+    assert coarse_stride(mask) is None
 
 
 def _cooktorrance(root, coarse: bool, **target):

@@ -1,0 +1,138 @@
+"""One fit's targets across a Dask cluster.
+
+Each Dask worker holds a `Shard`: the problem of its share of the targets (their
+scenes, traces and target images, loaded there) and the sums of its residuals (`|r|^2`,
+`J^T r`, `J^T J`, `lumo.fitting.residuals.Residuals.normal`) at the point the solver
+asks. The client adds the shards' sums, in the order of the targets, and steps the
+solver: the same steps as one process takes, to float64 rounding (the sums are added
+in another order). The client holds the whole problem too, for the analysis at the
+solution (standard errors, diagnosis, images) and as the fallback: where a worker is
+lost mid-fit, the fit goes on in the client's process from the point it was at, and
+its `settings.cluster` says at which evaluation.
+"""
+
+from __future__ import annotations
+
+import contextlib
+
+import numpy as np
+
+from lumo.errors import LumoError
+
+
+class ClusterError(LumoError, ValueError):
+    """No Dask scheduler answers at the address given."""
+
+
+class WorkerLost(LumoError):
+    """A Dask worker holding a shard of a fit's targets was lost."""
+
+
+@contextlib.contextmanager
+def connect(address: str, timeout: float = 30):
+    """A Dask client of the scheduler at `address`, closed on leaving.
+
+    Raises:
+        ClusterError: no scheduler answers there.
+    """
+    from distributed import Client
+
+    try:
+        client = Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, ValueError, TypeError) as exc:
+        lines = str(exc).strip().splitlines()
+        message = lines[0] if lines else ""
+        raise ClusterError(f"--scheduler: cannot reach a Dask scheduler at {address}: "
+                           f"{type(exc).__name__}: {message}") from exc
+    try:
+        yield client
+    finally:
+        client.close()
+
+
+class Shard:
+    """A Dask actor: the problem of the targets `indices` of `spec` (loaded on the
+    worker, in `variant`), and its residuals' sums on every pixel, or on every
+    `stride`-th row and column of them (a coarse fit's first steps)."""
+
+    def __init__(self, spec, indices: list[int], variant: str, stride: int | None):
+        from lumo.fitting.problem import Problem
+        from lumo.fitting.residuals import Residuals, strided
+        from lumo.render import backend
+
+        backend.set_variant(variant)
+        self.problem = p = Problem(spec.replace(targets=tuple(spec.targets[i]
+                                                              for i in indices)))
+        self.residuals = {None: Residuals(p.renderer, p.targets, p.sqrt_w, p.masks)}
+        if stride is not None:
+            self.residuals[stride] = Residuals(p.renderer, p.targets, p.sqrt_w,
+                                               strided(p.masks, stride))
+
+    def sums(self, x, stride: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+        return self.residuals[stride].normal(x)
+
+
+class Shards:
+    """The shards of a fit's targets on the workers of `client`: as many as there are
+    workers (at most one per target), each a contiguous run of targets."""
+
+    def __init__(self, client, spec, stride: int | None):
+        import mitsuba as mi
+
+        try:
+            workers = client.scheduler_info(n_workers=-1)["workers"]
+        except TypeError:  # distributed before 2025.4 lists every worker unasked
+            workers = client.scheduler_info()["workers"]
+        addresses = sorted(workers)
+        if not addresses:
+            raise WorkerLost("the Dask cluster has no workers")
+        count = min(len(addresses), len(spec.targets))
+        self.parts = [[int(i) for i in part]
+                      for part in np.array_split(np.arange(len(spec.targets)), count)]
+        self.client = client
+        # The actors' handles reach their workers through the current client (a client
+        # made with `set_as_default=False` is current only within `as_current`).
+        with client.as_current():
+            futures = [client.submit(Shard, spec, part, mi.variant(), stride, actor=True,
+                                     workers=[address], pure=False)
+                       for part, address in zip(self.parts, addresses, strict=False)]
+            self.actors = [future.result() for future in futures]
+
+    def sums(self, x, stride: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+        """The sums of every shard at `x`, added.
+
+        Raises:
+            WorkerLost: a shard's worker did not answer.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        parts = []
+        with self.client.as_current():
+            futures = [actor.sums(x, stride) for actor in self.actors]
+            for part, future in zip(self.parts, futures, strict=True):
+                try:
+                    parts.append(future.result())
+                except Exception as exc:  # its worker died, or the call failed there
+                    raise WorkerLost(f"the Dask worker holding targets {part} was lost: "
+                                     f"{type(exc).__name__}: {exc}") from exc
+        squares = sum(p[0] for p in parts)
+        return (float(squares), np.sum([p[1] for p in parts], axis=0),
+                np.sum([p[2] for p in parts], axis=0))
+
+
+class ClusterSums:
+    """`x -> (|r|^2, g, J^T J)` from `shards` (with `stride`), or from `local()` (the
+    client's own sums) once a worker is lost; `lost` is the evaluation it was lost at
+    (None while none is), `evaluations` those made."""
+
+    def __init__(self, shards: Shards, stride: int | None, local, state: dict):
+        self.shards, self.stride, self.local, self.state = shards, stride, local, state
+
+    def __call__(self, x):
+        self.state["evaluations"] += 1
+        if self.state["lost"] is None:
+            try:
+                return self.shards.sums(x, self.stride)
+            except WorkerLost as exc:
+                self.state["lost"] = self.state["evaluations"]
+                self.state["error"] = str(exc)
+        return self.local()(x)

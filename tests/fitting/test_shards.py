@@ -1,0 +1,103 @@
+"""One fit across a Dask LocalCluster: its targets sharded over the workers, each of which
+loads, traces and shades its own; the client adds their sums. The result is the
+single-process fit's, to float64 rounding, and a worker lost mid-fit costs no wrong
+answer: the fit goes on in the client's process and says at which evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+import lumo
+from lumo.errors import SpecError
+from lumo.fitting import residuals
+
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=":0", processes=True) as cluster:
+        yield cluster
+
+
+def _spec(root):
+    spec = lumo.load_spec(root / "fits" / "cooktorrance_sphere.toml")  # 5 targets
+    return spec
+
+
+def _values(result):
+    return {name: np.asarray(p["value"]) for name, p in result.parameters.items()}
+
+
+def _same_fit(sharded, alone):
+    assert sharded.status == alone.status == "successful"
+    assert sharded.steps == alone.steps
+    for name, value in _values(alone).items():
+        np.testing.assert_allclose(_values(sharded)[name], value, rtol=1e-9, err_msg=name)
+    np.testing.assert_allclose([h["loss"] for h in sharded.history],
+                               [h["loss"] for h in alone.history], rtol=1e-6)
+
+
+@pytest.mark.parametrize("coarse", [False, True])
+def test_a_sharded_fit_is_the_single_process_fit(root, cluster, monkeypatch, coarse):
+    spec = _spec(root)
+    if coarse:  # the suite's films are small: lowered, so that the coarse steps run too
+        monkeypatch.setattr(residuals, "COARSE_PIXELS", 2048)
+    else:
+        spec = spec.replace(solver=dataclasses.replace(spec.solver, coarse=False))
+    alone = lumo.fit(spec)
+    with distributed.Client(cluster.scheduler_address) as client:
+        sharded = lumo.fit(spec, scheduler=client)
+    _same_fit(sharded, alone)
+    state = sharded.settings["cluster"]
+    assert state["shards"] == [[0, 1, 2], [3, 4]] and state["lost"] is None
+    assert ("coarse" in sharded.history[0]) == coarse
+
+
+def test_a_fit_given_an_address_connects(root, cluster):
+    spec = _spec(root).replace(targets=_spec(root).targets[:2])
+    result = lumo.fit(spec, scheduler=cluster.scheduler_address)
+    assert result.settings["cluster"]["shards"] == [[0], [1]]
+    assert result.status == "successful"
+
+
+def test_a_worker_lost_mid_fit_leaves_the_fit_to_the_client(root):
+    spec = _spec(root)
+    spec = spec.replace(solver=dataclasses.replace(spec.solver, coarse=False))
+    alone = lumo.fit(spec)
+    # A cluster of its own: one of its workers is killed.
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
+                                  dashboard_address=":0", processes=True) as doomed:
+        with distributed.Client(doomed.scheduler_address) as client:
+            pids = client.run(os.getpid)
+            victim = pids[sorted(pids)[-1]]  # the worker of the last shard
+
+            def kill(entry):
+                if entry["step"] == 2:
+                    os.kill(victim, 9)
+
+            sharded = lumo.fit(spec, scheduler=client, on_step=kill)
+    _same_fit(sharded, alone)
+    state = sharded.settings["cluster"]
+    assert state["lost"] == 4  # the evaluation after the kill
+    assert "targets [3, 4] was lost" in state["error"]
+
+
+def test_adam_is_refused(root, cluster):
+    spec = _spec(root)
+    spec = spec.replace(solver=dataclasses.replace(spec.solver, method="adam"))
+    with pytest.raises(SpecError, match="solver.method.*optimistix methods"):
+        lumo.fit(spec, scheduler=cluster.scheduler_address)
+
+
+def test_the_command_line_says_where_the_targets_went(root, cluster, capsys):
+    from lumo.cli import main
+
+    path = root / "fits" / "cooktorrance_sphere.toml"
+    assert main(["fit", str(path), "--quiet", "--scheduler", cluster.scheduler_address]) == 0
+    assert "targets sharded over 2 Dask workers: [[0, 1, 2], [3, 4]]" in capsys.readouterr().out
