@@ -25,9 +25,15 @@ def cluster():
         yield cluster
 
 
-def _spec(root):
+def _spec(root, coarse: bool = False):
     spec = lumo.load_spec(root / "fits" / "cooktorrance_sphere.toml")  # 5 targets
-    return spec
+    return spec.replace(solver=dataclasses.replace(spec.solver, coarse=coarse))
+
+
+@pytest.fixture(scope="module")
+def alone(root):
+    """The fit in this process, without coarse steps."""
+    return lumo.fit(_spec(root))
 
 
 def _values(result):
@@ -43,45 +49,35 @@ def _same_fit(sharded, alone):
                                [h["loss"] for h in alone.history], rtol=1e-6)
 
 
-@pytest.mark.parametrize("coarse", [False, True])
-def test_a_sharded_fit_is_the_single_process_fit(root, cluster, monkeypatch, coarse):
-    spec = _spec(root)
-    if coarse:  # the suite's films are small: lowered, so that the coarse steps run too
-        monkeypatch.setattr(residuals, "COARSE_PIXELS", 2048)
-    else:
-        spec = spec.replace(solver=dataclasses.replace(spec.solver, coarse=False))
-    alone = lumo.fit(spec)
+def test_a_sharded_fit_is_the_single_process_fit(root, cluster, alone):
     with distributed.Client(cluster.scheduler_address) as client:
-        sharded = lumo.fit(spec, scheduler=client)
+        sharded = lumo.fit(_spec(root), scheduler=client)
     _same_fit(sharded, alone)
     state = sharded.settings["cluster"]
     assert state["shards"] == [[0, 1, 2], [3, 4]] and state["lost"] is None
-    assert ("coarse" in sharded.history[0]) == coarse
+    assert "coarse" not in sharded.history[0]
 
 
-def test_a_fit_given_an_address_connects(root, cluster):
-    spec = _spec(root).replace(targets=_spec(root).targets[:2])
-    result = lumo.fit(spec, scheduler=cluster.scheduler_address)
-    assert result.settings["cluster"]["shards"] == [[0], [1]]
-    assert result.status == "successful"
+def test_coarse_steps_are_sharded_too(root, cluster, monkeypatch):
+    # The suite's films are small: lowered, so that the coarse steps run.
+    monkeypatch.setattr(residuals, "COARSE_PIXELS", 2048)
+    alone = lumo.fit(_spec(root, coarse=True))
+    sharded = lumo.fit(_spec(root, coarse=True), scheduler=cluster.scheduler_address)
+    _same_fit(sharded, alone)
+    assert sharded.history[0]["coarse"] == 2 and sharded.settings["cluster"]["lost"] is None
 
 
-def test_a_worker_lost_mid_fit_leaves_the_fit_to_the_client(root):
-    spec = _spec(root)
-    spec = spec.replace(solver=dataclasses.replace(spec.solver, coarse=False))
-    alone = lumo.fit(spec)
-    # A cluster of its own: one of its workers is killed.
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, host="127.0.0.1",
-                                  dashboard_address=":0", processes=True) as doomed:
-        with distributed.Client(doomed.scheduler_address) as client:
-            pids = client.run(os.getpid)
-            victim = pids[sorted(pids)[-1]]  # the worker of the last shard
+def test_a_worker_lost_mid_fit_leaves_the_fit_to_the_client(root, cluster, alone):
+    with distributed.Client(cluster.scheduler_address) as client:
+        pids = client.run(os.getpid)
+        victim = pids[sorted(pids)[-1]]  # the worker of the last shard
 
-            def kill(entry):
-                if entry["step"] == 2:
-                    os.kill(victim, 9)
+        def kill(entry):
+            if entry["step"] == 2:
+                os.kill(victim, 9)
 
-            sharded = lumo.fit(spec, scheduler=client, on_step=kill)
+        sharded = lumo.fit(_spec(root), scheduler=client, on_step=kill)
+        client.wait_for_workers(2, timeout=60)  # its nanny starts it again
     _same_fit(sharded, alone)
     state = sharded.settings["cluster"]
     assert state["lost"] == 4  # the evaluation after the kill
