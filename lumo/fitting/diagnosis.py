@@ -139,7 +139,7 @@ def _unresolved(problem: Problem, x) -> dict[str, float]:
     """The components of a highlight's parameters whose (nonzero) Jacobian column covers
     fewer than `MIN_PIXELS` pixels, with the number it covers. Uses the Jacobian at `x`
     (cached by the fit)."""
-    squares = np.square(problem.jacobian_of_residuals(x).astype(np.float64))
+    squares = np.square(problem.jacobian_of_residuals(x), dtype=np.float64)
     total, fourth = squares.sum(axis=0), np.square(squares).sum(axis=0)
     # Over all targets together: each view's pixels add to what the fit sees.
     ratio = np.divide(total * total, fourth, out=np.zeros_like(total), where=fourth > 0)

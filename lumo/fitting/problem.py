@@ -185,7 +185,9 @@ class Problem:
     def jacobian_of_residuals(self, x) -> np.ndarray:
         """`d r / d x` (m, p) in physical units."""
         _, jac = self.renderer.render_with_jacobian(x)
-        return (self.sqrt_w[:, None, None, None, None] * jac)[self.masks]
+        # Target by target: the weighted Jacobian of every pixel is never held at once.
+        return np.concatenate([w * j[m] for w, j, m in zip(self.sqrt_w, jac, self.masks,
+                                                          strict=True)])
 
     def uncertainty(self, x):
         scales = []

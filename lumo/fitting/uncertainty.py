@@ -122,8 +122,10 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     good = [j for j in range(p) if j not in bad]
     condition = float("inf")
     if good:
+        # The singular values and right vectors of the scaled columns, from their QR
+        # factor's (p x p): those of `Js` itself, without its m x p left vectors.
         Js = J[:, good] / norms[good]
-        _, s, vt = np.linalg.svd(Js, full_matrices=False)
+        _, s, vt = np.linalg.svd(np.linalg.qr(Js, mode="r"))
         condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
         for k in np.flatnonzero(s < rcond * s[0]):
             weights = np.abs(vt[k])
@@ -140,13 +142,13 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         cov = inverse * sigma * sigma
         shape = inverse
         for name, labels_ in ({} if sigma_given or clusters is None else clusters).items():
-            labels_, index = np.unique(np.asarray(labels_), return_inverse=True)
-            if len(labels_) <= len(keep):
+            index, count = _cluster_index(np.asarray(labels_))
+            if count <= len(keep):
                 continue
-            sandwich = inverse @ _meat(Jk, r, index, len(labels_)) @ inverse
+            sandwich = inverse @ _meat(Jk, r, index, count) @ inverse
             if np.all(np.diag(sandwich) > 0):
                 cov, shape, method = sandwich, sandwich, "clustered"
-                groups, unit = len(labels_), name
+                groups, unit = count, name
                 break
         d = np.sqrt(np.diag(shape))
         for a, i in enumerate(keep):
@@ -156,6 +158,20 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     return Uncertainty(labels, tuple(se), tuple(tuple(row) for row in corr),
                        tuple(labels[j] for j in sorted(bad)), float(sigma), condition,
                        method, groups, unit)
+
+
+def _cluster_index(labels: np.ndarray) -> tuple[np.ndarray, int]:
+    """Each residual's cluster, numbered 0 to G - 1 in the order of the labels, and G:
+    runs of equal labels counted without sorting where they are in order (a pixel's
+    channels, a target's pixels), else `np.unique`'s ranks."""
+    if labels.size == 0:
+        return labels.astype(np.intp), 0
+    step = np.diff(labels)
+    if np.all(step >= 0):
+        index = np.concatenate([[0], np.cumsum(step != 0)])
+        return index, int(index[-1]) + 1
+    unique, index = np.unique(labels, return_inverse=True)
+    return index, len(unique)
 
 
 def _meat(J: np.ndarray, r: np.ndarray, index: np.ndarray, groups: int) -> np.ndarray:

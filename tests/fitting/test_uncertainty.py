@@ -164,3 +164,21 @@ def test_n_is_unidentifiable_when_ks_is_consistent_with_zero(root):
              "(clustered over 12 targets)"}
     far = dataclasses.replace(near, standard_errors=(0.01, 5.0))
     assert _consistent_with_zero(problem, x, far) == {}
+
+
+def test_clusters_in_order_or_not_give_the_same_sandwich():
+    """Labels in order (a pixel's channels, a target's pixels) are numbered by their
+    runs, others by sorting: the same clusters either way; and the singular values
+    come from the columns' QR factor: the same as the SVD of the columns."""
+    rng = np.random.default_rng(5)
+    A = rng.normal(size=(90, 3))
+    r = rng.normal(size=90)
+    runs = np.repeat(np.arange(30), 3)
+    shuffled = rng.permutation(30)[runs]  # the same clusters, labelled out of order
+    u = covariance(A, r, ["a", "b", "c"], clusters={"pixels": runs})
+    v = covariance(A, r, ["a", "b", "c"], clusters={"pixels": shuffled})
+    assert (u.method, u.clusters) == (v.method, v.clusters) == ("clustered", 30)
+    np.testing.assert_allclose(u.standard_errors, v.standard_errors, rtol=1e-12)
+    scaled = A / np.linalg.norm(A, axis=0)
+    s = np.linalg.svd(scaled, compute_uv=False)
+    assert u.condition == pytest.approx(s[0] / s[-1], rel=1e-12)
