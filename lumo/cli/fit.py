@@ -93,6 +93,10 @@ def run(args) -> int:
     console.print(table)
     if result.status != "successful":
         console.print(f"{result.status}: {result.reason}")
+    strides = [entry["coarse"] for entry in result.history if "coarse" in entry]
+    if strides:
+        console.print(f"coarse: {len(strides)} of the {result.steps} steps on a pixel in "
+                      f"{strides[0]} x {strides[0]}, the rest on every pixel")
     cluster = result.settings.get("cluster")
     if cluster:
         console.print(f"targets sharded over {len(cluster['shards'])} Dask workers: "

@@ -8,6 +8,7 @@ the coarse path; `benchmarks/scaling.py` measures it at the sizes where it is on
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -77,3 +78,14 @@ def test_the_switch_is_read_and_checked(tmp_path, root):
     path.write_text(text.replace("[solver]", "[solver]\ncoarse = 1", 1))
     with pytest.raises(SpecError, match="solver.coarse.*expected true or false, got 1"):
         lumo.load_spec(path)
+
+
+def test_the_command_line_says_how_many_steps_were_coarse(root, monkeypatch, capsys):
+    from lumo.cli import main
+
+    monkeypatch.setattr(residuals, "COARSE_PIXELS", 2048)
+    path = root / "fits" / "cooktorrance_sphere.toml"
+    assert main(["fit", str(path), "--quiet"]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    assert re.search(r"coarse: \d+ of the \d+ steps on a pixel in 2 x 2, the rest on "
+                     r"every pixel", out), out
