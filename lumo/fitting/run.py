@@ -164,8 +164,9 @@ def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None
     standard errors are the full problem's. A coarse step's history entry says its
     `coarse` stride, and its loss is the subset's scaled by the pixels it stands for.
     With a Dask `client`, the sums come from shards of the targets on its workers
-    (`lumo.fitting.shards`), and `cluster` gets `cluster`: the shards' targets, and the
-    evaluation at which a worker was lost and the fit went on here."""
+    (`lumo.fitting.shards`), and the dict `cluster` receives the entry `cluster` (the
+    result's `settings.cluster`): the shards' targets, the evaluations, and the one at
+    which a worker was lost and the fit went on here."""
     history: list[dict] = []
     steps: list[tuple] = []  # (x, loss, (time, renders), stride) of the steps not recorded yet
     level = {"stride": None, "scale": 1.0}
