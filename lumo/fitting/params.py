@@ -122,6 +122,10 @@ class Packing:
         return [TRANSFORMS[p.transform].to_physical(u[i], *p.bounds, xp)
                 for i, p in enumerate(self._entries())]
 
+    def bounds(self) -> np.ndarray:
+        """Each component's bounds, `(components, 2)`."""
+        return np.array([p.bounds for p in self._entries()], dtype=np.float64).reshape(-1, 2)
+
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`(codes, lo, hi)` per component for `coded_to_physical`; identity's bounds
         replaced by finite placeholders."""

@@ -190,10 +190,8 @@ class Problem:
                                                           strict=True)])
 
     def uncertainty(self, x):
-        scales = []
-        for p, size in zip(self.spec.parameters, self.packing.sizes, strict=True):
-            lo, hi = p.bounds
-            scales += [hi - lo if np.isfinite(hi - lo) else 1.0] * size
+        lo, hi = self.packing.bounds().T
+        scales = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
         # Residuals against photographs or another model's renders are misfit more than
         # noise, correlated within each image: the covariance is clustered by target
         # where there are enough; else, and for synthetic targets, by pixel (Monte

@@ -60,6 +60,11 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
             return _fit(spec, on_step, client)
 
 
+def _physical(packing, u) -> np.ndarray:
+    """The physical values of the unconstrained `u`."""
+    return np.array([float(v) for v in packing.to_physical(list(u), np)])
+
+
 def _one_blas_thread():
     """The BLAS libraries (NumPy's, and SciPy's under JAX's LAPACK calls) on one thread
     while a fit runs: its matrices have a few rows or columns, and an OpenBLAS worker
@@ -71,12 +76,13 @@ def _one_blas_thread():
 
 
 def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
+    if client is not None and spec.solver.method == "adam":
+        raise SpecError("a fit across a Dask cluster takes the optimistix methods, not "
+                        "adam", file=spec.source, field="solver.method")
     problem = load_problem(spec)
-    if client is not None and (isinstance(problem, TexelProblem)
-                               or spec.solver.method == "adam"):
-        raise SpecError("a fit across a Dask cluster takes the optimistix methods and no "
-                        "texel parameters", file=spec.source,
-                        field="solver.method" if spec.solver.method == "adam" else "parameters")
+    if client is not None and isinstance(problem, TexelProblem):
+        raise SpecError("a fit across a Dask cluster takes no texel parameters",
+                        file=spec.source, field="parameters")
     if isinstance(problem, TexelProblem):
         return fit_texels(problem, on_step)
     renderer, packing = problem.renderer, problem.packing
@@ -91,15 +97,12 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     # The trace done once (when the problem found the covered pixels) is the fit's.
     start = time.perf_counter() - renderer.trace_seconds
 
-    def physical(u) -> np.ndarray:
-        return np.array([float(v) for v in packing.to_physical(list(u), np)])
-
     def record(u, loss=None, x=None, at=None) -> dict:
         """The history entry at `u` (or `x`), as of now or of `at` (a time and the
         renders then)."""
         now, renders = (time.perf_counter(), renderer.renders) if at is None else at
         seconds = now - start
-        x = physical(u) if x is None else np.asarray(x, dtype=np.float64)
+        x = _physical(packing, u) if x is None else np.asarray(x, dtype=np.float64)
         return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
                 "renders": renders,
                 "loss": problem.loss(x) if loss is None else float(loss),
@@ -113,7 +116,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         solution = _optimistix(problem, u0, record, on_step, client, cluster)
     seconds = time.perf_counter() - start
 
-    x = physical(solution.u)
+    x = _physical(packing, solution.u)
     images = renderer.render(x)
     renders = renderer.renders
     # The analysis at the solution costs one Jacobian; it is not part of the solve's
@@ -195,7 +198,7 @@ def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None
         # Its sums from the shards; its own where a worker is lost.
         if shards is not None:
             local = made._host_sums if made.sums is None else made.sums
-            made.sums = ClusterSums(shards, stride, lambda: local, state)
+            made.sums = ClusterSums(shards, stride, local, state)
         return made
 
     def residuals(mask, stride=None):
@@ -238,12 +241,11 @@ def _converged(problem: Problem, u, residuals: Residuals) -> bool:
     float32 renders resolve, and no step can realise it.) Where it is not, the solver
     goes on from `u`."""
     spec, packing = problem.spec.solver, problem.packing
-    x = np.array([float(v) for v in packing.to_physical(list(u), np)])
+    x = _physical(packing, u)
     _, g, gram = residuals.normal(x, keep=True)
     step = -np.linalg.lstsq(gram, g, rcond=None)[0]
-    bounds = np.array([p.bounds for p, size in zip(packing.parameters, packing.sizes,
-                                                   strict=True) for _ in range(size)])
-    moved = packing.to_unconstrained(np.clip(x + step, bounds[:, 0], bounds[:, 1]))
+    lo, hi = packing.bounds().T
+    moved = packing.to_unconstrained(np.clip(x + step, lo, hi))
     return bool(np.all(np.abs(moved - u) <= spec.atol + spec.rtol * np.abs(u)))
 
 

@@ -120,7 +120,7 @@ class Shards:
 
 
 class ClusterSums:
-    """`x -> (|r|^2, g, J^T J)` from `shards` (with `stride`), or from `local()` (the
+    """`x -> (|r|^2, g, J^T J)` from `shards` (with `stride`), or from `local(x)` (the
     client's own sums) once a worker is lost; `lost` is the evaluation it was lost at
     (None while none is), `evaluations` those made."""
 
@@ -135,4 +135,4 @@ class ClusterSums:
             except WorkerLost as exc:
                 self.state["lost"] = self.state["evaluations"]
                 self.state["error"] = str(exc)
-        return self.local()(x)
+        return self.local(x)
