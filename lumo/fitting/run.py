@@ -198,7 +198,7 @@ def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None
         # Its sums from the shards; its own where a worker is lost.
         if shards is not None:
             local = made._host_sums if made.sums is None else made.sums
-            made.sums = ClusterSums(shards, stride, local, state)
+            made.sums = ClusterSums(shards, stride, local, state, problem.renderer)
         return made
 
     def residuals(mask, stride=None):

@@ -122,16 +122,20 @@ class Shards:
 class ClusterSums:
     """`x -> (|r|^2, g, J^T J)` from `shards` (with `stride`), or from `local(x)` (the
     client's own sums) once a worker is lost; `lost` is the evaluation it was lost at
-    (None while none is), `evaluations` those made."""
+    (None while none is), `evaluations` those made. The shards' passes count in
+    `renderer.renders`, as the client's own would."""
 
-    def __init__(self, shards: Shards, stride: int | None, local, state: dict):
+    def __init__(self, shards: Shards, stride: int | None, local, state: dict, renderer):
         self.shards, self.stride, self.local, self.state = shards, stride, local, state
+        self.renderer = renderer  # counts the shards' passes as its own
 
     def __call__(self, x):
         self.state["evaluations"] += 1
         if self.state["lost"] is None:
             try:
-                return self.shards.sums(x, self.stride)
+                sums = self.shards.sums(x, self.stride)
+                self.renderer.renders += len(self.renderer.scenes)  # one pass per target
+                return sums
             except WorkerLost as exc:
                 self.state["lost"] = self.state["evaluations"]
                 self.state["error"] = str(exc)

@@ -42,7 +42,7 @@ def _values(result):
 
 def _same_fit(sharded, alone):
     assert sharded.status == alone.status == "successful"
-    assert sharded.steps == alone.steps
+    assert (sharded.steps, sharded.renders) == (alone.steps, alone.renders)
     for name, value in _values(alone).items():
         np.testing.assert_allclose(_values(sharded)[name], value, rtol=1e-9, err_msg=name)
     np.testing.assert_allclose([h["loss"] for h in sharded.history],
