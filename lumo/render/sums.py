@@ -30,7 +30,7 @@ class _Group:
     fields: tuple  # the joined trace as the pass's input (`ResidualSums._inputs`)
     direct: bool  # whether shading calls one BSDF directly
     owner: object  # `() ->` the values the pass reads of what holds the BSDFs
-    passed: object  # the frozen pass
+    passed: object  # the frozen pass, or the pass itself where it cannot be recorded
 
 
 class ResidualSums:
@@ -191,10 +191,22 @@ class ResidualSums:
         p = r.size
         terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
         total = 0.0
-        for group in self._groups:
+        for k, group in enumerate(self._groups):
             first = group.scenes[0]
-            rows = frozen_call(group.passed, values, group.fields, group.owner(), group.scale,
-                               group.target, group.index, keep=r.values.replaced(first))
+            inputs = (values, group.fields, group.owner(), group.scale, group.target,
+                      group.index)
+            try:
+                rows = frozen_call(group.passed, *inputs, keep=r.values.replaced(first))
+            except RuntimeError as exc:
+                if not _unrecordable(exc):
+                    raise
+                # A BSDF that reads a fitted value on the host when it changes
+                # (roughplastic's `alpha`, for its transmittance table): this group's
+                # pass runs as it is, traced at every call.
+                group = self._groups[k] = dataclasses.replace(
+                    group, passed=group.passed.__wrapped__)
+                r.values.assign(values, only=first)
+                rows = group.passed(*inputs)
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
             # The scene a pass assigns holds its recording's leaves after a replay. Where
             # the scene is the pass's input (shading through pointers), it gets its
@@ -238,6 +250,16 @@ def _shading_groups(renderer: Renderer) -> list[list[int]]:
     if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):
         return [list(range(count))]
     return [[i] for i in range(count)]
+
+
+def _unrecordable(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) is a frozen function's refusal to record a
+    read of an evaluated variable on the host."""
+    while exc is not None:
+        if "while recording a frozen function is not supported" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _normal_sums(L, tangents, weight, spp, scale, target, width):

@@ -13,6 +13,8 @@ pass per parameter: its calls are isolated from the edges to those members.
    exact (`roughplastic`'s `alpha` is not: its transmittance table is not
    differentiated, 58% off central differences in Mitsuba's own `prb` too).
 3. A property Mitsuba keeps outside Dr.Jit (`dielectric`'s `eta`) is refused, by name.
+4. A BSDF that reads a fitted value on the host when it changes (`roughplastic`'s
+   `alpha`) is fitted by an unfrozen pass.
 """
 
 from __future__ import annotations
@@ -148,3 +150,25 @@ def test_principled_from_far_is_recovered_by_lm_and_a_fit_stuck_on_a_bound_says_
     assert "roughness is at its lower bound 0.01, where the fit cannot move it" in stuck.reason
     assert not stuck.uncertainty["meaningful"]
     assert "not at a minimum" in stuck.uncertainty["caveat"]
+
+
+def test_a_bsdf_that_reads_a_fitted_value_on_the_host_is_fitted_unfrozen(tmp_path):
+    """`roughplastic` rebuilds a table from `alpha` on the host when it changes, which
+    a frozen pass cannot record: the fit's sums run in Dr.Jit unfrozen instead (before,
+    the recording's error ended the fit)."""
+    path = tmp_path / "roughplastic_alpha.xml"
+    path.write_text(SCENE.replace("{bsdf}", '<bsdf type="roughplastic" id="mat">'
+                                            '<float name="alpha" value="0.2"/></bsdf>'))
+    spec = lumo.FitSpec(
+        scene=path, parameters=(lumo.ParameterSpec("alpha", "mat.alpha", 0.26, (0.01, 1.0),
+                                                   0.2),),
+        targets=tuple(lumo.TargetSpec(synthetic=True, set={"light_angle": a})
+                      for a in (20, 100)))
+    problem = Problem(spec)
+    sums = problem.renderer.residual_sums(problem.targets, np.ones(problem.targets.shape))
+    assert sums is not None
+    sums(problem.x_init)
+    assert not hasattr(sums.passes[0], "n_recordings")  # the pass itself, not frozen
+    result = lumo.fit(spec)
+    assert result.status == "successful", result.reason
+    assert result.relative_errors()["alpha"] < 1e-4
