@@ -30,6 +30,7 @@ import pathlib
 import resource
 import subprocess
 import sys
+import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -52,18 +53,65 @@ def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps
         render=dataclasses.replace(spec.render, spp=spp))
 
 
+# The phases of a fit whose peak memory `--phases` reports, by the function they run in
+# (`lumo.fitting.run`'s, and `Problem.uncertainty`).
+PHASES = {"load_problem": "load the problem (targets, traces)", "_optimistix": "solve",
+          "uncertainty": "standard errors", "diagnose": "diagnosis"}
+
+
+def _phase_peaks(run_module, problem_class) -> dict:
+    """Wrap the phases' functions so that a thread sampling the resident set every 10 ms
+    charges each sample to the phase running: `{phase: peak MB}`, filled as it runs."""
+    import os
+    import threading
+
+    page = os.sysconf("SC_PAGE_SIZE") / 2**20
+    peaks, current = {}, ["other"]
+
+    def sample():
+        with open("/proc/self/statm") as statm:
+            while True:
+                statm.seek(0)
+                rss = int(statm.read().split()[1]) * page
+                peaks[current[0]] = max(peaks.get(current[0], 0.0), rss)
+                time.sleep(0.01)
+
+    def wrap(module, name):
+        function = getattr(module, name)
+
+        def wrapped(*a, **k):
+            outer, current[0] = current[0], PHASES[name]
+            try:
+                return function(*a, **k)
+            finally:
+                current[0] = outer
+
+        setattr(module, name, wrapped)
+
+    for name in ("load_problem", "_optimistix", "diagnose"):
+        wrap(run_module, name)
+    wrap(problem_class, "uncertainty")
+    threading.Thread(target=sample, daemon=True).start()
+    return peaks
+
+
 def run_job(args) -> dict:
     import lumo
+    import lumo.fitting.problem
+    import lumo.fitting.run
 
     job = json.loads(args.job)
     spec = job_spec(**job)
     lumo.fit(spec)  # kernels compiled, memory allocated: as for a batch's second fit
+    peaks = (_phase_peaks(lumo.fitting.run, lumo.fitting.problem.Problem) if args.phases
+             else {})
     result = lumo.fit(spec)
     errors = result.relative_errors() or {}
     return {**job, "seconds": result.seconds, "render_seconds": result.render_seconds,
             "equivalents": result.seconds / result.render_seconds, "steps": result.steps,
             "status": result.status, "error": max(errors.values(), default=float("nan")),
-            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "phases_mb": {phase: round(mb) for phase, mb in peaks.items()}}
 
 
 def main():
@@ -76,6 +124,8 @@ def main():
                         help="run Adam with prb for this many steps (0: not at all)")
     parser.add_argument("-o", "--output", type=pathlib.Path, default=None,
                         help="write scaling.json and scaling.png here")
+    parser.add_argument("--phases", action="store_true",
+                        help="also the peak resident set of each phase of lumo's fit")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.job:
@@ -97,7 +147,8 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     for job in jobs:
-        out = subprocess.run([sys.executable, __file__, "--job", json.dumps(job)],
+        out = subprocess.run([sys.executable, __file__, "--job", json.dumps(job)]
+                             + ["--phases"] * args.phases,
                              capture_output=True, text=True, cwd=ROOT)
         if out.returncode != 0:
             print(f"job {job} failed:\n{out.stderr[-2000:]}", file=sys.stderr)
@@ -111,6 +162,9 @@ def main():
               f"| {samples:.2e} | {row['steps']} | {row['status']} | {row['error']:.1e} "
               f"| {row['seconds']:.3f} | {row['equivalents']:.1f} | {row['peak_mb']:.0f} |",
               flush=True)
+        if row["phases_mb"]:
+            print("    peak MB per phase: " + ", ".join(
+                f"{phase} {mb}" for phase, mb in row["phases_mb"].items()), flush=True)
     if args.output is not None and rows:
         args.output.mkdir(parents=True, exist_ok=True)
         (args.output / "scaling.json").write_text(json.dumps(rows, indent=1))
