@@ -40,10 +40,11 @@ def test_every_target_has_its_jacobian(sphere_spec):
         # The image is linear in kd: a large step and a central difference are exact,
         # and lift the difference above the float32 rounding of the backlit targets'
         # highlights (100 times the diffuse level there). In ks, roughness and eta a
-        # fourth-order stencil at 1% of the value is below the rounding; a second-order
-        # one errs by up to 5.7e-4 there from its h^2 term.
+        # fourth-order stencil at 0.3% of the value: at 1% its truncation error on the
+        # backlit target's rim pixels reaches 1.5e-4 in eta (on an AVX-512 CPU), and a
+        # second-order one errs by up to 5.7e-4 there from its h^2 term.
         linear = component.key == "mat.kd"
-        fd = central_difference(renderer, x, i, (0.5 if linear else 1e-2) * abs(x[i]),
+        fd = central_difference(renderer, x, i, (0.5 if linear else 3e-3) * abs(x[i]),
                                 order=2 if linear else 4)
         for target in range(len(spec.targets)):
             # In the 2-norm over the image, for the same reason.
@@ -51,7 +52,8 @@ def test_every_target_has_its_jacobian(sphere_spec):
             assert scale > 0, f"{component.label} does not move target {target}"
             err = np.linalg.norm(jac[target, ..., i] - fd[target]) / scale
             # Measured up to 3.3e-5 (kd, the backlit target; 5.4e-4 at a step of 10%),
-            # 1.3e-5 (ks), 1.6e-5 (roughness), 3.3e-5 (eta): a column 0.5% off fails.
+            # 4.7e-5 (ks), 3.7e-5 (roughness), 4.2e-5 (eta), mostly the renders' float32
+            # rounding over the small step: a column 0.5% off fails.
             assert err < 1e-4, (
                 f"{component.label}, target {target}: relative error {err:.2e}")
 
