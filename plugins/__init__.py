@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import pathlib
+import sys
 
 import mitsuba as mi
 
@@ -36,5 +37,6 @@ def register() -> None:
         )
         assert spec is not None and spec.loader is not None
         module = importlib.util.module_from_spec(spec)
+        sys.modules[spec.name] = module  # as an import leaves it (dataclasses look it up)
         spec.loader.exec_module(module)
     _registered.add(variant)

@@ -40,6 +40,7 @@ _LOBES = (mi.BSDFFlags.DiffuseReflection, mi.BSDFFlags.GlossyReflection,
 
 class BlendBSDF(mi.BSDF):
     INTERACTION = INTERACTION
+    BENDS = ()  # the ray behind goes on unbent
     # The values each property takes: the plugin refuses others, and so does a fit's
     # bounds (every channel of a colour).
     DOMAINS = {

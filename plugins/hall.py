@@ -63,6 +63,7 @@ class HallBSDF(mi.BSDF):
              Lobe("transmitted highlight", ("kt",), shape=("nt",), highlight=True),
              Lobe("mirror ray", ("ks_mirror",)),
              Lobe("refracted ray", ("kt_refract",)))
+    BENDS = ("eta",)  # the refracted ray's direction
     # The values each property takes: the plugin refuses others, and so does a fit's
     # bounds (every channel of a colour).
     DOMAINS = {

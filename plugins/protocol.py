@@ -11,6 +11,8 @@ A BSDF may declare, as class attributes:
 - `INTERACTION`: the fields of a `mi.SurfaceInteraction3f` its methods read; a trace
   keeps only those (`kept_interaction`). A BSDF that does not declare it is given the
   whole interaction.
+- `BENDS`: the properties that move the directions of its delta rays (`eta`); a fit
+  of none of them traces the tree of mirror and refracted rays once (`bends`).
 
 An integrator that splits tracing from shading (`TraceOnce`, `lumo_whitted`) lets a fit
 trace what no BSDF parameter moves once (`Traced`) and shade it at every step.
@@ -101,6 +103,28 @@ BUILTIN_LOBES = {
 }
 
 
+# The properties that move the directions of the delta rays of Mitsuba's built-in BSDFs
+# that have them, by class name, as lumo's BSDFs declare theirs (`BENDS`).
+BUILTIN_BENDS = {
+    "SmoothConductor": (),
+    "SmoothPlastic": (),
+    "ThinDielectric": (),
+    "SmoothDielectric": ("eta",),
+}
+
+
+def bends(bsdf, name: str) -> bool:
+    """Whether the property `name` of `bsdf` can move the direction of one of its delta
+    rays: one its BSDF declares (`BENDS`, or `BUILTIN_BENDS`), any where a BSDF with
+    delta components declares none, none of a BSDF without them."""
+    if not mi.has_flag(bsdf.flags(), mi.BSDFFlags.Delta):
+        return False
+    declared = getattr(bsdf, "BENDS", None)
+    if declared is None and isinstance(bsdf, mi.BSDF):
+        declared = BUILTIN_BENDS.get(bsdf.class_name())
+    return declared is None or name in declared
+
+
 def lobes(bsdf) -> tuple[Lobe, ...]:
     """The lobes `bsdf` declares (`LOBES`), or, for one of Mitsuba's built-in BSDFs,
     `BUILTIN_LOBES`'; none for a BSDF that declares nothing."""
@@ -160,9 +184,10 @@ class Traced(NamedTuple):
     pos: mi.Vector2f
     wavelengths: object
     spp: int
-    sampler: object  # the sampler after the first hits' draws, for the tree; or None
+    sampler: object  # the sampler after the first hits' draws, for a tree traced anew
     filters: tuple  # (filtered, tested): filtered shadow rays, shadow rays at all
     read: tuple | None  # the fields of `si` kept, the rest zeros; or None: all
+    tree: tuple | None = None  # the levels of the mirror and refracted rays, traced once
 
     def packed(self) -> tuple:
         """The trace as a frozen pass's input: of an interaction kept in part, only the

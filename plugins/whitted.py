@@ -57,6 +57,8 @@ image is the one `sample` gives.
 
 from __future__ import annotations
 
+import dataclasses
+
 import drjit as dr
 import mitsuba as mi
 
@@ -178,12 +180,13 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return L
 
     # ------------------------------------------------------------- trace once, shade
-    def schedule_trace(self, scene, sensor, seed, spp, sampler=None):
+    def schedule_trace(self, scene, sensor, seed, spp, sampler=None, tree=False):
         """What no BSDF parameter moves, traced once for the camera samples of `seed`:
         the first hits, what the emitters bring to them (directions, radiance, the
         shadow rays' blockers and the surfaces they cross) and the emitters seen
-        directly; and the sampler's state after those draws, for the mirror and
-        refracted rays, which `eta` moves and `shade` traces every time. The same
+        directly; and the mirror and refracted rays: with `tree` (no fitted parameter
+        bends them), their whole tree traced now (`_Level`); else the sampler's state
+        after the first hits' draws, for `shade` to trace the tree every time. The same
         sampler draws, in the same order, as `sample`, so `shade` gives the image
         `mi.render` gives. Scheduled (`dr.schedule`), not evaluated: the traces of
         several scenes evaluated together (one `dr.eval()`) are one kernel; then
@@ -202,15 +205,20 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             lights = []
             if self.max_depth >= 2:
                 lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
-            tree = traces and self.max_depth >= 2
-            read = None if tree else _read(scene)
+            rays = traces and self.max_depth >= 2
+            read = None if rays else _read(scene)
             kept = si if read is None else kept_interaction({n: getattr(si, n) for n in read})
+            levels = None
+            if rays and tree:
+                dr.schedule(si, bsdf, valid, emitted, lights, weight, pos)
+                levels = tuple(self._tree(scene, sampler, si, bsdf, valid, filters,
+                                          cached=True))
             traced = Traced(si=kept, bsdf=bsdf, shader=bsdf, valid=valid, emitted=emitted,
                             lights=lights, weight=weight, pos=pos,
                             wavelengths=ray.wavelengths, spp=spp,
-                            sampler=sampler.clone() if tree else None, filters=filters,
-                            read=read)
-            dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos)
+                            sampler=sampler.clone() if rays and not tree else None,
+                            filters=filters, read=read, tree=levels)
+            dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos, levels)
         return traced
 
     def finish_trace(self, scene, traced):
@@ -218,16 +226,24 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         no sample, and with the BSDF that shading calls (`_shader`). Called after the
         trace is evaluated, its reductions read the stored fields."""
         lights = [light for light in traced.lights if dr.any(light[1])]
-        return traced._replace(lights=lights, shader=_shader(scene, traced.bsdf, traced.valid))
+        tree = traced.tree
+        if tree is not None:
+            tree = tuple(level if level.lights is None else dataclasses.replace(
+                level, lights=[light for light in level.lights if dr.any(light[1])])
+                for level in tree)
+        return traced._replace(lights=lights, tree=tree,
+                               shader=_shader(scene, traced.bsdf, traced.valid))
 
     def shade(self, scene, traced):
         """The radiance of each camera sample of `traced` at the BSDFs' current
         parameters (attached to them): the BSDFs at the cached first hits, and the
-        tree of mirror and refracted rays traced anew where there is one."""
+        tree of mirror and refracted rays where there is one, cached or traced anew."""
         L = traced.emitted
         if self.max_depth >= 2:  # the local terms, as in `sample`
             L = L + self._shade(traced.si, traced.shader, traced.lights, traced.valid)
-        if traced.sampler is not None:
+        if traced.tree is not None:
+            L += self._sum_tree(self._cached_levels(traced))
+        elif traced.sampler is not None:
             dr.schedule(L)
             L += self._ray_tree(scene, traced.sampler.clone(), traced.si,
                                 traced.shader, traced.valid, traced.filters)
@@ -236,8 +252,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     def join(self, traces):
         """Several traces' camera samples as one trace, end to end, for one `shade`: they
         must share the BSDF they call directly (`shader`, the first trace's is kept), have
-        no ray tree and no filtered shadow rays. Each trace's lights are padded with unlit
-        ones to the most any of them has."""
+        no ray tree (cached or not) and no filtered shadow rays. Each trace's lights are
+        padded with unlit ones to the most any of them has."""
         widths = [dr.width(t.valid) for t in traces]
 
         def ends(values):  # a value of width 1 stands for all of its trace's samples
@@ -248,6 +264,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                              dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
                              for v, n in zip(values, widths, strict=True)])
 
+        if any(t.tree is not None for t in traces):
+            raise ValueError("lumo_whitted.join: traces with a cached ray tree")
         reads = {t.read for t in traces}
         joined = _per_sample(traces, ends)._replace(
             bsdf=None, read=reads.pop() if len(reads) == 1 else None)
@@ -258,6 +276,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     def select(self, traced, index):
         """The camera samples `index` of a trace without filtered shadow rays, gathered
         lazily: in a kernel that shades them, only what the shading reads is gathered."""
+        if traced.tree is not None:
+            raise ValueError("lumo_whitted.select: a trace with a cached ray tree")
         def take(values):
             (value,) = values
             if value is None or dr.width(value) == 1:  # none, or one for all samples
@@ -297,22 +317,31 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return dr.select(beyond, 0.0, factor)
 
     # --------------------------------------------------------------------- the tree
-    def _children(self, si, bsdf, index, active):
+    def _deltas(self, si, bsdf, active):
+        """Per delta component (`_DELTA`), at each hit: `(bs, weight, on)`, the BSDF's
+        sample of it, its weight, and whether the BSDF has it there."""
+        out = []
+        for flag in _DELTA:
+            ctx = mi.BSDFContext(mi.TransportMode.Radiance, +flag)
+            on = active & mi.has_flag(bsdf.flags(), flag)
+            bs, weight = bsdf.sample(ctx, si, mi.Float(0.5), mi.Point2f(0.5), on)
+            out.append((bs, weight, on))
+        return out
+
+    def _children(self, si, bsdf, index, active, prune=True):
         """The delta rays leaving each hit of a level.
 
         Returns:
             `(link, ray, index)`: `link`, one `(weight, keep, position)` per delta
             component, each an array over the parents: the BSDF's weight of the child,
             whether it is traced, and its position among the traced children; `ray`
-            the traced children, compacted, and `index` their camera samples.
+            the traced children, compacted, and `index` their camera samples. `prune`:
+            a child of weight 0 is not traced where the weight carries no derivative.
         """
         weights, keeps, origins, directions = [], [], [], []
-        for flag in _DELTA:
-            ctx = mi.BSDFContext(mi.TransportMode.Radiance, +flag)
-            on = active & mi.has_flag(bsdf.flags(), flag)
-            bs, weight = bsdf.sample(ctx, si, mi.Float(0.5), mi.Point2f(0.5), on)
+        for bs, weight, on in self._deltas(si, bsdf, active):
             keep = on & (bs.pdf > 0)
-            if not dr.grad_enabled(weight):
+            if prune and not dr.grad_enabled(weight):
                 # A child of weight 0 adds nothing; where the weight is attached it
                 # still carries a derivative, and is traced.
                 keep &= dr.any(weight > 0)
@@ -337,25 +366,26 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         link = list(zip(weights, keeps, positions, strict=True))
         return link, ray, dr.gather(mi.UInt32, index, selected)
 
-    def _ray_tree(self, scene, sampler, si, bsdf, active, filters):
-        """`I_s K_s' + I_t K_t'` for every camera sample: the radiance its delta rays
-        bring, recursively.
+    def _tree(self, scene, sampler, si, bsdf, active, filters, cached=False):
+        """The levels of the tree of delta rays below the hits `si`, breadth first.
 
-        The tree is traced breadth first, level by level, keeping each level's local
-        terms; then summed from the deepest level up, `I = local + sum w I_child`, by
-        gathers alone (the forward-mode derivative of a gather is a gather; a scatter
-        into the radiance would not survive forward mode over the kept graph).
+        Per level: `(link, local)`, the links from its parents (`_children`) and its
+        local terms' radiance; or, `cached`, a `_Level`: the links without the weights
+        and, in place of the radiance, what gives it at any BSDF parameters that bend
+        no ray (the hits, their emitted radiance and their lights), all children of
+        weight 0 traced too.
         """
         index = dr.arange(mi.UInt32, dr.width(si.p))
-        levels = []  # per level: the links from its parents, and its local terms
+        levels = []
         for depth in range(1, self.max_depth):
-            link, ray, index = self._children(si, bsdf, index, active)
+            link, ray, index = self._children(si, bsdf, index, active, prune=not cached)
             if dr.width(index) == 0:
                 break
             si = scene.ray_intersect(ray)
             bsdf = si.bsdf(ray)
-            local = si.emitter(scene).eval(si)
+            emitted = si.emitter(scene).eval(si)
             shade = depth + 1 < self.max_depth
+            lights = None
             if shade:
                 # Emitter samples: the camera sample's own stream, one draw per level.
                 u = sampler.next_2d()
@@ -363,14 +393,54 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 def next_2d(_mask, u=u, index=index):
                     return dr.gather(mi.Point2f, u, index)
 
-                local += self._local(scene, si, bsdf, next_2d, si.is_valid(), filters)
-            # Computed in the next level's compaction launch, all channels together.
-            dr.schedule(local)
-            levels.append((link, local))
+                lights = self._lights(scene, si, bsdf, next_2d, si.is_valid(), filters)
+            if cached:
+                level = _Level([(keep, position) for _, keep, position in link], si, bsdf,
+                               si.is_valid(), emitted, lights)
+                # Evaluated with the next level's compaction launch.
+                dr.schedule(level)
+                levels.append(level)
+            else:
+                local = emitted
+                if shade:
+                    local += self._shade(si, bsdf, lights, si.is_valid())
+                # Computed in the next level's compaction launch, all channels together.
+                dr.schedule(local)
+                levels.append((link, local))
             if not shade:
                 break
             active = si.is_valid()
+        return levels
 
+    def _cached_levels(self, traced):
+        """`(link, local)` per level of `traced`'s cached tree (`_Level`), at the BSDFs'
+        current parameters: the children's weights at their parents, the local terms
+        at the level's hits."""
+        parents = [(traced.si, traced.shader, traced.valid)]
+        parents += [(level.si, level.bsdf, level.valid) for level in traced.tree[:-1]]
+        levels = []
+        for level, (si, bsdf, active) in zip(traced.tree, parents, strict=True):
+            weights = [weight for _, weight, _ in self._deltas(si, bsdf, active)]
+            link = [(weight, keep, position)
+                    for weight, (keep, position) in zip(weights, level.link, strict=True)]
+            local = level.emitted
+            if level.lights is not None:
+                local = local + self._shade(level.si, level.bsdf, level.lights, level.valid)
+            levels.append((link, local))
+        return levels
+
+    def _ray_tree(self, scene, sampler, si, bsdf, active, filters):
+        """`I_s K_s' + I_t K_t'` for every camera sample: the radiance its delta rays
+        bring, recursively (the tree traced now, `_tree`, and summed, `_sum_tree`)."""
+        return self._sum_tree(self._tree(scene, sampler, si, bsdf, active, filters))
+
+    @staticmethod
+    def _sum_tree(levels):
+        """The radiance each camera sample receives from its tree of delta rays, from
+        the levels `(link, local)` of `_tree` (or `_cached_levels`): summed from the
+        deepest level up, `I = local + sum w I_child`, by gathers alone (the
+        forward-mode derivative of a gather is a gather; a scatter into the radiance
+        would not survive forward mode over the kept graph)."""
         below = None  # the radiance each ray of the level above receives from its children
         for link, local in reversed(levels):
             radiance = local if below is None else local + below
@@ -418,6 +488,19 @@ def _gather(source, index, active):
     if dr.grad_enabled(source):
         return dr.custom(_GatherSpectrum, source, index, active)
     return dr.gather(mi.Spectrum, source, index, active)
+
+
+@dataclasses.dataclass
+class _Level:
+    """One level of a cached tree of delta rays (`WhittedIntegrator._tree`); a frozen
+    function traverses a dataclass, not a named tuple."""
+
+    link: list  # per delta component, over the parents: (keep, position), `_children`'s
+    si: mi.SurfaceInteraction3f  # the level's hits
+    bsdf: mi.BSDFPtr
+    valid: mi.Bool
+    emitted: mi.Spectrum  # the emitters seen there
+    lights: list | None  # `_lights` at the hits, or None at the deepest level
 
 
 _PER_SAMPLE = ("si", "valid", "emitted", "weight", "pos", "wavelengths")

@@ -162,8 +162,9 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
 
 def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None):
     """The solve; where the targets have many pixels (`coarse_stride`) and the sums stay in
-    Dr.Jit, first on a regular subset of them (every `stride`-th row and column), then
-    from there on all of them, within `max_steps` in all: the final values, status and
+    Dr.Jit, shading only the samples of the pixels kept, first on a regular subset of
+    them (every `stride`-th row and column), then from there on all of them, within
+    `max_steps` in all: the final values, status and
     standard errors are the full problem's. A coarse step's history entry says its
     `coarse` stride, and its loss is the subset's scaled by the pixels it stands for.
     With a Dask `client`, the sums come from shards of the targets on its workers
@@ -206,7 +207,9 @@ def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None
                                  hook), stride)
 
     full = residuals(problem.masks)
-    stride = coarse_stride(problem.masks) if spec.coarse and full.sums is not None else None
+    # Coarse steps where a subset of the pixels costs less than all of them.
+    stride = (coarse_stride(problem.masks)
+              if spec.coarse and full.sums is not None and full.sums.selective else None)
     if client is not None:
         shards = Shards(client, problem.spec, stride)
         sharded(full)

@@ -21,7 +21,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lumo.plugins.protocol import TraceOnce, lobes
+from lumo.plugins.protocol import TraceOnce, bends, lobes
 from lumo.plugins.scene import local_only, occluders, scene_bsdfs, scene_flags
 
 
@@ -51,6 +51,7 @@ class Analysis:
     trace_once: str | None  # why a fit cannot trace once and reuse it; None if it can
     sums: str | None  # why a fit's step cannot keep its sums in Dr.Jit; None if it can
     texels: bool = False  # whether a fitted key is a bitmap's texels
+    tree: bool = False  # whether a fit traces the mirror and refracted rays once too
 
     def lines(self) -> list[str]:
         w, h = self.resolution
@@ -65,6 +66,8 @@ class Analysis:
                "trace once, shade each step: "
                + (f"no ({self.trace_once})" if self.trace_once is not None
                   else "yes" if not self.recursion else
+                  "the first hits, their shadow rays and the tree of mirror and refracted "
+                  "rays (no fitted parameter bends them)" if self.tree else
                   "the first hits and their shadow rays; mirror and refracted rays anew")]
         if self.texels:
             out.append("a fit's step (texels): the residuals and their sparse Jacobian per "
@@ -121,6 +124,22 @@ def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     return None
 
 
+def fixed_tree(scene: mi.Scene, fitted_keys, params) -> bool:
+    """Whether no fitted key (each a BSDF's, `trace_once`) can move a mirror or
+    refracted ray (`lumo.plugins.protocol.bends`): a fit then traces their tree once.
+    `params`: the scene's `mi.traverse`."""
+    for key in fitted_keys:
+        bsdf = fitted_bsdf(scene, params, key)
+        if bsdf is None:
+            return False
+        # The property: the key's last part, or, for a texture's value, its second.
+        name = key.rsplit(".", 1)[-1] if params.properties[key][2] is bsdf else \
+            key.split(".")[1]
+        if bends(bsdf, name):
+            return False
+    return True
+
+
 def pixel_means(scene: mi.Scene) -> str | None:
     """Why the scene's pixels are not the means of their own camera samples (which a
     fit's sums in Dr.Jit assume), or None if they are: an RGB film with a box filter."""
@@ -141,11 +160,11 @@ def sample_reach(scene: mi.Scene) -> int:
     return 1 if rfilter.is_box_filter() else max(1, math.ceil(2 * rfilter.radius()))
 
 
-def _sums(scene: mi.Scene, trace: str | None) -> str | None:
+def _sums(scene: mi.Scene, trace: str | None, tree: bool) -> str | None:
     """Why a fit's step cannot keep its sums in Dr.Jit (`lumo.render.sums.ResidualSums`)."""
     if trace is not None:
         return "the fit does not trace once"
-    if scene_flags(scene)[0]:
+    if scene_flags(scene)[0] and not tree:
         return "mirror and refracted rays are traced each step"
     return pixel_means(scene)
 
@@ -212,12 +231,13 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
     depth = 1 if not recursion else (
         None if max_depth is None or int(max_depth) >= 0xFFFFFFFF else int(max_depth) - 1)
     trace = trace_once(scene, fitted_keys, params)
+    tree = trace is None and recursion and fixed_tree(scene, fitted_keys, params)
     return Analysis(
         materials=tuple(materials),
         recursion=recursion,
         depth=depth,
         trace_once=trace,
-        sums=_sums(scene, trace),
+        sums=_sums(scene, trace, tree),
         shadows=shadows,
         emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),
         integrator=_kind(scene.integrator()),
@@ -225,4 +245,5 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         fitted_coverage=fitted_coverage,
         texels=any(k in params and k.endswith(".data")
                    and isinstance(params.properties[k][2], mi.Texture) for k in fitted_keys),
+        tree=tree,
     )

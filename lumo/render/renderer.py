@@ -14,14 +14,16 @@ on its first step only (tested with Dr.Jit's kernel history).
 Trace once (`specialise`, the default): where the scene's integrator splits tracing
 from shading (`lumo_whitted`) and every fitted key is a BSDF's, the camera samples,
 their first hits, the light directions and the shadow rays' blockers are traced once
-per seed, and every later render or Jacobian evaluates the BSDFs there (and traces
-anew only the mirror and refracted rays, which `eta` moves): the same images, from
-the same sampler draws. `coverage()` gives the pixels a fitted material reaches where
-pixels depend on their first hits alone; the others are constant in every parameter.
-Without mirror or refracted rays, the pass that shades the trace and gives the
-Jacobian is frozen (`dr.freeze`, `freeze`) where it calls the BSDFs through pointers:
-recorded on its first calls, then replayed without tracing its Python or traversing
-its derivative graph. A fit's sums (`lumo.render.sums.ResidualSums`) are frozen wherever they apply.
+per seed, and every later render or Jacobian evaluates the BSDFs there: the same
+images, from the same sampler draws. The tree of mirror and refracted rays is traced
+with them where no fitted key bends a ray (`lumo.render.analysis.fixed_tree`), else
+anew at every render (`eta` moves it). `coverage()` gives the pixels a fitted material
+reaches where pixels depend on their first hits alone; the others are constant in every
+parameter. Without mirror or refracted rays traced anew, the pass that shades the
+trace and gives the Jacobian is frozen (`dr.freeze`, `freeze`) where it calls the
+BSDFs through pointers: recorded on its first calls, then replayed without tracing its
+Python or traversing its derivative graph. A fit's sums
+(`lumo.render.sums.ResidualSums`) are frozen wherever they apply.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import numpy as np
 from lumo.errors import SceneError
 from lumo.plugins.protocol import TraceOnce, seeded
 from lumo.plugins.scene import local_only
-from lumo.render.analysis import fitted_bsdf, trace_once
+from lumo.render.analysis import fitted_bsdf, fixed_tree, trace_once
 from lumo.render.arrays import frozen_call, new_scope
 from lumo.render.film import (
     develop,
@@ -60,10 +62,12 @@ class Traces:
     time spent tracing."""
 
     def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool],
-                 sampler: mi.Sampler | None = None):
+                 sampler: mi.Sampler | None = None, trees: Sequence[bool] | None = None):
         self.scenes = scenes
         self.traceable = traceable
         self.sampler = sampler
+        # Per scene, whether its tree of mirror and refracted rays is traced once too.
+        self.trees = [False] * len(scenes) if trees is None else trees
         self._cache: dict[tuple[int, int, int], object] = {}
         self.seconds = 0.0
 
@@ -77,7 +81,8 @@ class Traces:
             for j, scene in enumerate(self.scenes):
                 if (self.traceable[j] or j == i) and (j, seed, spp) not in self._cache:
                     pending[j] = scene.integrator().schedule_trace(
-                        scene, scene.sensors()[0], seed, spp, self.sampler)
+                        scene, scene.sensors()[0], seed, spp, self.sampler,
+                        tree=self.trees[j])
             dr.eval()
             for j, traced in pending.items():
                 self._cache[j, seed, spp] = self.scenes[j].integrator().finish_trace(
@@ -117,7 +122,7 @@ class Renderer:
         freeze: record a traced-once scene's Jacobian pass (`dr.freeze`) and replay
             its kernels at every later parameter vector, without tracing its Python or
             traversing its derivative graph again (where its BSDFs are called through
-            pointers; not for a scene with mirror or refracted rays, whose ray tree
+            pointers; not where mirror or refracted rays are traced anew, whose tree
             changes size with `eta`), and a fit's sums (`ResidualSums`).
     """
 
@@ -165,7 +170,9 @@ class Renderer:
         self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
         self._sums_allowed: dict[tuple, bool] = {}  # (seed, spp) -> `residual_sums` applies
         self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
-        self.traces = Traces(self.scenes, self.traceable, self.sampler)
+        self.traces = Traces(self.scenes, self.traceable, self.sampler,
+                             [t and fixed_tree(s, self.keys, p) for t, s, p in
+                              zip(self.traceable, self.scenes, self.params, strict=True)])
         # Passes through the integrator, per target: a primal render, a reverse pass, or
         # a forward pass that gives the image and every tangent at once; shading cached
         # hits counts as one too.

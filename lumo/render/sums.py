@@ -54,6 +54,9 @@ class ResidualSums:
     def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
         self.renderer = renderer
         self.width = int(targets.shape[2])
+        # Whether a pass shades only the samples of the pixels some weight keeps (see
+        # below), so that a subset of the pixels costs less.
+        self.selective = True
         data = []
         for scenes in _shading_groups(renderer):
             integrator = renderer.scenes[scenes[0]].integrator()
@@ -70,7 +73,8 @@ class ResidualSums:
             keep |= weight[:, 1] != 0
             keep |= weight[:, 2] != 0
             kept = np.flatnonzero(keep)
-            if 0 < len(kept) < len(weight) and not traced.filters[0]:
+            self.selective &= not traced.filters[0] and traced.tree is None
+            if 0 < len(kept) < len(weight) and not traced.filters[0] and traced.tree is None:
                 # Padded with weightless copies of a kept pixel to whole rows (the sums
                 # are per row).
                 padding = (-len(kept)) % self.width
@@ -106,9 +110,9 @@ class ResidualSums:
 
     @staticmethod
     def allowed(renderer: Renderer, i: int) -> bool:
-        """Whether scene `i` is traced once, frozen, without mirror or refracted rays,
-        and developed by an RGB film with a box filter whose pixels get their samples
-        in order."""
+        """Whether scene `i` is traced once, frozen, without mirror or refracted rays
+        traced anew, and developed by an RGB film with a box filter whose pixels get
+        their samples in order."""
         if not (renderer.traceable[i] and renderer.freeze):
             return False
         film = renderer.scenes[i].sensors()[0].film()
@@ -232,11 +236,12 @@ JOINED_SAMPLES = 1 << 20
 def _shading_groups(renderer: Renderer) -> list[list[int]]:
     """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
     directly, with the same type and parameter values, under the same integrator,
-    without filtered shadow rays, and their samples are at most `JOINED_SAMPLES`; else
-    each alone."""
+    without filtered shadow rays or a cached tree of mirror and refracted rays, and
+    their samples are at most `JOINED_SAMPLES`; else each alone."""
     def shading(i):
         traced = renderer.traced(i)
-        if not isinstance(traced.shader, mi.BSDF) or traced.filters[0]:
+        if (not isinstance(traced.shader, mi.BSDF) or traced.filters[0]
+                or traced.tree is not None):
             return None
         params = mi.traverse(traced.shader)
         values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())

@@ -119,7 +119,8 @@ def test_traced_once_per_fit(phong_scene_path, monkeypatch):
     integrator = scene.integrator()
     calls = []
     trace = integrator.schedule_trace
-    monkeypatch.setattr(integrator, "schedule_trace", lambda *a: calls.append(1) or trace(*a))
+    monkeypatch.setattr(integrator, "schedule_trace",
+                        lambda *a, **k: calls.append(1) or trace(*a, **k))
     r = Renderer([scene], ["mat.ks", "mat.n"])
     for k in range(4):
         r.render_with_jacobian(np.array([0.3 + 0.01 * k, 30.0 + k]))
@@ -231,6 +232,36 @@ def test_refraction_traces_the_first_hits_once(root, name, keys):
     is_, js = special.render_with_jacobian(x)
     assert _close(ig, is_) and _close(jg, js)
     assert np.abs(jg).max() > 0
+
+
+@pytest.mark.parametrize("name, keys, values", [
+    ("hall_sphere", ["glass.kt", "glass.nt"], {"kt": 0.5, "nt": 40}),
+    ("hall_slab", ["glass.ks_mirror", "glass.kt_refract", "glass.kd"], {})])
+def test_a_fit_that_bends_no_ray_traces_the_whole_tree_once(root, name, keys, values):
+    """Where no fitted parameter moves a mirror or refracted ray (`eta`), their tree is
+    traced with the first hits: the same images and Jacobians as traced anew, from a
+    pass that is frozen and whose sums stay in Dr.Jit. A fit of `eta` traces it anew."""
+    scenes = _scenes(root, name, [{}], resolution=16, **values)
+    general, special = _pair(scenes, keys, spp=2)
+    assert special.traces.trees == [True] and special.traced(0).tree is not None
+    for k in (1.02, 0.97):  # recorded, then replayed
+        x = general.current_values() * k
+        ig, jg = general.render_with_jacobian(x)
+        is_, js = special.render_with_jacobian(x)
+        assert _close(ig, is_) and _close(jg, js)
+        assert np.all(np.abs(jg).reshape(-1, len(x)).max(axis=0) > 0)
+    assert list(special._frozen) == [0]
+    targets = ig * 1.1
+    sums = special.residual_sums(targets, np.ones_like(targets))
+    assert sums is not None
+    squares, g, gram = sums(x)
+    r = (ig - targets).reshape(-1).astype(np.float64)
+    J = jg.reshape(-1, len(x)).astype(np.float64)
+    assert np.isclose(squares, r @ r, rtol=1e-5)
+    assert np.allclose(g, J.T @ r, rtol=1e-4, atol=1e-6 * np.abs(J.T @ r).max())
+    assert np.allclose(gram, J.T @ J, rtol=1e-4, atol=1e-6 * np.abs(J.T @ J).max())
+    bent = Renderer([scenes[0]()], ["glass.eta", *keys[:1]], spp=2)
+    assert bent.traces.trees == [False] and bent.traced(0).sampler is not None
 
 
 def _with_backdrop(root, tmp_path):
