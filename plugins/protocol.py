@@ -184,7 +184,7 @@ class Traced(NamedTuple):
     pos: mi.Vector2f
     wavelengths: object
     spp: int
-    sampler: object  # the sampler after the first hits' draws, for a tree traced anew
+    draws: tuple | None  # the emitter samples of a tree traced anew, per level; or None
     filters: tuple  # (filtered, tested): filtered shadow rays, shadow rays at all
     read: tuple | None  # the fields of `si` kept, the rest zeros; or None: all
     tree: tuple | None = None  # the levels of the mirror and refracted rays, traced once

@@ -41,7 +41,8 @@ single-kernel direct-lighting pass of an opaque scene (decided per render from t
 shapes' BSDF flags, as are filtered shadow rays, which need a transmissive surface).
 Otherwise the tree is traced breadth first, one level at a time: each level's
 surviving rays are compacted (`dr.compress`) before they are traced, so a level costs
-what its live rays cost.
+what its live rays cost; or, for a frozen pass (`shade_within`), laid out in a buffer
+of a given size, so that no size depends on `eta`.
 
 It derives from Mitsuba's `ADIntegrator`, so `mi.render(scene, params)` differentiates
 it in forward and reverse mode.
@@ -51,8 +52,8 @@ seed, spp, sampler)` (then `dr.eval()` and `finish_trace`) and `shade(scene, tra
 render in two: what no BSDF parameter moves (camera
 samples, first hits, light directions and radiance, the shadow rays' blockers and
 crossings) traced once, and the rest evaluated at the BSDFs' current parameters (with
-the tree of mirror and refracted rays traced anew). `lumo.Renderer` uses them; the
-image is the one `sample` gives.
+the tree of mirror and refracted rays traced once too where no fitted parameter bends
+them, else anew). `lumo.Renderer` uses them; the image is the one `sample` gives.
 """
 
 from __future__ import annotations
@@ -134,7 +135,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         if traces and self.max_depth >= 2:
             # Computed in the first level's launch rather than traced again at the end.
             dr.schedule(L, valid)
-            L += self._ray_tree(scene, sampler, si, bsdf, active & valid, filters)
+            L += self._ray_tree(scene, self._draws(sampler), si, bsdf, active & valid,
+                                filters)
         return L, valid, [], None
 
     # ------------------------------------------------------------------ local terms
@@ -185,8 +187,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         the first hits, what the emitters bring to them (directions, radiance, the
         shadow rays' blockers and the surfaces they cross) and the emitters seen
         directly; and the mirror and refracted rays: with `tree` (no fitted parameter
-        bends them), their whole tree traced now (`_Level`); else the sampler's state
-        after the first hits' draws, for `shade` to trace the tree every time. The same
+        bends them), their whole tree traced now (`_Level`); else the sampler's draws
+        for the tree's levels (`_draws`), for `shade` to trace it every time. The same
         sampler draws, in the same order, as `sample`, so `shade` gives the image
         `mi.render` gives. Scheduled (`dr.schedule`), not evaluated: the traces of
         several scenes evaluated together (one `dr.eval()`) are one kernel; then
@@ -208,17 +210,19 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             rays = traces and self.max_depth >= 2
             read = None if rays else _read(scene)
             kept = si if read is None else kept_interaction({n: getattr(si, n) for n in read})
-            levels = None
+            levels = draws = None
+            if rays:
+                draws = self._draws(sampler)
             if rays and tree:
                 dr.schedule(si, bsdf, valid, emitted, lights, weight, pos)
-                levels = tuple(self._tree(scene, sampler, si, bsdf, valid, filters,
-                                          cached=True))
+                levels = tuple(self._tree(scene, draws, si, bsdf, valid, filters,
+                                          cached=True)[0])
+                draws = None
             traced = Traced(si=kept, bsdf=bsdf, shader=bsdf, valid=valid, emitted=emitted,
                             lights=lights, weight=weight, pos=pos,
-                            wavelengths=ray.wavelengths, spp=spp,
-                            sampler=sampler.clone() if rays and not tree else None,
+                            wavelengths=ray.wavelengths, spp=spp, draws=draws,
                             filters=filters, read=read, tree=levels)
-            dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos, levels)
+            dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos, levels, draws)
         return traced
 
     def finish_trace(self, scene, traced):
@@ -238,16 +242,38 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         """The radiance of each camera sample of `traced` at the BSDFs' current
         parameters (attached to them): the BSDFs at the cached first hits, and the
         tree of mirror and refracted rays where there is one, cached or traced anew."""
+        return self.shade_within(scene, traced)[0]
+
+    def shade_within(self, scene, traced, capacities=None):
+        """`(L, counts)`: `shade`'s radiance, with a tree traced anew laid out, with
+        `capacities` (a number of rays per level, `tree_widths`), in buffers of that
+        size rather than compacted to each level's rays, so that no size changes with
+        `eta` (a frozen pass replays); `counts` (UInt32), the rays each level holds
+        then, and one more entry, the rays past the last level given (the radiance is
+        right only where no count exceeds its capacity and the last is 0). Without
+        `capacities`, or without a tree traced anew, `counts` is None."""
         L = traced.emitted
         if self.max_depth >= 2:  # the local terms, as in `sample`
             L = L + self._shade(traced.si, traced.shader, traced.lights, traced.valid)
+        counts = None
         if traced.tree is not None:
             L += self._sum_tree(self._cached_levels(traced))
-        elif traced.sampler is not None:
+        elif traced.draws is not None:
             dr.schedule(L)
-            L += self._ray_tree(scene, traced.sampler.clone(), traced.si,
-                                traced.shader, traced.valid, traced.filters)
-        return L
+            levels, counts = self._tree(scene, traced.draws, traced.si, traced.shader,
+                                        traced.valid, traced.filters, capacities=capacities)
+            L += self._sum_tree(levels)
+        return L, counts
+
+    def tree_widths(self, scene, traced) -> tuple[int, ...]:
+        """The rays of each level of `traced`'s tree traced anew, at the BSDFs' current
+        parameters (the level past the last is empty); () without one."""
+        if traced.draws is None:
+            return ()
+        with dr.suspend_grad():
+            levels, _ = self._tree(scene, traced.draws, traced.si, traced.shader,
+                                   traced.valid, traced.filters)
+            return tuple(dr.width(local) for _, local in levels)
 
     def join(self, traces):
         """Several traces' camera samples as one trace, end to end, for one `shade`: they
@@ -264,8 +290,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                              dr.gather(type(v), v, dr.zeros(mi.UInt32, n))
                              for v, n in zip(values, widths, strict=True)])
 
-        if any(t.tree is not None for t in traces):
-            raise ValueError("lumo_whitted.join: traces with a cached ray tree")
+        if any(t.tree is not None or t.draws is not None for t in traces):
+            raise ValueError("lumo_whitted.join: traces with a ray tree")
         reads = {t.read for t in traces}
         joined = _per_sample(traces, ends)._replace(
             bsdf=None, read=reads.pop() if len(reads) == 1 else None)
@@ -276,8 +302,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     def select(self, traced, index):
         """The camera samples `index` of a trace without filtered shadow rays, gathered
         lazily: in a kernel that shades them, only what the shading reads is gathered."""
-        if traced.tree is not None:
-            raise ValueError("lumo_whitted.select: a trace with a cached ray tree")
+        if traced.tree is not None or traced.draws is not None:
+            raise ValueError("lumo_whitted.select: a trace with a ray tree")
         def take(values):
             (value,) = values
             if value is None or dr.width(value) == 1:  # none, or one for all samples
@@ -328,15 +354,20 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             out.append((bs, weight, on))
         return out
 
-    def _children(self, si, bsdf, index, active, prune=True):
+    def _children(self, si, bsdf, index, active, prune=True, capacity=None):
         """The delta rays leaving each hit of a level.
 
         Returns:
-            `(link, ray, index)`: `link`, one `(weight, keep, position)` per delta
-            component, each an array over the parents: the BSDF's weight of the child,
-            whether it is traced, and its position among the traced children; `ray`
-            the traced children, compacted, and `index` their camera samples. `prune`:
-            a child of weight 0 is not traced where the weight carries no derivative.
+            `(link, ray, index, live, count)`: `link`, one `(weight, keep, position)`
+            per delta component, each an array over the parents: the BSDF's weight of
+            the child, whether it is traced, and its position among the traced
+            children; `ray` the traced children, compacted, `index` their camera
+            samples. With `capacity`, the children are laid out in that many places in
+            any order, instead of compacted to their number, so that the level's size
+            is the same at every `eta`: `live` says which places hold one, and `count`
+            (UInt32) how many there are, which may exceed the capacity (those past it
+            are not traced); else `live` is True and `count` None. `prune`: a child of
+            weight 0 is not traced where the weight carries no derivative.
         """
         weights, keeps, origins, directions = [], [], [], []
         for bs, weight, on in self._deltas(si, bsdf, active):
@@ -350,47 +381,77 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             keeps.append(keep)
             origins.append(child.o)
             directions.append(child.d)
-        count = dr.width(keeps[0])
+        parents = dr.width(keeps[0])
         keep = _concat(*keeps)
-        # A traced child's place among the compacted ones: the traced ones before it.
-        position = dr.prefix_sum(dr.select(keep, mi.UInt32(1), mi.UInt32(0)))
-        positions = [dr.gather(mi.UInt32, position,
-                               dr.arange(mi.UInt32, count) + dr.opaque(mi.UInt32, k * count))
-                     for k in range(len(_DELTA))]
         o, d, index = _concat(*origins), _concat(*directions), _concat(index, index)
         # Scheduled, so that the compaction's launch computes them with this level
         # instead of a later kernel tracing the level again.
-        dr.schedule(o, d, index, position, weights)
-        selected = dr.compress(keep)
-        ray = mi.Ray3f(dr.gather(mi.Point3f, o, selected), dr.gather(mi.Vector3f, d, selected))
+        dr.schedule(o, d, index, weights)
+        if capacity is None:
+            # A traced child's place among the compacted ones: the traced ones before it.
+            position = dr.prefix_sum(dr.select(keep, mi.UInt32(1), mi.UInt32(0)))
+            dr.schedule(position)
+            selected = dr.compress(keep)
+            live, count = True, None
+        else:
+            # Each child claims a place (a prefix sum would record a frozen pass again
+            # at every call, a compaction's size is read on the host).
+            counter = dr.zeros(mi.UInt32, 1)
+            position = dr.scatter_inc(counter, mi.UInt32(0), keep)
+            dr.eval(position)  # a claim is read by one kernel only: evaluated at once
+            keep &= position < capacity
+            selected = dr.zeros(mi.UInt32, capacity)
+            dr.scatter(selected, dr.arange(mi.UInt32, 2 * parents), position, keep)
+            count = dr.gather(mi.UInt32, counter, mi.UInt32(0))
+            live = dr.arange(mi.UInt32, capacity) < count
+        part = [dr.arange(mi.UInt32, parents) + dr.opaque(mi.UInt32, k * parents)
+                for k in range(len(_DELTA))]
+        positions = [dr.gather(mi.UInt32, position, p) for p in part]
+        if capacity is not None:  # less those past the capacity
+            keeps = [dr.gather(mi.Bool, keep, p) for p in part]
+        ray = mi.Ray3f(dr.gather(mi.Point3f, o, selected, live),
+                       dr.gather(mi.Vector3f, d, selected, live))
         link = list(zip(weights, keeps, positions, strict=True))
-        return link, ray, dr.gather(mi.UInt32, index, selected)
+        return link, ray, dr.gather(mi.UInt32, index, selected, live), live, count
 
-    def _tree(self, scene, sampler, si, bsdf, active, filters, cached=False):
-        """The levels of the tree of delta rays below the hits `si`, breadth first.
+    def _draws(self, sampler):
+        """The emitter samples of the tree's levels, one per camera sample and level
+        that shades (the camera sample's own stream: the draws `sample` makes)."""
+        return tuple(sampler.next_2d() for _ in range(max(self.max_depth - 2, 0)))
+
+    def _tree(self, scene, draws, si, bsdf, active, filters, cached=False,
+              capacities=None):
+        """The levels of the tree of delta rays below the hits `si`, breadth first, and
+        with `capacities` their counts (`shade_within`; else None).
 
         Per level: `(link, local)`, the links from its parents (`_children`) and its
         local terms' radiance; or, `cached`, a `_Level`: the links without the weights
         and, in place of the radiance, what gives it at any BSDF parameters that bend
         no ray (the hits, their emitted radiance and their lights), all children of
-        weight 0 traced too.
+        weight 0 traced too. `draws`: `_draws`'.
         """
         index = dr.arange(mi.UInt32, dr.width(si.p))
-        levels = []
+        levels, counts = [], []
         for depth in range(1, self.max_depth):
-            link, ray, index = self._children(si, bsdf, index, active, prune=not cached)
-            if dr.width(index) == 0:
+            capacity = None
+            if capacities is not None:
+                if depth > len(capacities):  # past the levels given: their rays counted
+                    counts.append(self._wanted(si, bsdf, active))
+                    break
+                capacity = capacities[depth - 1]
+            link, ray, index, live, count = self._children(
+                si, bsdf, index, active, prune=not cached, capacity=capacity)
+            if count is None and dr.width(index) == 0:
                 break
-            si = scene.ray_intersect(ray)
+            if count is not None:
+                counts.append(count)
+            si = scene.ray_intersect(ray, live)
             bsdf = si.bsdf(ray)
             emitted = si.emitter(scene).eval(si)
             shade = depth + 1 < self.max_depth
             lights = None
             if shade:
-                # Emitter samples: the camera sample's own stream, one draw per level.
-                u = sampler.next_2d()
-
-                def next_2d(_mask, u=u, index=index):
+                def next_2d(_mask, u=draws[depth - 1], index=index):
                     return dr.gather(mi.Point2f, u, index)
 
                 lights = self._lights(scene, si, bsdf, next_2d, si.is_valid(), filters)
@@ -410,7 +471,15 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             if not shade:
                 break
             active = si.is_valid()
-        return levels
+        return levels, (None if capacities is None else
+                        _concat(*counts) if counts else dr.zeros(mi.UInt32, 1))
+
+    def _wanted(self, si, bsdf, active):
+        """How many delta rays would leave the hits `si` (UInt32)."""
+        count = dr.zeros(mi.UInt32, 1)
+        for bs, _, on in self._deltas(si, bsdf, active):
+            dr.scatter_add(count, mi.UInt32(1), mi.UInt32(0), on & (bs.pdf > 0))
+        return count
 
     def _cached_levels(self, traced):
         """`(link, local)` per level of `traced`'s cached tree (`_Level`), at the BSDFs'
@@ -429,10 +498,10 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             levels.append((link, local))
         return levels
 
-    def _ray_tree(self, scene, sampler, si, bsdf, active, filters):
+    def _ray_tree(self, scene, draws, si, bsdf, active, filters):
         """`I_s K_s' + I_t K_t'` for every camera sample: the radiance its delta rays
         bring, recursively (the tree traced now, `_tree`, and summed, `_sum_tree`)."""
-        return self._sum_tree(self._tree(scene, sampler, si, bsdf, active, filters))
+        return self._sum_tree(self._tree(scene, draws, si, bsdf, active, filters)[0])
 
     @staticmethod
     def _sum_tree(levels):

@@ -22,7 +22,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.plugins.protocol import TraceOnce, bends, lobes
-from lumo.plugins.scene import local_only, occluders, scene_bsdfs, scene_flags
+from lumo.plugins.scene import local_only, occluders, scene_bsdfs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,12 +160,10 @@ def sample_reach(scene: mi.Scene) -> int:
     return 1 if rfilter.is_box_filter() else max(1, math.ceil(2 * rfilter.radius()))
 
 
-def _sums(scene: mi.Scene, trace: str | None, tree: bool) -> str | None:
+def _sums(scene: mi.Scene, trace: str | None) -> str | None:
     """Why a fit's step cannot keep its sums in Dr.Jit (`lumo.render.sums.ResidualSums`)."""
     if trace is not None:
         return "the fit does not trace once"
-    if scene_flags(scene)[0] and not tree:
-        return "mirror and refracted rays are traced each step"
     return pixel_means(scene)
 
 
@@ -237,7 +235,7 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         recursion=recursion,
         depth=depth,
         trace_once=trace,
-        sums=_sums(scene, trace, tree),
+        sums=_sums(scene, trace),
         shadows=shadows,
         emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),
         integrator=_kind(scene.integrator()),

@@ -167,7 +167,8 @@ class Renderer:
         # again.
         self.values.assign([dr.opaque(mi.Float, v) for v in self.values.current()])
         self.freeze = bool(freeze)
-        self._frozen: dict[int, object] = {}  # scene -> its frozen Jacobian pass
+        self._frozen: dict[tuple, object] = {}  # (scene, capacities) -> its Jacobian pass
+        self._capacities: dict[int, tuple] = {}  # scene -> its tree's, `capacities`
         self._sums_allowed: dict[tuple, bool] = {}  # (seed, spp) -> `residual_sums` applies
         self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
         self.traces = Traces(self.scenes, self.traceable, self.sampler,
@@ -222,6 +223,37 @@ class Renderer:
         """The cached trace of scene `i` for the current seed and spp (traced now if
         not yet)."""
         return self.traces.get(i, self.seed, self.spp)
+
+    def capacities(self, i: int) -> tuple[int, ...] | None:
+        """The rays per level that scene `i`'s frozen passes make room for in a tree of
+        mirror and refracted rays traced anew (`lumo_whitted.shade_within`): the
+        widths at the values of the first call, with a quarter more and 64 to spare;
+        None without such a tree."""
+        if self.traced(i).draws is None:
+            return None
+        if i not in self._capacities:
+            scene = self.scenes[i]
+            self._capacities[i] = _room(scene.integrator().tree_widths(scene,
+                                                                      self.traced(i)))
+        return self._capacities[i]
+
+    def overflows(self, i: int, counts) -> bool:
+        """Whether a pass of scene `i` had more rays in a level of its tree than
+        `capacities(i)` (its `counts`, from `shade_within`): then it must `grow` and run
+        again."""
+        capacities, counts = self._capacities[i], [int(c) for c in np.asarray(counts)]
+        past = counts[len(capacities)] if len(counts) > len(capacities) else 0
+        return past > 0 or any(n > c for n, c in zip(counts, capacities, strict=False))
+
+    def grow(self, i: int) -> None:
+        """Make room in scene `i`'s capacities for its tree at the values it holds (the
+        counts of a level below one that overflowed are short: the widths are traced)."""
+        scene, capacities = self.scenes[i], self._capacities[i]
+        widths = scene.integrator().tree_widths(scene, self.traced(i))
+        room = _room(widths)
+        self._capacities[i] = tuple(max(room[k] if k < len(room) else 0,
+                                        capacities[k] if k < len(capacities) else 0)
+                                    for k in range(max(len(room), len(capacities))))
 
     def coverage(self, keys: Sequence[str] | None = None) -> np.ndarray | None:
         """Per target, the pixels `(targets, height, width, channels)` that some camera
@@ -328,7 +360,7 @@ class Renderer:
         for i, scene in enumerate(self.scenes):
             values = [dr.opaque(mi.Float, float(v)) for v in x]
             traced = self.traced(i) if self.traceable[i] else None
-            frozen = (traced is not None and self.freeze and traced.sampler is None
+            frozen = (traced is not None and self.freeze
                       and not isinstance(traced.shader, mi.BSDF))
             if traced is None and not isinstance(scene.integrator(), TraceOnce):
                 developed = self._render_forward(i, x, seed)
@@ -337,9 +369,14 @@ class Renderer:
             else:
                 try:
                     if frozen:
-                        developed = frozen_call(self._frozen_pass(i), values,
-                                                traced.packed(), scene,
-                                                keep=self.values.replaced(i))
+                        while True:
+                            developed, counts = frozen_call(
+                                self._frozen_pass(i, self.capacities(i)), values,
+                                traced.packed(), scene, keep=self.values.replaced(i))
+                            if counts is None or not self.overflows(i, counts):
+                                break
+                            self.values.assign(values, only=i)
+                            self.grow(i)
                     else:
                         developed = self._fused(i, values, seed, traced)
                 except RuntimeError as exc:
@@ -368,7 +405,7 @@ class Renderer:
         scene = self.scenes[i]
         leaves = self.values.attach(values, i)
         if traced is not None:
-            return _shade_forward(scene, traced, leaves)
+            return _shade_forward(scene, traced, leaves)[0]
         return _forward_pass(scene, leaves, seed, self.spp, self.sampler)
 
     def _tangents_one_by_one(self, i: int, x: np.ndarray, seed, traced):
@@ -424,22 +461,23 @@ class Renderer:
         self.renders += self.size
         return np.concatenate(channels, axis=-1)
 
-    def _frozen_pass(self, i: int):
+    def _frozen_pass(self, i: int, capacities):
         """Scene `i`'s Jacobian pass from its cached trace, frozen: `(values, traced
-        fields, scene) -> developed` (`develop_with_tangents`). The scene is an input,
-        so that the BSDFs' other parameters are read, not baked in; the leaves are made
-        inside, so that the fitted ones are derived from the values."""
-        if i not in self._frozen:
+        fields, scene) -> (developed, counts)` (`develop_with_tangents`; `counts` those
+        of a tree traced anew in buffers of `capacities`, `shade_within`). The scene is
+        an input, so that the BSDFs' other parameters are read, not baked in; the
+        leaves are made inside, so that the fitted ones are derived from the values."""
+        if (i, capacities) not in self._frozen:
             # Held weakly: a cycle renderer -> frozen function -> renderer would keep the
             # scenes alive past the fit, and a BSDF call traces every live BSDF.
             values, traced = weakref.ref(self.values), type(self.traced(i))
 
             def jacobian(x, fields, scene):
                 leaves = values().attach(x, i)
-                return _shade_forward(scene, traced.unpacked(fields), leaves)
+                return _shade_forward(scene, traced.unpacked(fields), leaves, capacities)
 
-            self._frozen[i] = dr.freeze(jacobian)
-        return self._frozen[i]
+            self._frozen[i, capacities] = dr.freeze(jacobian)
+        return self._frozen[i, capacities]
 
     def residual_sums(self, targets: np.ndarray, scale: np.ndarray):
         """A fit's sums over its residual `r = scale (image - targets)` and their
@@ -454,13 +492,20 @@ class Renderer:
         return ResidualSums(self, targets, scale)
 
 
-def _shade_forward(scene: mi.Scene, traced, leaves):
-    """`develop_with_tangents` from the cached trace: the BSDFs alone, attached."""
+def _shade_forward(scene: mi.Scene, traced, leaves, capacities=None):
+    """`(developed, counts)`: `develop_with_tangents` from the cached trace, the BSDFs
+    alone attached, and the counts of a tree traced anew in buffers of `capacities`
+    (`lumo_whitted.shade_within`; None without)."""
     with dr.resume_grad():
-        L = scene.integrator().shade(scene, traced)
+        L, counts = scene.integrator().shade_within(scene, traced, capacities)
         return develop_with_tangents(scene.sensors()[0].film(), L, leaves, traced.valid,
                                      traced.weight, traced.pos, traced.wavelengths,
-                                     traced.spp)
+                                     traced.spp), counts
+
+
+def _room(widths) -> tuple[int, ...]:
+    """Capacities for a tree's levels of `widths` rays (`Renderer.capacities`)."""
+    return tuple(int(w) + int(w) // 4 + 64 for w in widths)
 
 
 def _isolated(exc: BaseException) -> bool:

@@ -30,7 +30,8 @@ class _Group:
     fields: tuple  # the joined trace as the pass's input (`ResidualSums._inputs`)
     direct: bool  # whether shading calls one BSDF directly
     owner: object  # `() ->` the values the pass reads of what holds the BSDFs
-    passed: object  # the frozen pass, or the pass itself where it cannot be recorded
+    passed: dict  # capacities -> the frozen pass, or the pass itself where it cannot
+    # be recorded (`ResidualSums._pass`)
 
 
 class ResidualSums:
@@ -73,8 +74,10 @@ class ResidualSums:
             keep |= weight[:, 1] != 0
             keep |= weight[:, 2] != 0
             kept = np.flatnonzero(keep)
-            self.selective &= not traced.filters[0] and traced.tree is None
-            if 0 < len(kept) < len(weight) and not traced.filters[0] and traced.tree is None:
+            # A trace with filtered shadow rays or a ray tree is shaded in full.
+            whole = traced.filters[0] or traced.tree is not None or traced.draws is not None
+            self.selective &= not whole
+            if 0 < len(kept) < len(weight) and not whole:
                 # Padded with weightless copies of a kept pixel to whole rows (the sums
                 # are per row).
                 padding = (-len(kept)) % self.width
@@ -92,7 +95,8 @@ class ResidualSums:
                          [aligned(target[:, c]) for c in range(3)], index,
                          self._inputs(traced), isinstance(traced.shader, mi.BSDF)))
         owners = [self._owner(scenes[0]) for scenes, *_ in data]
-        passes = [self._pass(scenes[0]) for scenes, *_ in data]
+        # Per group, its frozen pass for each capacities of its tree (None: none).
+        passes = [{} for _ in data]
         self._groups = [_Group(scenes, scale, target, index, fields, direct, owner, passed)
                        for (scenes, scale, target, index, fields, direct), owner, passed
                        in zip(data, owners, passes, strict=True)]
@@ -105,22 +109,20 @@ class ResidualSums:
 
     @property
     def passes(self) -> list:
-        """The frozen pass of each group (`dr.freeze`)."""
-        return [group.passed for group in self._groups]
+        """The frozen passes of each group in turn (`dr.freeze`; one per capacities of
+        its tree of mirror and refracted rays traced anew)."""
+        return [passed for group in self._groups for passed in group.passed.values()]
 
     @staticmethod
     def allowed(renderer: Renderer, i: int) -> bool:
-        """Whether scene `i` is traced once, frozen, without mirror or refracted rays
-        traced anew, and developed by an RGB film with a box filter whose pixels get
-        their samples in order."""
+        """Whether scene `i` is traced once, frozen, and developed by an RGB film with a
+        box filter whose pixels get their samples in order."""
         if not (renderer.traceable[i] and renderer.freeze):
             return False
         film = renderer.scenes[i].sensors()[0].film()
         if pixel_means(renderer.scenes[i]) is not None:
             return False
         traced = renderer.traced(i)
-        if traced.sampler is not None:
-            return False
         with dr.suspend_grad():
             width = film.crop_size()[0]
             pixel = dr.arange(mi.UInt32, dr.width(traced.pos)) // traced.spp
@@ -128,9 +130,10 @@ class ResidualSums:
             at = mi.Vector2i(dr.floor(traced.pos)) - mi.Vector2i(film.crop_offset())
             return bool(dr.all((at.x == expected.x) & (at.y == expected.y)))
 
-    def _pass(self, i: int):
+    def _pass(self, i: int, capacities=None):
         """The frozen pass of the group whose first scene is `i` (it is shaded with
-        that scene's integrator and BSDF)."""
+        that scene's integrator and BSDF): `(rows, counts)`, `counts` those of a tree
+        traced anew in buffers of `capacities` (`lumo_whitted.shade_within`)."""
         renderer = weakref.ref(self.renderer)
         traced, width = type(self.renderer.traced(i)), self.width
 
@@ -143,11 +146,11 @@ class ResidualSums:
                     cached = cached._replace(shader=renderer().traced(i).shader)
                 if index is not None:  # the samples of the pixels kept
                     cached = scene.integrator().select(cached, index)
-                L = scene.integrator().shade(scene, cached)
+                L, counts = scene.integrator().shade_within(scene, cached, capacities)
                 grads = tangents(L, leaves)
             with dr.suspend_grad():
                 return _normal_sums(dr.detach(L), grads, cached.weight, cached.spp,
-                                    scale, target, width)
+                                    scale, target, width), counts
 
         return dr.freeze(sums)
 
@@ -195,22 +198,30 @@ class ResidualSums:
         p = r.size
         terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
         total = 0.0
-        for k, group in enumerate(self._groups):
+        for group in self._groups:
             first = group.scenes[0]
             inputs = (values, group.fields, group.owner(), group.scale, group.target,
                       group.index)
-            try:
-                rows = frozen_call(group.passed, *inputs, keep=r.values.replaced(first))
-            except RuntimeError as exc:
-                if not _unrecordable(exc):
-                    raise
-                # A BSDF that reads a fitted value on the host when it changes
-                # (roughplastic's `alpha`, for its transmittance table): this group's
-                # pass runs as it is, traced at every call.
-                group = self._groups[k] = dataclasses.replace(
-                    group, passed=group.passed.__wrapped__)
+            while True:
+                capacities = r.capacities(first)
+                if capacities not in group.passed:
+                    group.passed[capacities] = self._pass(first, capacities)
+                try:
+                    rows, counts = frozen_call(group.passed[capacities], *inputs,
+                                               keep=r.values.replaced(first))
+                except RuntimeError as exc:
+                    if not _unrecordable(exc):
+                        raise
+                    # A BSDF that reads a fitted value on the host when it changes
+                    # (roughplastic's `alpha`, for its transmittance table): this
+                    # group's pass runs as it is, traced at every call.
+                    passed = group.passed[capacities] = group.passed[capacities].__wrapped__
+                    r.values.assign(values, only=first)
+                    rows, counts = passed(*inputs)
+                if counts is None or not r.overflows(first, counts):
+                    break
                 r.values.assign(values, only=first)
-                rows = group.passed(*inputs)
+                r.grow(first)
             total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
             # The scene a pass assigns holds its recording's leaves after a replay. Where
             # the scene is the pass's input (shading through pointers), it gets its
@@ -236,12 +247,12 @@ JOINED_SAMPLES = 1 << 20
 def _shading_groups(renderer: Renderer) -> list[list[int]]:
     """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
     directly, with the same type and parameter values, under the same integrator,
-    without filtered shadow rays or a cached tree of mirror and refracted rays, and
+    without filtered shadow rays or a tree of mirror and refracted rays, and
     their samples are at most `JOINED_SAMPLES`; else each alone."""
     def shading(i):
         traced = renderer.traced(i)
         if (not isinstance(traced.shader, mi.BSDF) or traced.filters[0]
-                or traced.tree is not None):
+                or traced.tree is not None or traced.draws is not None):
             return None
         params = mi.traverse(traced.shader)
         values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())

@@ -63,7 +63,12 @@ def test_whether_a_fits_sums_stay_in_drjit_and_how_shading_calls(root, phong_sce
     assert "shading: calls mat directly (the only material seen)" in phong.lines()
     glass = analyse(lumo.load_scene(root / "scenes" / "hall_sphere.xml", {"resolution": 8}),
                     ["glass.eta"])
-    assert "mirror and refracted rays are traced each step" in glass.sums
+    assert glass.sums is None  # the tree traced anew in a frozen pass
+    assert ("trace once, shade each step: the first hits and their shadow rays; mirror "
+            "and refracted rays anew" in glass.lines())
+    highlight = analyse(lumo.load_scene(root / "scenes" / "hall_sphere.xml",
+                                        {"resolution": 8}), ["glass.kt", "glass.nt"])
+    assert highlight.sums is None and highlight.tree and not glass.tree
     assert ("shading: calls the BSDFs through per-sample pointers (2 materials seen)"
             in glass.lines())
     gaussian = tmp_path / "gaussian.xml"

@@ -250,7 +250,7 @@ def test_a_fit_that_bends_no_ray_traces_the_whole_tree_once(root, name, keys, va
         is_, js = special.render_with_jacobian(x)
         assert _close(ig, is_) and _close(jg, js)
         assert np.all(np.abs(jg).reshape(-1, len(x)).max(axis=0) > 0)
-    assert list(special._frozen) == [0]
+    assert list(special._frozen) == [(0, None)]
     targets = ig * 1.1
     sums = special.residual_sums(targets, np.ones_like(targets))
     assert sums is not None
@@ -261,7 +261,7 @@ def test_a_fit_that_bends_no_ray_traces_the_whole_tree_once(root, name, keys, va
     assert np.allclose(g, J.T @ r, rtol=1e-4, atol=1e-6 * np.abs(J.T @ r).max())
     assert np.allclose(gram, J.T @ J, rtol=1e-4, atol=1e-6 * np.abs(J.T @ J).max())
     bent = Renderer([scenes[0]()], ["glass.eta", *keys[:1]], spp=2)
-    assert bent.traces.trees == [False] and bent.traced(0).sampler is not None
+    assert bent.traces.trees == [False] and bent.traced(0).draws is not None
 
 
 def _with_backdrop(root, tmp_path):
@@ -466,17 +466,56 @@ def test_residual_sums_read_the_parameters_not_fitted(phong_scene_path):
 
 def test_residual_sums_only_where_the_pixels_are_their_samples_means(root, tmp_path):
     """No sums in Dr.Jit where a pixel is not the mean of its own samples (a Gaussian
-    reconstruction filter), or where mirror and refracted rays are traced."""
+    reconstruction filter)."""
     source = (root / "scenes" / "phong_sphere.xml").read_text()
     assert '<rfilter type="box"/>' in source
     gaussian = tmp_path / "gaussian.xml"
     gaussian.write_text(source.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'))
-    for path, keys in ((gaussian, ["mat.ks"]), (root / "scenes" / "hall_sphere.xml",
-                                                ["glass.eta"])):
-        renderer = Renderer([lumo.load_scene(path, {"resolution": 8})], keys, spp=1)
-        assert all(renderer.traceable)
-        images = renderer.render(renderer.current_values()).astype(np.float64)
-        assert renderer.residual_sums(images, np.ones_like(images)) is None
+    renderer = Renderer([lumo.load_scene(gaussian, {"resolution": 8})], ["mat.ks"], spp=1)
+    assert all(renderer.traceable)
+    images = renderer.render(renderer.current_values()).astype(np.float64)
+    assert renderer.residual_sums(images, np.ones_like(images)) is None
+
+
+def test_a_tree_traced_anew_replays_frozen_at_every_eta(root):
+    """Where `eta` bends the refracted rays, the frozen passes lay each level of the tree
+    out in buffers of fixed capacities, so that they replay at any `eta`: the same
+    images, Jacobians and sums as the tree compacted and traced in Python, at values of
+    `eta` whose levels hold other numbers of rays (the pebble's: the sphere's hold the
+    same at every `eta`); capacities too small for a level are found, grown and the
+    pass run again."""
+    scene = _scenes(root, "hall_mesh", [{}], resolution=16)[0]
+    keys = ["glass.eta", "glass.ks_mirror"]
+    traced = Renderer([scene()], keys, spp=2, freeze=False)
+    frozen = Renderer([scene()], keys, spp=2)
+    x0 = frozen.current_values()
+    widths = set()
+    for k, eta in enumerate((1.3, 1.6, 1.45, 2.2)):
+        if k == 2:  # room for a quarter of the rays of each level: too little
+            frozen._capacities[0] = tuple(c // 4 for c in frozen.capacities(0))
+        x = np.array([eta, x0[1]])
+        it, jt = traced.render_with_jacobian(x)
+        if_, jf = frozen.render_with_jacobian(x)
+        assert _close(it, if_) and _close(jt, jf)
+        assert np.abs(jf[..., 0]).max() > 0
+        widths.add(frozen.scenes[0].integrator().tree_widths(frozen.scenes[0],
+                                                             frozen.traced(0)))
+        targets = it * 1.1
+        sums = frozen.residual_sums(targets, np.ones_like(targets))
+        squares, g, gram = sums(x)
+        r = (it - targets).reshape(-1).astype(np.float64)
+        J = jt.reshape(-1, len(x)).astype(np.float64)
+        assert np.isclose(squares, r @ r, rtol=1e-5)
+        assert np.allclose(g, J.T @ r, rtol=1e-4, atol=1e-6 * np.abs(J.T @ r).max())
+        assert np.allclose(gram, J.T @ J, rtol=1e-4, atol=1e-6 * np.abs(J.T @ J).max())
+    assert len(widths) == 4  # each eta its own level sizes
+    # Passes for the first capacities, the quarter and those grown from it; at new
+    # values of eta they replay.
+    assert len(frozen._frozen) == 3
+    recordings = [f.n_recordings for f in frozen._frozen.values()]
+    for eta in (1.35, 1.9):
+        frozen.render_with_jacobian(np.array([eta, x0[1]]))
+    assert [f.n_recordings for f in frozen._frozen.values()] == recordings
 
 
 def test_residual_sums_join_targets_with_different_lights(root, tmp_path):
