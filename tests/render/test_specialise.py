@@ -234,6 +234,20 @@ def test_refraction_traces_the_first_hits_once(root, name, keys):
     assert np.abs(jg).max() > 0
 
 
+def _check_sums(renderer, x, images, jacobian):
+    """The renderer's sums in Dr.Jit at `x` against NumPy's from `images` and
+    `jacobian`, for targets 10% above the images."""
+    targets = images * 1.1
+    sums = renderer.residual_sums(targets, np.ones_like(targets))
+    assert sums is not None
+    squares, g, gram = sums(x)
+    r = (images - targets).reshape(-1).astype(np.float64)
+    J = jacobian.reshape(-1, len(x)).astype(np.float64)
+    assert np.isclose(squares, r @ r, rtol=1e-5)
+    assert np.allclose(g, J.T @ r, rtol=1e-4, atol=1e-6 * np.abs(J.T @ r).max())
+    assert np.allclose(gram, J.T @ J, rtol=1e-4, atol=1e-6 * np.abs(J.T @ J).max())
+
+
 @pytest.mark.parametrize("name, keys, values", [
     ("hall_sphere", ["glass.kt", "glass.nt"], {"kt": 0.5, "nt": 40}),
     ("hall_slab", ["glass.ks_mirror", "glass.kt_refract", "glass.kd"], {})])
@@ -251,15 +265,7 @@ def test_a_fit_that_bends_no_ray_traces_the_whole_tree_once(root, name, keys, va
         assert _close(ig, is_) and _close(jg, js)
         assert np.all(np.abs(jg).reshape(-1, len(x)).max(axis=0) > 0)
     assert list(special._frozen) == [(0, None)]
-    targets = ig * 1.1
-    sums = special.residual_sums(targets, np.ones_like(targets))
-    assert sums is not None
-    squares, g, gram = sums(x)
-    r = (ig - targets).reshape(-1).astype(np.float64)
-    J = jg.reshape(-1, len(x)).astype(np.float64)
-    assert np.isclose(squares, r @ r, rtol=1e-5)
-    assert np.allclose(g, J.T @ r, rtol=1e-4, atol=1e-6 * np.abs(J.T @ r).max())
-    assert np.allclose(gram, J.T @ J, rtol=1e-4, atol=1e-6 * np.abs(J.T @ J).max())
+    _check_sums(special, x, ig, jg)
     bent = Renderer([scenes[0]()], ["glass.eta", *keys[:1]], spp=2)
     assert bent.traces.trees == [False] and bent.traced(0).draws is not None
 
@@ -500,14 +506,7 @@ def test_a_tree_traced_anew_replays_frozen_at_every_eta(root):
         assert np.abs(jf[..., 0]).max() > 0
         widths.add(frozen.scenes[0].integrator().tree_widths(frozen.scenes[0],
                                                              frozen.traced(0)))
-        targets = it * 1.1
-        sums = frozen.residual_sums(targets, np.ones_like(targets))
-        squares, g, gram = sums(x)
-        r = (it - targets).reshape(-1).astype(np.float64)
-        J = jt.reshape(-1, len(x)).astype(np.float64)
-        assert np.isclose(squares, r @ r, rtol=1e-5)
-        assert np.allclose(g, J.T @ r, rtol=1e-4, atol=1e-6 * np.abs(J.T @ r).max())
-        assert np.allclose(gram, J.T @ J, rtol=1e-4, atol=1e-6 * np.abs(J.T @ J).max())
+        _check_sums(frozen, x, it, jt)
     assert len(widths) == 4  # each eta its own level sizes
     # Passes for the first capacities, the quarter and those grown from it; at new
     # values of eta they replay.
