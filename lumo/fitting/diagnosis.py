@@ -3,7 +3,8 @@
 A solver can stop `successful` on a parameter the targets say nothing about; the
 diagnosis names it (`unidentifiable`), and names targets the model cannot render
 (`constant_target`, `clipped_target`), a nearly singular Jacobian (`ill_conditioned`)
-and a noise-free synthetic fit that stopped above its noise (`local_minimum`).
+a noise-free synthetic fit that stopped above its noise (`local_minimum`), and a fit
+that stopped where the Gauss-Newton step still moves it (`stalled`).
 """
 
 from __future__ import annotations
@@ -175,6 +176,64 @@ def _misfit(problem: Problem, x) -> str | None:
     return None
 
 
+# A converged fit whose Gauss-Newton step from its end point still moves it by more
+# than this many of the solver's tolerances stalled short of the minimum the Jacobian
+# points to (`_stalled`).
+STALLED_AFTER = 100.0
+# Two parameters correlated beyond this trade along a valley: the targets determine a
+# combination of them (`_stalled` names it).
+TRADE_ABOVE = 1.0 - 1e-6
+
+
+def _stalled(problem: Problem, x, uncertainty) -> str | None:
+    """Where the solver says it converged but the Gauss-Newton step from `x` (the
+    Jacobian at `x`, cached by the fit) moves a parameter by more than `STALLED_AFTER`
+    of its tolerances and by more than its standard error (a step the noise allows
+    changes no answer): a sentence giving the step and, where two parameters correlate
+    beyond `TRADE_ABOVE`, the pair and what the targets determine (`ks F(eta)` where
+    one is the other's lobe's Fresnel index); else None."""
+    J = problem.jacobian_of_residuals(x).astype(np.float64)
+    r = problem.residual_numpy(x)
+    g, gram = J.T @ r, J.T @ J
+    excess = problem.gauss_newton_excess(x, g, gram)
+    if not excess.max() > STALLED_AFTER:
+        return None
+    labels = problem.labels
+    step = -np.linalg.lstsq(gram, g, rcond=None)[0]
+    lo, hi = problem.packing.bounds().T
+    step = np.clip(x + step, lo, hi) - x
+    if not any(se is not None and abs(d) > se
+               for d, se in zip(step, uncertainty.standard_errors, strict=True)):
+        return None
+    moves = ", ".join(f"{label} by {d:+.3g}" for label, d, e in zip(labels, step, excess,
+                                                                    strict=True)
+                      if e > STALLED_AFTER)
+    said = (f"stalled: the solver stopped, but the Gauss-Newton step from where it stopped "
+            f"still moves {moves} (up to {excess.max():.2g} times the tolerance)")
+    corr = [[0.0 if c is None else abs(c) for c in row] for row in uncertainty.correlations]
+    pairs = [(corr[i][j], i, j) for i in range(len(labels)) for j in range(i + 1, len(labels))]
+    strongest = max(pairs, default=None)
+    if strongest is None or strongest[0] <= TRADE_ABOVE:
+        return f"{said}; start nearer"
+    _, i, j = strongest
+    a, b = labels[i], labels[j]
+    signed = uncertainty.correlations[i][j]
+    product = None
+    for weight, index in ((a, b), (b, a)):
+        p = next(p for p in problem.spec.parameters if p.name == weight.split("[")[0])
+        owner, _, leaf = _property(problem, p.key)
+        lobe = protocol.weighted_by(owner, leaf)
+        q = next(q for q in problem.spec.parameters if q.name == index.split("[")[0])
+        if lobe is not None and lobe.fresnel is not None and q.key.endswith(f".{lobe.fresnel}"):
+            product = f"{weight} F({index})"
+    determined = (f"the targets determine {product}, not {a} and {b} each"
+                  if product is not None else
+                  f"the targets determine a combination of {a} and {b}, not each")
+    return (f"{said}: {a} and {b} trade along a valley (correlation {signed:.8g}), and "
+            f"{determined}; targets that see it at other angles (more lights or views) "
+            f"would separate them")
+
+
 # Residuals whose correlation between horizontally neighbouring pixels is below this
 # are pixel noise (Monte Carlo or sensor noise, independent from pixel to pixel under a
 # box filter); above it they are a pattern over the image, which the model misses.
@@ -288,7 +347,9 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     render makes it `constant_target` (an image with one value everywhere, all black
     included) or `clipped_target` (many values at exactly the image's maximum); the
     reasons for unidentifiable parameters follow. A `successful` fit to noise-free
-    synthetic targets that ends with residuals above their noise is a `local_minimum`.
+    synthetic targets that ends with residuals above their noise is a `local_minimum`;
+    one whose Gauss-Newton step from the end point still moves it is `stalled`
+    (`_stalled`: two parameters trading along a curved valley, say).
     A `successful` fit whose residuals are pixel noise says that noise limits it, by
     how much, and what would improve it (`_noise_limit`).
     """
@@ -333,6 +394,9 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     misfit = _misfit(problem, x) if status == "successful" else None
     if misfit is not None:
         return "local_minimum", _join(misfit, bounds), names
+    stall = _stalled(problem, x, uncertainty) if status == "successful" else None
+    if stall is not None:
+        return "stalled", _join(stall, bounds), names
     if uncertainty.condition > ILL_CONDITIONED:
         return "ill_conditioned", _join(f"ill-conditioned: the Jacobian's condition number "
                                         f"is {uncertainty.condition:.2g}", bounds), names

@@ -182,6 +182,17 @@ class Problem:
         self.renderer.renders = renders
         return min(times)
 
+    def gauss_newton_excess(self, x, g, gram) -> np.ndarray:
+        """How far the Gauss-Newton step from `x` (`g = J^T r`, `gram = J^T J`, within the
+        bounds) moves each unconstrained value, in the solver's tolerances (`atol + rtol
+        |u|`): at most 1 at the minimum, to that tolerance."""
+        solver = self.spec.solver
+        step = -np.linalg.lstsq(gram, g, rcond=None)[0]
+        lo, hi = self.packing.bounds().T
+        u = self.packing.to_unconstrained(x)
+        moved = self.packing.to_unconstrained(np.clip(x + step, lo, hi))
+        return np.abs(moved - u) / (solver.atol + solver.rtol * np.abs(u))
+
     def jacobian_of_residuals(self, x) -> np.ndarray:
         """`d r / d x` (m, p) in physical units."""
         _, jac = self.renderer.render_with_jacobian(x)

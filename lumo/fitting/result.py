@@ -38,8 +38,9 @@ class FitResult:
 
     Attributes:
         status: how the fit ended (`successful`, `max_steps_reached`,
-            `unidentifiable`, `ill_conditioned`, or optimistix's name for another
-            outcome); never an exception. reason: a sentence saying why.
+            `unidentifiable`, `ill_conditioned`, `local_minimum`, `stalled`, a target's
+            trouble, or optimistix's name for another outcome; `lumo.fitting.diagnosis`);
+            never an exception. reason: a sentence saying why.
         steps: solver steps taken; renders: primal renders plus forward/reverse passes.
         seconds: wall-clock time of the solve (scene loading and targets excluded).
         setup_seconds: readying the solver before it (importing JAX, loading or

@@ -126,9 +126,11 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
         # What the diagnosis names unidentifiable gets no standard error either.
         uncertainty = disclaim(uncertainty, unidentifiable)
-        if solution.status != "successful":
+        ended = solution.status if solution.status != "successful" else \
+            "stalled" if status == "stalled" else None
+        if ended is not None:
             uncertainty = dataclasses.replace(uncertainty, caveat=(
-                f"the fit ended {solution.status}, not at a minimum: these describe the "
+                f"the fit ended {ended}, not at a minimum: these describe the "
                 f"Jacobian where it stopped, not the fitted values' uncertainty"))
     except Exception as exc:  # the steps ran: their result is kept, and the failure named
         uncertainty, status = None, solution.status
@@ -243,13 +245,9 @@ def _converged(problem: Problem, u, residuals: Residuals) -> bool:
     `|r|` too: near a noise-free minimum the linearised decrease of `|r|` is below what
     float32 renders resolve, and no step can realise it.) Where it is not, the solver
     goes on from `u`."""
-    spec, packing = problem.spec.solver, problem.packing
-    x = _physical(packing, u)
+    x = _physical(problem.packing, u)
     _, g, gram = residuals.normal(x, keep=True)
-    step = -np.linalg.lstsq(gram, g, rcond=None)[0]
-    lo, hi = packing.bounds().T
-    moved = packing.to_unconstrained(np.clip(x + step, lo, hi))
-    return bool(np.all(np.abs(moved - u) <= spec.atol + spec.rtol * np.abs(u)))
+    return bool(np.all(problem.gauss_newton_excess(x, g, gram) <= 1.0))
 
 
 def _adam(problem: Problem, u0, record, on_step):

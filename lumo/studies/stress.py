@@ -7,10 +7,10 @@ truth are finite, fits, and judges the case's outcome (its `Verdict`):
 - `pass`: the fit converged (`successful`) and every parameter is within the case's
   tolerance of its truth (relative; absolute where the truth is 0);
 - `explained`: the fit ended with a status that says why it cannot give the answer
-  (`unidentifiable`, `ill_conditioned`, `local_minimum`, `clipped_target`,
+  (`unidentifiable`, `ill_conditioned`, `local_minimum`, `stalled`, `clipped_target`,
   `constant_target`), and the parameters it does not disclaim are within tolerance
-  (`local_minimum` and the target statuses disclaim every parameter: the fit stopped
-  away from the answer, or the targets are not what the model renders);
+  (`local_minimum`, `stalled` and the target statuses disclaim every parameter: the
+  fit stopped away from the answer, or the targets are not what the model renders);
 - `UNEXPLAINED`: anything else: `successful` with a wrong answer, a non-finite render
   or Jacobian, a fit that raised, or one that stopped without saying why.
 
@@ -37,8 +37,8 @@ from typing import Any
 
 import numpy as np
 
-EXPLAINING = ("unidentifiable", "ill_conditioned", "local_minimum", "clipped_target",
-              "constant_target")
+EXPLAINING = ("unidentifiable", "ill_conditioned", "local_minimum", "stalled",
+              "clipped_target", "constant_target")
 TARGET_STATUSES = ("clipped_target", "constant_target")
 
 
@@ -344,7 +344,7 @@ def run_case(case: StressCase, directory: pathlib.Path | None = None) -> Verdict
     disclaimed = set((result.uncertainty or {}).get("unidentifiable", []))
     kept = {k: v for k, v in errors.items()
             if k not in disclaimed and not any(d.startswith(f"{k}[") for d in disclaimed)}
-    if result.status in TARGET_STATUSES + ("local_minimum",):
+    if result.status in TARGET_STATUSES + ("local_minimum", "stalled"):
         kept = {}
     error = max(kept.values()) if kept else None
     right = error is None or error <= case.tolerance

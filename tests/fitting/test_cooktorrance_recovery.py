@@ -87,6 +87,27 @@ def test_grazing_lights_make_eta_identifiable(sphere_spec):
         assert every[key] < 0.5, (key, every)
 
 
+def test_under_the_front_light_alone_the_fit_stalls_and_names_ks_f_eta(sphere_spec):
+    """One light near the camera sees Fresnel at nearly one V.H: LM stops in the
+    valley where ks and eta trade, far from the truth, with a loss far below the
+    residuals' scale. The fit says so (`stalled`, the product the targets determine)
+    instead of `successful`, and its standard errors carry the caveat."""
+    spec = sphere_spec.replace(
+        scene_set={**sphere_spec.scene_set, "resolution": 32},
+        targets=sphere_spec.targets[:1],
+        parameters=tuple(p for p in sphere_spec.parameters if p.name != "kd"))
+    assert spec.targets[0].set["light_angle"] <= 30
+    result = lumo.fit(spec)
+    errors = result.relative_errors()
+    assert errors["eta"] > 0.1 and errors["ks"] > 0.1  # measured 0.45 and 0.71
+    assert result.status == "stalled"
+    assert "ks F(eta)" in result.reason and "Gauss-Newton step" in result.reason
+    assert result.to_json()["uncertainty"]["meaningful"] is False
+    # With all five lights the same starts converge, and say so.
+    every = lumo.fit(spec.replace(targets=sphere_spec.targets))
+    assert every.status == "successful" and max(every.relative_errors().values()) < 1e-4
+
+
 # --------------------------------------------------------------------------------------
 # 3. Recovery
 # --------------------------------------------------------------------------------------
