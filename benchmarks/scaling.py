@@ -3,7 +3,8 @@ targets, lumo (`lm`) against Mitsuba's usual workflow (`adam` with `prb`), as a 
 and a log-log figure.
 
     .venv/bin/python benchmarks/scaling.py [--sizes 64 128 256 512] [--targets 3]
-        [--spp 8] [--coarse on off] [--adam-steps 100] [-o DIR]
+        [--spp 8] [--coarse on off] [--adam-steps 100] [--memory-limit none 1.5GiB]
+        [--phases] [-o DIR]
 
 The job: the Cook-Torrance sphere (`scenes/cooktorrance_sphere.xml`, its kd the truth's),
 `ks`, `roughness` and `eta` fitted from `fits/cooktorrance_sphere.toml`'s starts, from
@@ -18,7 +19,9 @@ own (`FitResult.seconds`, over one plain render of every target). Adam runs
 `--adam-steps` steps at its default learning rate (its time grows with the steps; its
 error at the end is printed, not matched), its render equivalents over the same plain
 render. `--coarse on off` runs lumo both with and without its coarse steps (`[solver]
-coarse`).
+coarse`); `--memory-limit none 1.5GiB` with the default `[render] memory_limit` and
+with that one (and prints the fitted values, to compare); `--phases` the peak resident
+set of each phase of the second fit.
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
-def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps: int):
+def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps: int,
+             memory_limit: int | None = None):
     import lumo
 
     spec = lumo.load_spec(ROOT / "fits" / "cooktorrance_sphere.toml")
@@ -50,7 +54,7 @@ def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps
         targets=tuple(lumo.TargetSpec(synthetic=True, set={"light_angle": a})
                       for a in angles),
         parameters=parameters, solver=solver,
-        render=dataclasses.replace(spec.render, spp=spp))
+        render=dataclasses.replace(spec.render, spp=spp, memory_limit=memory_limit))
 
 
 # The phases of a fit whose peak memory `--phases` reports, by the function they run in
@@ -111,6 +115,7 @@ def run_job(args) -> dict:
             "equivalents": result.seconds / result.render_seconds, "steps": result.steps,
             "status": result.status, "error": max(errors.values(), default=float("nan")),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            "values": {name: p["value"] for name, p in result.parameters.items()},
             "phases_mb": {phase: round(mb) for phase, mb in peaks.items()}}
 
 
@@ -126,19 +131,26 @@ def main():
                         help="write scaling.json and scaling.png here")
     parser.add_argument("--phases", action="store_true",
                         help="also the peak resident set of each phase of lumo's fit")
+    parser.add_argument("--memory-limit", nargs="+", default=["none"],
+                        help="lumo's [render] memory_limit, such as 1.5GiB (none: the "
+                             "default); several run each job with each")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.job:
         print(json.dumps(run_job(args)))
         return
 
+    from lumo.fitting.spec import memory_size
+
+    limits = [None if text == "none" else memory_size(text) for text in args.memory_limit]
     jobs = []
     for targets in args.targets:
         for spp in args.spp:
             for size in args.sizes:
                 for coarse in args.coarse:
-                    jobs.append(dict(size=size, targets=targets, spp=spp, method="lm",
-                                     coarse=coarse == "on", steps=0))
+                    for limit in limits:
+                        jobs.append(dict(size=size, targets=targets, spp=spp, method="lm",
+                                         coarse=coarse == "on", steps=0, memory_limit=limit))
                 if args.adam_steps:
                     jobs.append(dict(size=size, targets=targets, spp=spp, method="adam",
                                      coarse=False, steps=args.adam_steps))
@@ -157,6 +169,8 @@ def main():
         rows.append(row)
         name = row["method"] + ("" if row["method"] != "lm" else
                                 " coarse" if row["coarse"] else " full")
+        if row.get("memory_limit"):
+            name += f", memory_limit {row['memory_limit'] / 2**30:.3g} GiB"
         samples = row["size"] ** 2 * row["spp"] * row["targets"]
         print(f"| {name} | {row['size']}x{row['size']} | {row['targets']} | {row['spp']} "
               f"| {samples:.2e} | {row['steps']} | {row['status']} | {row['error']:.1e} "
@@ -165,6 +179,9 @@ def main():
         if row["phases_mb"]:
             print("    peak MB per phase: " + ", ".join(
                 f"{phase} {mb}" for phase, mb in row["phases_mb"].items()), flush=True)
+        if len(limits) > 1:
+            print("    values: " + ", ".join(f"{name} {value!r}"
+                                            for name, value in row["values"].items()))
     if args.output is not None and rows:
         args.output.mkdir(parents=True, exist_ok=True)
         (args.output / "scaling.json").write_text(json.dumps(rows, indent=1))

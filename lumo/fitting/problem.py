@@ -17,7 +17,7 @@ from lumo.errors import SpecError
 from lumo.fitting.params import Packing
 from lumo.fitting.photometric import read_mask, read_target
 from lumo.fitting.reference import render_reference
-from lumo.fitting.spec import FitSpec
+from lumo.fitting.spec import FitSpec, default_memory_limit
 from lumo.fitting.uncertainty import covariance, own_noise
 from lumo.io import read_exr
 from lumo.render.analysis import sample_reach
@@ -36,7 +36,8 @@ class Problem:
                                  seed=spec.render.seed, resolution=spec.render.resolution,
                                  reseed=spec.render.reseed, specialise=spec.render.specialise,
                                  sampler=spec.render.fit_sampler(spec.solver.method),
-                                 source=spec.source)
+                                 source=spec.source,
+                                 memory_limit=spec.render.memory_limit or default_memory_limit())
         if self.renderer.size != sum(self.packing.sizes):
             for p in self.packing.parameters:
                 width = 3 if any(c.key == p.key and c.channel is not None

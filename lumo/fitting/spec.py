@@ -50,6 +50,8 @@ The format (paths are relative to the fit file):
     resolution = [64, 64]                   # optional: overrides the film's size
     reseed = false                          # optional: new samples at every evaluation
     specialise = true                       # optional: trace once where the scene allows
+    memory_limit = "2GiB"                   # optional: what a fit's traces may hold
+                                            #   (default: half the machine's memory)
     sampler = "auto"                        # optional: what draws the fit's samples
     target_spp = 256                        # optional: spp and seed of synthetic
     target_seed = 1                         #   targets (default: the fit's own)
@@ -59,7 +61,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import pathlib
+import re
 import tomllib
 from importlib import resources
 from typing import Any
@@ -150,7 +154,8 @@ class RenderSpec:
     """`[render]`: samples per pixel and seed (the same every render of a fit), the
     film's size, new samples per evaluation (`reseed`), the spp and seed of synthetic
     targets (None: the fit's own), whether to trace once where the scene allows
-    (`specialise`), and the sampler that draws the fit's samples.
+    (`specialise`), the sampler that draws the fit's samples, and the memory a fit's
+    traces may take (`memory_limit`, bytes; None: `default_memory_limit()`).
 
     `sampler` is a Mitsuba sampler plugin (`SAMPLERS`) that draws the fit's own camera
     and light samples in place of the scene's, which still renders targets with other
@@ -171,6 +176,7 @@ class RenderSpec:
     specialise: bool = True
     target_seed: int | None = None
     sampler: str = "auto"
+    memory_limit: int | None = None
 
     @property
     def own_samples(self) -> bool:
@@ -188,6 +194,34 @@ class RenderSpec:
 
 SAMPLERS = ("auto", "scene", "independent", "stratified", "multijitter", "orthogonal",
             "ldsampler")
+
+_UNITS = {"": 1, "B": 1, "KB": 10**3, "MB": 10**6, "GB": 10**9, "TB": 10**12,
+          "KIB": 2**10, "MIB": 2**20, "GIB": 2**30, "TIB": 2**40}
+
+
+def memory_size(value: Any) -> int | None:
+    """A size in bytes from a number of bytes or a string such as `"1.5GiB"` or
+    `"800MB"` (binary and decimal units); None where it is neither, or not positive."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        number, unit = float(value), ""
+    elif isinstance(value, str):
+        match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([A-Za-z]*)\s*", value)
+        if match is None:
+            return None
+        number, unit = float(match.group(1)), match.group(2).upper()
+    else:
+        return None
+    if unit not in _UNITS or not math.isfinite(number) or number * _UNITS[unit] < 1:
+        return None
+    return int(number * _UNITS[unit])
+
+
+def default_memory_limit() -> int:
+    """Half the machine's physical memory: what a fit's traces may take where its fit
+    file gives no `[render] memory_limit`."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -469,9 +503,16 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
     if sampler not in SAMPLERS:
         r.fail("render.sampler", f"expected one of {', '.join(SAMPLERS)}, got {sampler!r}"
                f"{did_you_mean(str(sampler), SAMPLERS)}")
+    memory_limit = None
+    if "memory_limit" in render_data:
+        memory_limit = memory_size(render_data["memory_limit"])
+        if memory_limit is None:
+            r.fail("render.memory_limit", f"expected a size such as \"2GiB\" or \"800MB\", "
+                   f"or a number of bytes, got {render_data['memory_limit']!r}")
     render = RenderSpec(
         specialise=specialise,
         sampler=sampler,
+        memory_limit=memory_limit,
         spp=r.integer(render_data.get("spp", 4), "render.spp", 1),
         seed=r.integer(render_data.get("seed", 0), "render.seed", 0),
         resolution=resolution,

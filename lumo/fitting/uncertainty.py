@@ -124,8 +124,7 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     if good:
         # The singular values and right vectors of the scaled columns, from their QR
         # factor's (p x p): those of `Js` itself, without its m x p left vectors.
-        Js = J[:, good] / norms[good]
-        _, s, vt = np.linalg.svd(np.linalg.qr(Js, mode="r"))
+        _, s, vt = np.linalg.svd(_r_factor(J, good, norms[good]))
         condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
         for k in np.flatnonzero(s < rcond * s[0]):
             weights = np.abs(vt[k])
@@ -135,8 +134,7 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
     method, groups, unit = "iid", 0, ""
     if keep:
-        Jk = J[:, keep]
-        inverse = np.linalg.inv(Jk.T @ Jk)
+        inverse = np.linalg.inv((J.T @ J)[np.ix_(keep, keep)])
         # The iid covariance is sigma^2 times this; correlations do not depend on sigma,
         # so that a noise-free fit (sigma = 0) still reports them.
         cov = inverse * sigma * sigma
@@ -145,7 +143,7 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
             index, count = _cluster_index(np.asarray(labels_))
             if count <= len(keep):
                 continue
-            sandwich = inverse @ _meat(Jk, r, index, count) @ inverse
+            sandwich = inverse @ _meat(J, keep, r, index, count) @ inverse
             if np.all(np.diag(sandwich) > 0):
                 cov, shape, method = sandwich, sandwich, "clustered"
                 groups, unit = count, name
@@ -174,12 +172,26 @@ def _cluster_index(labels: np.ndarray) -> tuple[np.ndarray, int]:
     return index, len(unique)
 
 
-def _meat(J: np.ndarray, r: np.ndarray, index: np.ndarray, groups: int) -> np.ndarray:
-    """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the `G = groups` clusters `g`
-    (`index`: each residual's, 0 to G - 1; the CR1 small-sample factor)."""
+# The rows of the Jacobian whose QR factor `_r_factor` takes at once.
+QR_ROWS = 1 << 18
+
+
+def _r_factor(J: np.ndarray, columns, norms) -> np.ndarray:
+    """The QR factor `R` of `J`'s `columns` divided by their `norms`, block by block of
+    `QR_ROWS` rows (the factor of the blocks' stacked factors is the whole one's), so
+    that no copy of the m x p columns is made."""
+    blocks = [np.linalg.qr(J[a:a + QR_ROWS][:, columns] / norms, mode="r")
+              for a in range(0, J.shape[0], QR_ROWS)]
+    return blocks[0] if len(blocks) == 1 else np.linalg.qr(np.vstack(blocks), mode="r")
+
+
+def _meat(J: np.ndarray, columns, r: np.ndarray, index: np.ndarray,
+          groups: int) -> np.ndarray:
+    """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the `G = groups` clusters `g` of `J`'s
+    `columns` (`index`: each residual's, 0 to G - 1; the CR1 small-sample factor)."""
     # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
     pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=groups)
-                      for j in range(J.shape[1])], axis=1)
+                      for j in columns], axis=1)
     return groups / (groups - 1) * pulls.T @ pulls
 
 

@@ -28,6 +28,7 @@ Python or traversing its derivative graph. A fit's sums
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 import weakref
@@ -59,45 +60,120 @@ __all__ = ["Component", "Renderer", "Traces", "own_sampler", "render_drawn_by"]
 class Traces:
     """The cached traces of a fit's scenes (`lumo.plugins.protocol.TraceOnce`), per
     scene, seed and spp, drawn by `sampler` (None: each scene's own); `seconds` is the
-    time spent tracing."""
+    time spent tracing.
+
+    `budget`: the bytes the cached traces may hold (None: no bound). The traces of the
+    scenes that fit in it are kept; any other is traced each time it is asked for and
+    dropped after (the last one asked for is held until the next, so that a render
+    that asks several times traces once).
+    """
 
     def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool],
-                 sampler: mi.Sampler | None = None, trees: Sequence[bool] | None = None):
+                 sampler: mi.Sampler | None = None, trees: Sequence[bool] | None = None,
+                 budget: int | None = None):
         self.scenes = scenes
         self.traceable = traceable
         self.sampler = sampler
         # Per scene, whether its tree of mirror and refracted rays is traced once too.
         self.trees = [False] * len(scenes) if trees is None else trees
+        self.budget = budget
         self._cache: dict[tuple[int, int, int], object] = {}
+        self._held = 0  # the bytes the cache holds
+        self._last: tuple | None = None  # (key, trace) of the last trace not cached
+        self._per_sample: float | None = None  # bytes per camera sample, once measured
         self.seconds = 0.0
+
+    def cached(self, i: int, seed: int, spp: int) -> bool:
+        """Whether scene `i`'s trace is kept (traced already, within the budget)."""
+        return (i, seed, spp) in self._cache
 
     def get(self, i: int, seed: int, spp: int):
         """Scene `i`'s trace for `seed` and `spp`, traced now if not yet: with every
-        other traceable scene not traced yet, evaluated together in one kernel."""
+        other traceable scene not traced yet whose trace fits in the budget, evaluated
+        together in one kernel."""
         key = (i, seed, spp)
-        if key not in self._cache:
-            start = time.perf_counter()
-            pending = {}
-            for j, scene in enumerate(self.scenes):
-                if (self.traceable[j] or j == i) and (j, seed, spp) not in self._cache:
-                    pending[j] = scene.integrator().schedule_trace(
-                        scene, scene.sensors()[0], seed, spp, self.sampler,
-                        tree=self.trees[j])
-            dr.eval()
-            for j, traced in pending.items():
-                self._cache[j, seed, spp] = self.scenes[j].integrator().finish_trace(
-                    self.scenes[j], traced)
-            self.seconds += time.perf_counter() - start
-        return self._cache[key]
+        if key in self._cache:
+            return self._cache[key]
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
+        start = time.perf_counter()
+        pending = [i] + [j for j in range(len(self.scenes)) if j != i and self.traceable[j]
+                         and (j, seed, spp) not in self._cache]
+        if self.budget is not None:  # as many as fit, by the bytes a sample takes
+            room, fits = self.budget - self._held, []
+            for j in pending:
+                size = self._samples(j, spp) * (self._per_sample or _TRACE_BYTES)
+                if size <= room:
+                    fits.append(j)
+                    room -= size
+            pending = fits if i in fits else [i]
+        scheduled = {j: self.scenes[j].integrator().schedule_trace(
+            self.scenes[j], self.scenes[j].sensors()[0], seed, spp, self.sampler,
+            tree=self.trees[j]) for j in pending}
+        self._last = None  # freed before the new ones are evaluated
+        dr.eval()
+        for j, traced in scheduled.items():
+            traced = self.scenes[j].integrator().finish_trace(self.scenes[j], traced)
+            size = trace_bytes(traced)
+            self._per_sample = max(self._per_sample or 0.0,
+                                   size / max(dr.width(traced.valid), 1))
+            if self.budget is None or self._held + size <= self.budget:
+                self._cache[j, seed, spp] = traced
+                self._held += size
+            elif j == i:
+                self._last = (key, traced)
+        self.seconds += time.perf_counter() - start
+        return self._cache[key] if key in self._cache else self._last[1]
+
+    def _samples(self, i: int, spp: int) -> int:
+        """The camera samples of scene `i`'s trace at `spp` (its film and border)."""
+        film = self.scenes[i].sensors()[0].film()
+        size = film.crop_size()
+        if film.sample_border():
+            size += 2 * film.rfilter().border_size()
+        return int(size[0]) * int(size[1]) * spp
 
     def forget(self, seed: int) -> None:
         """Forget the traces of `seed`."""
         for key in [k for k in self._cache if k[1] == seed]:
-            del self._cache[key]
+            self._held -= trace_bytes(self._cache.pop(key))
+        if self._last is not None and self._last[0][1] == seed:
+            self._last = None
 
     def clear(self) -> None:
         """Forget every trace: the next `get` traces again."""
         self._cache.clear()
+        self._held, self._last = 0, None
+
+
+# The bytes a camera sample's trace is taken to hold until one is measured: above what
+# lumo's BSDFs keep under a few lights (52 measured under one, 28 more per light).
+_TRACE_BYTES = 256
+
+
+def trace_bytes(traced) -> int:
+    """The bytes of the arrays a trace holds (each array once; literals and arrays of
+    one entry, which stand for every sample, count nothing)."""
+    seen: set[int] = set()
+
+    def size(value) -> int:
+        if isinstance(value, list | tuple):
+            return sum(size(v) for v in value)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return sum(size(getattr(value, f.name)) for f in dataclasses.fields(value))
+        struct = getattr(type(value), "DRJIT_STRUCT", None)
+        if struct is not None:
+            return sum(size(getattr(value, name)) for name in struct)
+        if not dr.is_array_v(value):
+            return 0
+        if dr.depth_v(value) > 1:
+            return sum(size(value[k]) for k in range(len(value)))
+        if value.index in seen or dr.width(value) <= 1 or value.state == dr.VarState.Literal:
+            return 0
+        seen.add(value.index)
+        return dr.width(value) * dr.itemsize_v(value)
+
+    return size(tuple(traced))
 
 
 class Renderer:
@@ -117,6 +193,9 @@ class Renderer:
             takes the scene's own. `sampler_name` is the one that draws them.
         reseed: draw new samples for every new parameter vector instead (the seed
             goes up by one each time, as an opaque value, so nothing recompiles).
+        memory_limit: bytes (None: no bound); the traces kept take half of it at most
+            (`Traces`), the rest is for the pass that shades one and for a trace made
+            again each time it is needed.
         specialise: trace what no fitted parameter moves once and reuse it (see the
             module's docstring; a scene that does not allow it is rendered in full).
         freeze: record a traced-once scene's Jacobian pass (`dr.freeze`) and replay
@@ -129,7 +208,7 @@ class Renderer:
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
                  spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
                  reseed: bool = False, specialise: bool = True, freeze: bool = True,
-                 sampler: str | None = None, source=None):
+                 sampler: str | None = None, source=None, memory_limit: int | None = None):
         scenes = [scenes] if isinstance(scenes, mi.Scene | str | os.PathLike) else scenes
         self.scenes = [load_scene(s) if isinstance(s, str | os.PathLike) else s
                        for s in scenes]
@@ -173,7 +252,8 @@ class Renderer:
         self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
         self.traces = Traces(self.scenes, self.traceable, self.sampler,
                              [t and fixed_tree(s, self.keys, p) for t, s, p in
-                              zip(self.traceable, self.scenes, self.params, strict=True)])
+                              zip(self.traceable, self.scenes, self.params, strict=True)],
+                             budget=None if memory_limit is None else memory_limit // 2)
         # Passes through the integrator, per target: a primal render, a reverse pass, or
         # a forward pass that gives the image and every tangent at once; shading cached
         # hits counts as one too.
@@ -218,6 +298,12 @@ class Renderer:
     def trace_seconds(self) -> float:
         """The time spent tracing once."""
         return self.traces.seconds
+
+    def kept(self, i: int) -> bool:
+        """Whether the renderer keeps scene `i`'s trace for the current seed and spp
+        (traced, within `memory_limit`; else it traces it again each time it is asked
+        for)."""
+        return self.traces.cached(i, self.seed, self.spp)
 
     def traced(self, i: int):
         """The cached trace of scene `i` for the current seed and spp (traced now if

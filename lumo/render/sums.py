@@ -27,11 +27,13 @@ class _Group:
     scale: list  # the residual's weight per pixel (Float64, one array per channel)
     target: list  # the targets times their weight, likewise
     index: object  # the camera samples of the pixels kept (UInt32), or None: all
-    fields: tuple  # the joined trace as the pass's input (`ResidualSums._inputs`)
+    fields: tuple | None  # the joined trace as the pass's input (`ResidualSums._inputs`);
+    # None: the renderer's trace of the group's one target, asked for at each call
     direct: bool  # whether shading calls one BSDF directly
     owner: object  # `() ->` the values the pass reads of what holds the BSDFs
-    passed: dict  # capacities -> the frozen pass, or the pass itself where it cannot
-    # be recorded (`ResidualSums._pass`)
+    make: object  # `capacities ->` the group's pass (`ResidualSums._pass`)
+    passed: dict = dataclasses.field(default_factory=dict)  # capacities -> the frozen
+    # pass, or the pass itself where it cannot be recorded
 
 
 class ResidualSums:
@@ -58,6 +60,7 @@ class ResidualSums:
         # Whether a pass shades only the samples of the pixels some weight keeps (see
         # below), so that a subset of the pixels costs less.
         self.selective = True
+        self._direct: dict[int, object] = {}  # group's first scene -> its BSDF called directly
         data = []
         for scenes in _shading_groups(renderer):
             integrator = renderer.scenes[scenes[0]].integrator()
@@ -91,15 +94,22 @@ class ResidualSums:
                 dr.eval(index)
             else:
                 index = None
+            fields = self._inputs(traced)
+            if not renderer.kept(scenes[0]):
+                # A trace the renderer does not keep (`memory_limit`): its pass asks for
+                # it again at each call; or, for a subset of its pixels, keeps those.
+                if index is None:
+                    fields = None
+                else:
+                    fields = self._inputs(integrator.select(traced, index))
+                    dr.eval(fields)
+                    index = None
             data.append((scenes, [aligned(weight[:, c]) for c in range(3)],
-                         [aligned(target[:, c]) for c in range(3)], index,
-                         self._inputs(traced), isinstance(traced.shader, mi.BSDF)))
-        owners = [self._owner(scenes[0]) for scenes, *_ in data]
-        # Per group, its frozen pass for each capacities of its tree (None: none).
-        passes = [{} for _ in data]
-        self._groups = [_Group(scenes, scale, target, index, fields, direct, owner, passed)
-                       for (scenes, scale, target, index, fields, direct), owner, passed
-                       in zip(data, owners, passes, strict=True)]
+                         [aligned(target[:, c]) for c in range(3)], index, fields,
+                         isinstance(traced.shader, mi.BSDF), self._owner(scenes[0], traced),
+                         self._pass_of(scenes[0], traced)))
+            del traced, traces
+        self._groups = [_Group(*entry) for entry in data]
         self._upper = np.triu_indices(renderer.size)
 
     @property
@@ -130,29 +140,36 @@ class ResidualSums:
             at = mi.Vector2i(dr.floor(traced.pos)) - mi.Vector2i(film.crop_offset())
             return bool(dr.all((at.x == expected.x) & (at.y == expected.y)))
 
-    def _pass(self, i: int, capacities=None):
-        """The frozen pass of the group whose first scene is `i` (it is shaded with
-        that scene's integrator and BSDF): `(rows, counts)`, `counts` those of a tree
-        traced anew in buffers of `capacities` (`lumo_whitted.shade_within`)."""
-        renderer = weakref.ref(self.renderer)
-        traced, width = type(self.renderer.traced(i)), self.width
+    def _pass_of(self, i: int, traced):
+        """`capacities ->` the frozen pass of the group whose first scene is `i` (it is
+        shaded with that scene's integrator and BSDF, `traced`'s): `(rows, counts)`,
+        `counts` those of a tree traced anew in buffers of `capacities`
+        (`lumo_whitted.shade_within`)."""
+        renderer, this = weakref.ref(self.renderer), weakref.ref(self)
+        kind, width = type(traced), self.width
+        # Not a variable of the pass's closure, which a frozen function would traverse
+        # as an input (and the BSDF's fitted values, which the pass replaces, with it).
+        self._direct[i] = traced.shader if isinstance(traced.shader, mi.BSDF) else None
 
-        def sums(values, fields, owner, scale, target, index):
-            scene = renderer().scenes[i]
-            leaves = renderer().values.attach(values, i)
-            with dr.resume_grad():
-                cached = traced.unpacked(fields)
-                if cached.shader is None:  # the BSDF called directly (`_inputs`)
-                    cached = cached._replace(shader=renderer().traced(i).shader)
-                if index is not None:  # the samples of the pixels kept
-                    cached = scene.integrator().select(cached, index)
-                L, counts = scene.integrator().shade_within(scene, cached, capacities)
-                grads = tangents(L, leaves)
-            with dr.suspend_grad():
-                return _normal_sums(dr.detach(L), grads, cached.weight, cached.spp,
-                                    scale, target, width), counts
+        def make(capacities):
+            def sums(values, fields, owner, scale, target, index):
+                scene = renderer().scenes[i]
+                leaves = renderer().values.attach(values, i)
+                with dr.resume_grad():
+                    cached = kind.unpacked(fields)
+                    if cached.shader is None:  # the BSDF called directly (`_inputs`)
+                        cached = cached._replace(shader=this()._direct[i])
+                    if index is not None:  # the samples of the pixels kept
+                        cached = scene.integrator().select(cached, index)
+                    L, counts = scene.integrator().shade_within(scene, cached, capacities)
+                    grads = tangents(L, leaves)
+                with dr.suspend_grad():
+                    return _normal_sums(dr.detach(L), grads, cached.weight, cached.spp,
+                                        scale, target, width), counts
 
-        return dr.freeze(sums)
+            return dr.freeze(sums)
+
+        return make
 
     @staticmethod
     def _inputs(traced) -> tuple:
@@ -164,12 +181,12 @@ class ResidualSums:
             traced = traced._replace(shader=None, bsdf=None)
         return traced.packed()
 
-    def _owner(self, i: int):
+    def _owner(self, i: int, traced):
         """`() ->` what holds scene `i`'s BSDF parameters that are not fitted, an input
         of its pass so that they are read at each call, not baked in: the values of the
-        BSDF called directly (the BSDF itself is no input, `_inputs`, and the pass
-        replaces its fitted values), else the scene."""
-        shader = self.renderer.traced(i).shader
+        BSDF called directly (`traced`'s; the BSDF itself is no input, `_inputs`, and
+        the pass replaces its fitted values), else the scene."""
+        shader = traced.shader
         if not isinstance(shader, mi.BSDF):
             renderer = weakref.ref(self.renderer)
             return lambda: renderer().scenes[i]
@@ -200,12 +217,13 @@ class ResidualSums:
         total = 0.0
         for group in self._groups:
             first = group.scenes[0]
-            inputs = (values, group.fields, group.owner(), group.scale, group.target,
-                      group.index)
+            fields = group.fields if group.fields is not None else \
+                self._inputs(r.traced(first))
+            inputs = (values, fields, group.owner(), group.scale, group.target, group.index)
             while True:
                 capacities = r.capacities(first)
                 if capacities not in group.passed:
-                    group.passed[capacities] = self._pass(first, capacities)
+                    group.passed[capacities] = group.make(capacities)
                 try:
                     rows, counts = frozen_call(group.passed[capacities], *inputs,
                                                keep=r.values.replaced(first))
@@ -247,8 +265,9 @@ JOINED_SAMPLES = 1 << 20
 def _shading_groups(renderer: Renderer) -> list[list[int]]:
     """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
     directly, with the same type and parameter values, under the same integrator,
-    without filtered shadow rays or a tree of mirror and refracted rays, and
-    their samples are at most `JOINED_SAMPLES`; else each alone."""
+    without filtered shadow rays or a tree of mirror and refracted rays, the renderer
+    keeps their traces, and their samples are at most `JOINED_SAMPLES`; else each
+    alone."""
     def shading(i):
         traced = renderer.traced(i)
         if (not isinstance(traced.shader, mi.BSDF) or traced.filters[0]
@@ -260,7 +279,8 @@ def _shading_groups(renderer: Renderer) -> list[list[int]]:
                 str(renderer.scenes[i].integrator()), values)
 
     count = len(renderer.scenes)
-    if sum(dr.width(renderer.traced(i).valid) for i in range(count)) > JOINED_SAMPLES:
+    if not all(renderer.kept(i) for i in range(count)) or sum(
+            dr.width(renderer.traced(i).valid) for i in range(count)) > JOINED_SAMPLES:
         return [[i] for i in range(count)]
     first = shading(0)
     if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):

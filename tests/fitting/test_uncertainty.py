@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 import lumo
+from lumo.fitting import uncertainty
 from lumo.fitting.problem import Problem
 from lumo.fitting.uncertainty import covariance
 
@@ -166,10 +167,11 @@ def test_n_is_unidentifiable_when_ks_is_consistent_with_zero(root):
     assert _consistent_with_zero(problem, x, far) == {}
 
 
-def test_clusters_in_order_or_not_give_the_same_sandwich():
+def test_clusters_in_order_or_not_give_the_same_sandwich(monkeypatch):
     """Labels in order (a pixel's channels, a target's pixels) are numbered by their
     runs, others by sorting: the same clusters either way; and the singular values
-    come from the columns' QR factor: the same as the SVD of the columns."""
+    come from the columns' QR factor, whole or block by block: the same as the SVD of
+    the columns."""
     rng = np.random.default_rng(5)
     A = rng.normal(size=(90, 3))
     r = rng.normal(size=90)
@@ -182,3 +184,7 @@ def test_clusters_in_order_or_not_give_the_same_sandwich():
     scaled = A / np.linalg.norm(A, axis=0)
     s = np.linalg.svd(scaled, compute_uv=False)
     assert u.condition == pytest.approx(s[0] / s[-1], rel=1e-12)
+    monkeypatch.setattr(uncertainty, "QR_ROWS", 16)  # six blocks, the last of 10 rows
+    blocked = covariance(A, r, ["a", "b", "c"], clusters={"pixels": runs})
+    assert blocked.condition == pytest.approx(s[0] / s[-1], rel=1e-12)
+    np.testing.assert_allclose(blocked.standard_errors, u.standard_errors, rtol=1e-12)
