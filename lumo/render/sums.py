@@ -97,13 +97,14 @@ class ResidualSums:
             fields = self._inputs(traced)
             if not renderer.kept(scenes[0]):
                 # A trace the renderer does not keep (`memory_limit`): its pass asks for
-                # it again at each call; or, for a subset of its pixels, keeps those.
-                if index is None:
-                    fields = None
-                else:
+                # it again at each call; or, for a quarter of its pixels or fewer (a
+                # coarse step's), keeps theirs.
+                if index is not None and 4 * len(kept) <= len(weight):
                     fields = self._inputs(integrator.select(traced, index))
                     dr.eval(fields)
                     index = None
+                else:
+                    fields = None
             data.append((scenes, [aligned(weight[:, c]) for c in range(3)],
                          [aligned(target[:, c]) for c in range(3)], index, fields,
                          isinstance(traced.shader, mi.BSDF), self._owner(scenes[0], traced),
