@@ -179,7 +179,8 @@ class Traced(NamedTuple):
     shader: object  # what `shade` calls at the first hits: one BSDF, or the pointers
     valid: mi.Bool
     emitted: mi.Spectrum
-    lights: list  # per emitter that lights some sample: (wo, ok, radiance, crossings)
+    lights: list  # per emitter that lights some sample: (wo, ok, radiance, crossings,
+    # its index in the scene's emitters)
     weight: mi.Spectrum
     pos: mi.Vector2f
     wavelengths: object
@@ -188,6 +189,7 @@ class Traced(NamedTuple):
     filters: tuple  # (filtered, tested): filtered shadow rays, shadow rays at all
     read: tuple | None  # the fields of `si` kept, the rest zeros; or None: all
     tree: tuple | None = None  # the levels of the mirror and refracted rays, traced once
+    intensities: tuple = ()  # (index, name): emitters traced at 1 of their parameter name
 
     def packed(self) -> tuple:
         """The trace as a frozen pass's input: of an interaction kept in part, only the

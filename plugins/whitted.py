@@ -67,6 +67,10 @@ from lumo.plugins.protocol import Traced, interaction_fields, kept_interaction, 
 from lumo.plugins.scene import occluders, scene_bsdfs, scene_flags
 
 _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
+# The emitters whose radiance is one parameter times what it is at 1, by class name, and
+# that parameter (`mi.traverse` names): a fit of it traces them once (`schedule_trace`).
+SCALED = {"PointLight": "intensity.value", "SpotLight": "intensity.value",
+          "DirectionalEmitter": "irradiance.value"}
 
 
 def _concat(*arrays):
@@ -88,6 +92,8 @@ def _concat(*arrays):
 
 
 class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
+    SCALED = SCALED
+
     def __init__(self, props: mi.Properties):
         super().__init__(props)
         if self.max_depth == 0xFFFFFFFF:
@@ -148,15 +154,16 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def _lights(self, scene, si, bsdf, next_2d, active, filters):
         """Per emitter, what the light brings to `si` before the BSDF: `(wo, ok,
-        radiance, crossings)`, the direction to it in the local frame, whether it is
-        lit (and not blocked by an opaque surface), its radiance, and the transmissive
-        surfaces the shadow ray crosses (`_crossings`; None without filtered shadows).
+        radiance, crossings, index)`, the direction to it in the local frame, whether it
+        is lit (and not blocked by an opaque surface), its radiance, the transmissive
+        surfaces the shadow ray crosses (`_crossings`; None without filtered shadows)
+        and the emitter's place in `scene.emitters()`.
         `filters` is `(filtered, tested)` from `_rays`. None of it depends on a BSDF
         parameter: the shadow factor through the crossings is `_factor`'s."""
         filtered, tested = filters
         lit = active & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
         lights = []
-        for emitter in scene.emitters():
+        for index, emitter in enumerate(scene.emitters()):
             ds, radiance = emitter.sample_direction(si, next_2d(lit), lit)
             ok = lit & (ds.pdf > 0)
             crossings = None
@@ -164,17 +171,20 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                 crossings = self._crossings(scene, si, ds.p, ok)
             elif tested:
                 ok &= ~scene.ray_test(si.spawn_ray_to(ds.p), ok)
-            lights.append((si.to_local(ds.d), ok, radiance, crossings))
+            lights.append((si.to_local(ds.d), ok, radiance, crossings, index))
         return lights
 
-    def _shade(self, si, bsdf, lights, active):
-        """`I_a K_a + sum_i S_i I_i f(V, L_i) |N.L_i|` from the lights of `_lights`."""
+    def _shade(self, si, bsdf, lights, active, scales=None):
+        """`I_a K_a + sum_i S_i I_i f(V, L_i) |N.L_i|` from the lights of `_lights`, the
+        radiance of the emitters in `scales` (index -> factor) times its factor."""
         L = mi.Spectrum(0.0)
         if self._ambient_on:
             k_a = bsdf.eval_attribute_3("ka", si, active)
             L += dr.select(active, self.ambient * k_a, 0.0)
         ctx = mi.BSDFContext()
-        for wo, ok, radiance, crossings in lights:
+        for wo, ok, radiance, crossings, index in lights:
+            if scales and index in scales:
+                radiance = radiance * scales[index]
             if crossings is not None:
                 radiance = radiance * self._factor(crossings)
             f = bsdf.eval(ctx, si, wo, ok)
@@ -182,7 +192,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return L
 
     # ------------------------------------------------------------- trace once, shade
-    def schedule_trace(self, scene, sensor, seed, spp, sampler=None, tree=False):
+    def schedule_trace(self, scene, sensor, seed, spp, sampler=None, tree=False,
+                       scaled=()):
         """What no BSDF parameter moves, traced once for the camera samples of `seed`:
         the first hits, what the emitters bring to them (directions, radiance, the
         shadow rays' blockers and the surfaces they cross) and the emitters seen
@@ -190,9 +201,12 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         bends them), their whole tree traced now (`_Level`); else the sampler's draws
         for the tree's levels (`_draws`), for `shade` to trace it every time. The same
         sampler draws, in the same order, as `sample`, so `shade` gives the image
-        `mi.render` gives. Scheduled (`dr.schedule`), not evaluated: the traces of
-        several scenes evaluated together (one `dr.eval()`) are one kernel; then
-        `finish_trace` each."""
+        `mi.render` gives. `scaled`: `(index, name)` of the emitters whose radiance is
+        its parameter `name` times what it is at 1 (a point, spot or directional light's
+        intensity, `SCALED`), which the scene holds at 1 for this trace: `shade`
+        multiplies their light by the value they hold then. Scheduled (`dr.schedule`),
+        not evaluated: the traces of several scenes evaluated together (one
+        `dr.eval()`) are one kernel; then `finish_trace` each."""
         with dr.suspend_grad():
             sampler, spp = seeded(sensor, seed, spp, sampler)
             sensor.film().prepare(self.aov_names())
@@ -221,7 +235,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             traced = Traced(si=kept, bsdf=bsdf, shader=bsdf, valid=valid, emitted=emitted,
                             lights=lights, weight=weight, pos=pos,
                             wavelengths=ray.wavelengths, spp=spp, draws=draws,
-                            filters=filters, read=read, tree=levels)
+                            filters=filters, read=read, tree=levels,
+                            intensities=tuple(scaled))
             dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos, levels, draws)
         return traced
 
@@ -253,15 +268,19 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         right only where no count exceeds its capacity and the last is 0). Without
         `capacities`, or without a tree traced anew, `counts` is None."""
         L = traced.emitted
+        scales = {index: mi.traverse(scene.emitters()[index])[name]
+                  for index, name in traced.intensities}
         if self.max_depth >= 2:  # the local terms, as in `sample`
-            L = L + self._shade(traced.si, traced.shader, traced.lights, traced.valid)
+            L = L + self._shade(traced.si, traced.shader, traced.lights, traced.valid,
+                                scales)
         counts = None
         if traced.tree is not None:
-            L += self._sum_tree(self._cached_levels(traced))
+            L += self._sum_tree(self._cached_levels(traced, scales))
         elif traced.draws is not None:
             dr.schedule(L)
             levels, counts = self._tree(scene, traced.draws, traced.si, traced.shader,
-                                        traced.valid, traced.filters, capacities=capacities)
+                                        traced.valid, traced.filters, capacities=capacities,
+                                        scales=scales)
             L += self._sum_tree(levels)
         return L, counts
 
@@ -420,7 +439,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return tuple(sampler.next_2d() for _ in range(max(self.max_depth - 2, 0)))
 
     def _tree(self, scene, draws, si, bsdf, active, filters, cached=False,
-              capacities=None):
+              capacities=None, scales=None):
         """The levels of the tree of delta rays below the hits `si`, breadth first, and
         with `capacities` their counts (`shade_within`; else None).
 
@@ -428,7 +447,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         local terms' radiance; or, `cached`, a `_Level`: the links without the weights
         and, in place of the radiance, what gives it at any BSDF parameters that bend
         no ray (the hits, their emitted radiance and their lights), all children of
-        weight 0 traced too. `draws`: `_draws`'.
+        weight 0 traced too. `draws`: `_draws`'; `scales`: `_shade`'s.
         """
         index = dr.arange(mi.UInt32, dr.width(si.p))
         levels, counts = [], []
@@ -464,7 +483,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             else:
                 local = emitted
                 if shade:
-                    local += self._shade(si, bsdf, lights, si.is_valid())
+                    local += self._shade(si, bsdf, lights, si.is_valid(), scales)
                 # Computed in the next level's compaction launch, all channels together.
                 dr.schedule(local)
                 levels.append((link, local))
@@ -481,10 +500,10 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             dr.scatter_add(count, mi.UInt32(1), mi.UInt32(0), on & (bs.pdf > 0))
         return count
 
-    def _cached_levels(self, traced):
+    def _cached_levels(self, traced, scales=None):
         """`(link, local)` per level of `traced`'s cached tree (`_Level`), at the BSDFs'
         current parameters: the children's weights at their parents, the local terms
-        at the level's hits."""
+        at the level's hits (`scales`: `_shade`'s)."""
         parents = [(traced.si, traced.shader, traced.valid)]
         parents += [(level.si, level.bsdf, level.valid) for level in traced.tree[:-1]]
         levels = []
@@ -494,7 +513,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                     for weight, (keep, position) in zip(weights, level.link, strict=True)]
             local = level.emitted
             if level.lights is not None:
-                local = local + self._shade(level.si, level.bsdf, level.lights, level.valid)
+                local = local + self._shade(level.si, level.bsdf, level.lights, level.valid,
+                                            scales)
             levels.append((link, local))
         return levels
 
@@ -592,7 +612,9 @@ def _per_sample(traces, leaf):
     lights = []
     for k in range(max(len(t.lights) for t in traces)):
         parts = [t.lights[k][:3] if k < len(t.lights) else unlit for t in traces]
-        lights.append(tuple(tree(list(p)) for p in zip(*parts, strict=True)) + (None,))
+        # The emitter's place: the same key scales it in every scene.
+        index = next(t.lights[k][4] for t in traces if k < len(t.lights))
+        lights.append(tuple(tree(list(p)) for p in zip(*parts, strict=True)) + (None, index))
     return traces[0]._replace(lights=lights, **{
         name: tree([getattr(t, name) for t in traces]) for name in _PER_SAMPLE})
 

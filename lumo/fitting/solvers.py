@@ -293,7 +293,11 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
         codes, lo, hi: the packing's transforms (`lumo.fitting.params.Packing.arrays`).
 
     Returns:
-        The last accepted `u`, the status name, and the number of steps.
+        The last accepted `u`, the status name, and the number of steps. The solve
+        also ends, `successful`, where the residuals and Jacobian at a new point are
+        those of the last point evaluated, bit for bit: the renders resolve no change
+        there, and the solver's ratio test rejects every step it could take
+        (`lumo.fitting.diagnosis` checks the Gauss-Newton step from the end).
     """
     steps = prepare(method, rtol, atol, len(u0))
     codes = np.asarray(codes, dtype=np.int64)
@@ -301,10 +305,20 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
     u = np.asarray(u0, dtype=np.float64)
     successful = next(code for code, name in steps.results.items() if name == "successful")
     count = 0
+    last = None  # the last point evaluated, and its residuals
     with _float64():
         leaves, x, done, result = _host(steps.init(u, codes, lo, hi))
         while not bool(done) and int(result) == successful and count < max_steps:
-            r, J = reduced(np.asarray(x, dtype=np.float64))
+            x = np.asarray(x, dtype=np.float64)
+            r, J = reduced(x)
+            if last is not None and not np.array_equal(x, last[0]) and \
+                    np.array_equal(r, last[1]) and np.array_equal(J, last[2]):
+                # The renders show no change between two points: the solver's steps are
+                # below what they resolve, and no step can be judged any more. It ends
+                # at its last accepted point.
+                done = True
+                break
+            last = (x, r, J)
             u, leaves, x, done, result = _host(steps.step(u, leaves, r, J, x, codes, lo, hi))
             count += 1
     status = steps.results.get(int(result), "unknown")

@@ -108,29 +108,44 @@ def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
     return None
 
 
+def scaled_light(scene: mi.Scene, key: str) -> tuple[int, str] | None:
+    """`(index, name)` where `key` is the parameter `name` that scales the radiance of
+    the emitter `scene.emitters()[index]` (a point or spot light's intensity, a
+    directional light's irradiance: `lumo_whitted`'s `SCALED`), else None."""
+    scaled = getattr(scene.integrator(), "SCALED", {})
+    emitter_id, _, name = key.partition(".")
+    for index, emitter in enumerate(scene.emitters()):
+        if emitter.id() == emitter_id and scaled.get(_kind(emitter)) == name:
+            return index, name
+    return None
+
+
 def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     """Why a fit of `fitted_keys` cannot trace `scene` once and shade the cached hits
     at every step, or None if it can: the integrator must split trace from shade
     (`lumo_whitted`, which then traces the mirror and refracted rays anew each time),
-    and every fitted key must belong to a BSDF. `params`: the scene's `mi.traverse`,
-    where the caller has it."""
+    and every fitted key must belong to a BSDF or scale a light (`scaled_light`).
+    `params`: the scene's `mi.traverse`, where the caller has it."""
     integrator = scene.integrator()
     if not isinstance(integrator, TraceOnce):
         return f"the integrator {_kind(integrator)} cannot split trace from shade"
     params = mi.traverse(scene) if params is None else params
     for key in fitted_keys:
-        if key in params and fitted_bsdf(scene, params, key) is None:
+        if (key in params and fitted_bsdf(scene, params, key) is None
+                and scaled_light(scene, key) is None):
             return f"'{key}' is not a BSDF's parameter: it can move rays or lights"
     return None
 
 
 def fixed_tree(scene: mi.Scene, fitted_keys, params) -> bool:
-    """Whether no fitted key (each a BSDF's, `trace_once`) can move a mirror or
-    refracted ray (`lumo.plugins.protocol.bends`): a fit then traces their tree once.
-    `params`: the scene's `mi.traverse`."""
+    """Whether no fitted key (each a BSDF's or a light's intensity, `trace_once`) can
+    move a mirror or refracted ray (`lumo.plugins.protocol.bends`): a fit then traces
+    their tree once. `params`: the scene's `mi.traverse`."""
     for key in fitted_keys:
         bsdf = fitted_bsdf(scene, params, key)
         if bsdf is None:
+            if scaled_light(scene, key) is not None:
+                continue  # a light's intensity moves no ray
             return False
         # The property: the key's last part, or, for a texture's value, its second.
         name = key.rsplit(".", 1)[-1] if params.properties[key][2] is bsdf else \

@@ -41,7 +41,7 @@ import numpy as np
 from lumo.errors import SceneError
 from lumo.plugins.protocol import TraceOnce, seeded
 from lumo.plugins.scene import local_only
-from lumo.render.analysis import fitted_bsdf, fixed_tree, trace_once
+from lumo.render.analysis import fitted_bsdf, fixed_tree, scaled_light, trace_once
 from lumo.render.arrays import frozen_call, new_scope
 from lumo.render.film import (
     develop,
@@ -70,12 +70,15 @@ class Traces:
 
     def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool],
                  sampler: mi.Sampler | None = None, trees: Sequence[bool] | None = None,
-                 budget: int | None = None):
+                 budget: int | None = None, scaled: Sequence[dict] | None = None):
         self.scenes = scenes
         self.traceable = traceable
         self.sampler = sampler
-        # Per scene, whether its tree of mirror and refracted rays is traced once too.
+        # Per scene, whether its tree of mirror and refracted rays is traced once too,
+        # and the fitted keys that scale a light, `{key: (index, name)}`
+        # (`lumo.render.analysis.scaled_light`), which a trace holds at 1.
         self.trees = [False] * len(scenes) if trees is None else trees
+        self.scaled = [{} for _ in scenes] if scaled is None else scaled
         self.budget = budget
         self._cache: dict[tuple[int, int, int], object] = {}
         self._held = 0  # the bytes the cache holds
@@ -107,11 +110,14 @@ class Traces:
                     fits.append(j)
                     room -= size
             pending = fits if i in fits else [i]
+        held = {j: _at_one(self.scenes[j], self.scaled[j]) for j in pending}
         scheduled = {j: self.scenes[j].integrator().schedule_trace(
             self.scenes[j], self.scenes[j].sensors()[0], seed, spp, self.sampler,
-            tree=self.trees[j]) for j in pending}
+            tree=self.trees[j], scaled=tuple(self.scaled[j].values())) for j in pending}
         self._last = None  # freed before the new ones are evaluated
         dr.eval()
+        for j, values in held.items():  # the lights' own values back
+            _at_one(self.scenes[j], self.scaled[j], values)
         for j, traced in scheduled.items():
             traced = self.scenes[j].integrator().finish_trace(self.scenes[j], traced)
             size = trace_bytes(traced)
@@ -144,6 +150,19 @@ class Traces:
         """Forget every trace: the next `get` traces again."""
         self._cache.clear()
         self._held, self._last = 0, None
+
+
+def _at_one(scene: mi.Scene, scaled: dict, values: dict | None = None) -> dict:
+    """Set the keys `scaled` (`Traces.scaled`) of `scene` to 1 (or to `values`), and
+    return what they held."""
+    if not scaled:
+        return {}
+    params = mi.traverse(scene)
+    held = {key: type(params[key])(params[key]) for key in scaled}
+    for key in scaled:
+        params[key] = values[key] if values is not None else type(params[key])(1.0)
+    params.update()
+    return held
 
 
 # The bytes a camera sample's trace is taken to hold until one is measured: above what
@@ -253,7 +272,10 @@ class Renderer:
         self.traces = Traces(self.scenes, self.traceable, self.sampler,
                              [t and fixed_tree(s, self.keys, p) for t, s, p in
                               zip(self.traceable, self.scenes, self.params, strict=True)],
-                             budget=None if memory_limit is None else memory_limit // 2)
+                             budget=None if memory_limit is None else memory_limit // 2,
+                             scaled=[{key: scaled_light(s, key) for key in self.keys
+                                      if scaled_light(s, key) is not None}
+                                     for s in self.scenes])
         # Passes through the integrator, per target: a primal render, a reverse pass, or
         # a forward pass that gives the image and every tangent at once; shading cached
         # hits counts as one too.
@@ -347,7 +369,8 @@ class Renderer:
         (`keys`, default the renderer's) belongs to: the only pixels they move. None
         unless every scene is traced once and its pixels depend on their first hits
         alone (`lumo.plugins.scene.local_only`)."""
-        if not all(self.traceable) or not all(local_only(s) for s in self.scenes):
+        if (not all(self.traceable) or not all(local_only(s) for s in self.scenes)
+                or any(self.traces.scaled)):  # a light's intensity moves every pixel it lights
             return None
         masks = []
         for i, (scene, params) in enumerate(zip(self.scenes, self.params, strict=True)):

@@ -11,6 +11,7 @@ import pytest
 
 import lumo
 from lumo.plugins.scene import occluders
+from lumo.render.analysis import trace_once
 from lumo.render.renderer import Renderer
 
 
@@ -40,6 +41,13 @@ CASES = {
                             {"resolution": 24, "lobe": "mirror", "normalization": "energy"}),
     "cook-torrance": ("cooktorrance_sphere", [{}], ["mat.ks", "mat.roughness", "mat.eta"],
                       {"resolution": 24}),
+    # A light's intensity scales its light: traced at 1, shaded times the value.
+    "point light's intensity": ("phong_sphere", [{"light_x": 2}, {"light_x": -3}],
+                                ["light.intensity.value", "mat.ks"], {"resolution": 24}),
+    "directional light's irradiance": ("photometric_phong", [{}],
+                                       ["light.irradiance.value", "mat.ks", "mat.n"],
+                                       {"width": 24, "height": 24, "half_width": 12.0,
+                                        "radius": 10.0, "ks": 0.3}),
 }
 
 
@@ -99,10 +107,12 @@ def test_teapot_with_self_shadowing(root):
 
 
 def test_what_cannot_be_traced_once_is_rendered_in_full(root, phong_scene_path):
-    # A light's key moves the light; new samples every evaluation change the trace;
-    # Mitsuba's own integrators do not split tracing from shading.
+    # A light's position moves its light (its intensity only scales it); new samples
+    # every evaluation change the trace; Mitsuba's own integrators do not split
+    # tracing from shading.
     phong = lumo.load_scene(phong_scene_path, {"resolution": 8})
-    assert Renderer([phong], ["light.intensity.value"]).traceable == [False]
+    assert trace_once(phong, ["light.position"]) is not None
+    assert Renderer([phong], ["light.intensity.value"]).traceable == [True]
     assert Renderer([phong], ["mat.ks"], reseed=True).traceable == [False]
     assert Renderer([phong], ["mat.ks"]).traceable == [True]
     prb = mi.load_dict({"type": "scene", "integrator": {"type": "prb"},
