@@ -199,9 +199,7 @@ def _stalled(problem: Problem, x, uncertainty) -> str | None:
     if not excess.max() > STALLED_AFTER:
         return None
     labels = problem.labels
-    step = -np.linalg.lstsq(gram, g, rcond=None)[0]
-    lo, hi = problem.packing.bounds().T
-    step = np.clip(x + step, lo, hi) - x
+    step, _ = problem.gauss_newton_step(x, g, gram)
     if not any(se is not None and abs(d) > se
                for d, se in zip(step, uncertainty.standard_errors, strict=True)):
         return None

@@ -183,16 +183,39 @@ class Problem:
         self.renderer.renders = renders
         return min(times)
 
-    def gauss_newton_excess(self, x, g, gram) -> np.ndarray:
-        """How far the Gauss-Newton step from `x` (`g = J^T r`, `gram = J^T J`, within the
-        bounds) moves each unconstrained value, in the solver's tolerances (`atol + rtol
-        |u|`): at most 1 at the minimum, to that tolerance."""
-        solver = self.spec.solver
-        step = -np.linalg.lstsq(gram, g, rcond=None)[0]
+    def gauss_newton_step(self, x, g, gram) -> tuple[np.ndarray, np.ndarray]:
+        """The Gauss-Newton step from `x` (`g = J^T r`, `gram = J^T J`) within the bounds,
+        and which components it takes to a bound: a component whose step would cross
+        its bound moves to the bound, and the others take the step of the problem with
+        that move fixed (the minimum on the bound)."""
         lo, hi = self.packing.bounds().T
+        step, target = np.zeros(len(x)), np.zeros(len(x))
+        pinned = np.zeros(len(x), dtype=bool)
+        for _ in range(len(x) + 1):
+            free = ~pinned
+            step[pinned] = target[pinned] - x[pinned]
+            rhs = g[free] + gram[np.ix_(free, pinned)] @ step[pinned]
+            step[free] = -np.linalg.lstsq(gram[np.ix_(free, free)], rhs, rcond=None)[0]
+            crossing = free & ((x + step < lo) | (x + step > hi))
+            if not crossing.any():
+                break
+            target[crossing] = np.where(x[crossing] + step[crossing] < lo[crossing],
+                                        lo[crossing], hi[crossing])
+            pinned |= crossing
+        return step, pinned
+
+    def gauss_newton_excess(self, x, g, gram) -> np.ndarray:
+        """How far the Gauss-Newton step from `x` (`gauss_newton_step`) moves each
+        value, in the solver's tolerances: `atol + rtol |u|` of the unconstrained value,
+        or, for a component it takes to a bound (which a transform reaches only in the
+        limit), `atol + rtol |x|`. At most 1 at the minimum, to that tolerance."""
+        solver = self.spec.solver
+        step, pinned = self.gauss_newton_step(x, g, gram)
         u = self.packing.to_unconstrained(x)
-        moved = self.packing.to_unconstrained(np.clip(x + step, lo, hi))
-        return np.abs(moved - u) / (solver.atol + solver.rtol * np.abs(u))
+        moved = self.packing.to_unconstrained(x + step)
+        excess = np.abs(moved - u) / (solver.atol + solver.rtol * np.abs(u))
+        bound = np.abs(step) / (solver.atol + solver.rtol * np.abs(x))
+        return np.where(pinned, bound, excess)
 
     def jacobian_of_residuals(self, x) -> np.ndarray:
         """`d r / d x` (m, p) in physical units."""

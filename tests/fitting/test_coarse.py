@@ -89,3 +89,30 @@ def test_the_command_line_says_how_many_steps_were_coarse(root, monkeypatch, cap
     out = " ".join(capsys.readouterr().out.split())
     assert re.search(r"coarse: \d+ of the \d+ steps on a pixel in 2 x 2, the rest on "
                      r"every pixel", out), out
+
+
+def test_the_gauss_newton_step_stops_at_a_bound_and_solves_the_rest(root):
+    """The step from `x` that the coarse check and the diagnosis judge: the minimum of
+    `|A (x + d) - b|` (`g = A^T (A x - b)`, `gram = A^T A`), where a component that
+    would cross its bound stops there and the others are the minimum given it, as a
+    dense least-squares solve with that component fixed gives it."""
+    from lumo.fitting.problem import Problem
+
+    problem = Problem(lumo.load_spec(root / "fits" / "phong_sphere.toml").replace(
+        scene_set={"resolution": 8}))
+    (lo0, hi0), (lo1, hi1) = problem.packing.bounds()
+    x = np.array([0.5 * (lo0 + hi0), 0.5 * (lo1 + hi1)])
+    A = np.array([[1.0, 0.3], [0.2, 1.0], [0.5, 0.5]])
+    inside = x + np.array([0.1 * (hi0 - lo0), -0.1 * (hi1 - lo1)])
+    for goal, pinned in ((inside, [False, False]),
+                         (np.array([hi0 + 1.0, x[1]]), [True, False])):
+        b = A @ goal
+        step, stopped = problem.gauss_newton_step(x, A.T @ (A @ x - b), A.T @ A)
+        assert list(stopped) == pinned
+        if not any(pinned):
+            np.testing.assert_allclose(x + step, goal, rtol=1e-12)
+            continue
+        # Component 0 on its upper bound; component 1 the least-squares rest.
+        fixed = hi0 - x[0]
+        rest = np.linalg.lstsq(A[:, 1:], b - A @ x - A[:, 0] * fixed, rcond=None)[0]
+        np.testing.assert_allclose(step, [fixed, rest[0]], rtol=1e-12)
