@@ -359,8 +359,12 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
         if status == "successful" else {}
     names = list(uncertainty.unidentifiable)
     names += [name for name in [*through_zero, *unresolved, *near_zero] if name not in names]
+    traded = _traded(uncertainty)
     reasons = []
     for name in names:
+        if name in traded:
+            reasons.append(traded[name])
+            continue
         p = next(p for p in problem.spec.parameters if name.split("[")[0] == p.name)
         owner, bsdf, leaf = _property(problem, p.key)
         # The lobe this parameter weights, and the Fresnel index that multiplies it.
@@ -406,6 +410,24 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     }
     noise = _noise_limit(problem, x, uncertainty) if status == "successful" else None
     return status, _join(messages.get(status, status), bounds, noise), names
+
+
+def _traded(uncertainty) -> dict[str, str]:
+    """Per label along a direction the targets do not see that it shares with others
+    (`Uncertainty.trades`), the sentence that names them and what is determined."""
+    out = {}
+    for labels, kind in uncertainty.trades:
+        names = list(dict.fromkeys(label.split("[")[0] for label in labels))
+        if len(names) < 2:
+            continue  # a colour's channels among themselves: said per parameter
+        pair = ", ".join(names[:-1]) + f" and {names[-1]}"
+        determined = {"product": f"their product ({' x '.join(names)})",
+                      "ratio": f"their ratio ({' / '.join(names)})"}.get(
+            kind, "a combination of them")
+        sentence = (f"{pair} unidentifiable apart: they trade, and the targets determine "
+                    f"{determined}, not each; fix one, or add targets that separate them")
+        out.update({label: sentence for label in labels})
+    return out
 
 
 def _join(*sentences) -> str:

@@ -252,7 +252,8 @@ class Problem:
             clusters = {"targets": np.broadcast_to(index, shape)[self.masks], **clusters}
         jacobian = self.jacobian_of_residuals(x)
         residuals = self.residual_numpy(x)
-        result = covariance(jacobian, residuals, self.labels, scales=scales, clusters=clusters)
+        result = covariance(jacobian, residuals, self.labels, scales=scales, clusters=clusters,
+                            values=x)
         render = self.spec.render
         if render.reseed or (all(t.synthetic for t in self.spec.targets)
                              and render.own_samples):

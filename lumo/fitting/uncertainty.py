@@ -69,6 +69,10 @@ class Uncertainty:
     clustered_by: str = ""
     own_noise: tuple[float | None, ...] | None = None
     caveat: str = ""
+    # Per direction along which the targets do not move (a singular value below
+    # `rcond`) that two or more parameters share: their labels, and what the targets
+    # determine of them (`product`, `ratio` or `combination`; `_trade`).
+    trades: tuple[tuple[tuple[str, ...], str], ...] = ()
 
     def to_json(self) -> dict:
         return {
@@ -85,12 +89,14 @@ class Uncertainty:
                                           else list(self.own_noise)),
             "meaningful": not self.caveat,
             "caveat": self.caveat,
+            "trades": [{"parameters": list(names), "determined": kind}
+                       for names, kind in self.trades],
         }
 
 
 def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
                scales=None, sigma: float | None = None, rcond: float = RCOND,
-               clusters=None) -> Uncertainty:
+               clusters=None, values=None) -> Uncertainty:
     """Standard errors and correlations from `J` (m, p) and the residuals `r` (m,).
 
     Arguments:
@@ -106,6 +112,8 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
             (`targets`: the target it belongs to; `pixels`: its pixel): the
             cluster-robust covariance over the first with more clusters than
             identifiable parameters, where `sigma` is not given.
+        values: the parameters' values at the solution, which say whether a
+            direction the targets do not see rescales them (`trades`).
     """
     J = np.asarray(jacobian, dtype=np.float64)
     r = np.asarray(residuals, dtype=np.float64)
@@ -121,6 +129,7 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         else set(range(p))
     good = [j for j in range(p) if j not in bad]
     condition = float("inf")
+    trades = []
     if good:
         # The singular values and right vectors of the scaled columns, from their QR
         # factor's (p x p): those of `Js` itself, without its m x p left vectors.
@@ -128,7 +137,15 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
         for k in np.flatnonzero(s < rcond * s[0]):
             weights = np.abs(vt[k])
-            bad.update(good[j] for j in np.flatnonzero(weights > 0.5 * weights.max()))
+            shared = np.flatnonzero(weights > 0.5 * weights.max())
+            bad.update(good[j] for j in shared)
+            if len(shared) > 1:
+                # The direction in the physical values (the columns were scaled).
+                direction = vt[k][shared] / norms[good][shared]
+                trades.append((tuple(labels[good[j]] for j in shared),
+                               _trade(direction, None if values is None else
+                                      np.asarray(values, dtype=np.float64)[
+                                          [good[j] for j in shared]])))
     keep = [j for j in range(p) if j not in bad]
     se: list[float | None] = [None] * p
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
@@ -155,7 +172,21 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
                 corr[i][j] = float(shape[a, b] / (d[a] * d[b]))
     return Uncertainty(labels, tuple(se), tuple(tuple(row) for row in corr),
                        tuple(labels[j] for j in sorted(bad)), float(sigma), condition,
-                       method, groups, unit)
+                       method, groups, unit, trades=tuple(trades))
+
+
+def _trade(direction: np.ndarray, values: np.ndarray | None) -> str:
+    """What the targets determine of parameters whose values can move along `direction`
+    without moving them: where it changes each one by the same fraction of its value
+    (to 1e-3), their `product` (the fractions of opposite signs: `kd` against a light's
+    intensity) or their `ratio` (of one sign); else a `combination`."""
+    if values is None or np.any(values == 0):
+        return "combination"
+    relative = direction / values
+    if np.ptp(np.abs(relative)) > 1e-3 * np.abs(relative).max():
+        return "combination"
+    signs = np.sign(relative)
+    return "ratio" if np.all(signs == signs[0]) else "product"
 
 
 def _cluster_index(labels: np.ndarray) -> tuple[np.ndarray, int]:

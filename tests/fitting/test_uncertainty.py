@@ -188,3 +188,22 @@ def test_clusters_in_order_or_not_give_the_same_sandwich(monkeypatch):
     blocked = covariance(A, r, ["a", "b", "c"], clusters={"pixels": runs})
     assert blocked.condition == pytest.approx(s[0] / s[-1], rel=1e-12)
     np.testing.assert_allclose(blocked.standard_errors, u.standard_errors, rtol=1e-12)
+
+
+@pytest.mark.parametrize("depends_on, determined", [
+    (lambda a, b: a * b, "product"), (lambda a, b: a / b, "ratio"),
+    (lambda a, b: a + b, "combination")])
+def test_a_direction_the_targets_do_not_see_names_what_they_determine(depends_on,
+                                                                      determined):
+    """Residuals that depend on two parameters only through `f(a, b)`: both are
+    unidentifiable, and the direction along which they trade says whether their
+    product, their ratio or another combination is what the targets determine."""
+    rng = np.random.default_rng(2)
+    a, b, h = 0.7, 2.5, 1e-6
+    f = rng.normal(size=(50, 1))  # the residuals' sensitivity to f(a, b)
+    da = (depends_on(a + h, b) - depends_on(a - h, b)) / (2 * h)
+    db = (depends_on(a, b + h) - depends_on(a, b - h)) / (2 * h)
+    J = np.column_stack([f[:, 0] * da, f[:, 0] * db, rng.normal(size=50)])
+    u = covariance(J, rng.normal(size=50), ["a", "b", "c"], values=[a, b, 1.0])
+    assert set(u.unidentifiable) == {"a", "b"}
+    assert u.trades == ((("a", "b"), determined),)
