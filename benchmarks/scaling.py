@@ -133,7 +133,8 @@ def main():
                         help="also the peak resident set of each phase of lumo's fit")
     parser.add_argument("--memory-limit", nargs="+", default=["none"],
                         help="lumo's [render] memory_limit, such as 1.5GiB (none: the "
-                             "default); several run each job with each")
+                             "default, half the machine's memory); several run each job "
+                             "with each")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.job:

@@ -232,11 +232,15 @@ class TraceOnce(Protocol):
     image `mi.render` gives, from the same sampler draws."""
 
     def schedule_trace(self, scene: mi.Scene, sensor: mi.Sensor, seed, spp: int,
-                       sampler: mi.Sampler | None = None) -> Traced:
+                       sampler: mi.Sampler | None = None, tree: bool = False,
+                       scaled: tuple = ()) -> Traced:
         """The trace of the camera samples of `seed`, drawn by `sampler` (None: the
         sensor's; `seeded`), scheduled (`dr.schedule`), not evaluated: the traces of
         several scenes evaluated together (one `dr.eval()`) are one kernel. Then
-        `finish_trace` each."""
+        `finish_trace` each. `tree`: no fitted parameter bends a ray, so the tree of
+        mirror and refracted rays is traced now too; `scaled`: `(index, name)` of the
+        emitters that the scene holds at 1 of their parameter `name` for this trace,
+        whose light shading scales by the value they hold then."""
 
     def finish_trace(self, scene: mi.Scene, traced: Traced) -> Traced:
         """A scheduled trace, once evaluated, made ready to shade."""
@@ -244,6 +248,14 @@ class TraceOnce(Protocol):
     def shade(self, scene: mi.Scene, traced: Traced) -> mi.Spectrum:
         """The radiance of each camera sample of `traced`, attached to the BSDFs'
         parameters."""
+
+    def shade_within(self, scene: mi.Scene, traced: Traced, capacities=None) -> tuple:
+        """`(radiance, counts)`: `shade`'s radiance, a tree traced anew laid out in
+        buffers of `capacities` rays per level (sizes that no parameter changes, for a
+        frozen pass), and the rays each level held (None without)."""
+
+    def tree_widths(self, scene: mi.Scene, traced: Traced) -> tuple[int, ...]:
+        """The rays of each level of a tree traced anew, at the current parameters."""
 
     def join(self, traces: list[Traced]) -> Traced:
         """Several traces' camera samples as one, end to end, for one `shade`."""

@@ -278,20 +278,22 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             L += self._sum_tree(self._cached_levels(traced, scales))
         elif traced.draws is not None:
             dr.schedule(L)
+            # Traced now, its lights at the values the scene holds: not scaled.
             levels, counts = self._tree(scene, traced.draws, traced.si, traced.shader,
-                                        traced.valid, traced.filters, capacities=capacities,
-                                        scales=scales)
+                                        traced.valid, traced.filters, capacities=capacities)
             L += self._sum_tree(levels)
         return L, counts
 
     def tree_widths(self, scene, traced) -> tuple[int, ...]:
         """The rays of each level of `traced`'s tree traced anew, at the BSDFs' current
-        parameters (the level past the last is empty); () without one."""
+        parameters, children of weight 0 included (the level past the last is empty);
+        () without one."""
         if traced.draws is None:
             return ()
         with dr.suspend_grad():
+            # Every child of weight 0 too: a pass keeps those whose weight is attached.
             levels, _ = self._tree(scene, traced.draws, traced.si, traced.shader,
-                                   traced.valid, traced.filters)
+                                   traced.valid, traced.filters, prune=False)
             return tuple(dr.width(local) for _, local in levels)
 
     def join(self, traces):
@@ -439,7 +441,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return tuple(sampler.next_2d() for _ in range(max(self.max_depth - 2, 0)))
 
     def _tree(self, scene, draws, si, bsdf, active, filters, cached=False,
-              capacities=None, scales=None):
+              capacities=None, scales=None, prune=None):
         """The levels of the tree of delta rays below the hits `si`, breadth first, and
         with `capacities` their counts (`shade_within`; else None).
 
@@ -447,8 +449,10 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         local terms' radiance; or, `cached`, a `_Level`: the links without the weights
         and, in place of the radiance, what gives it at any BSDF parameters that bend
         no ray (the hits, their emitted radiance and their lights), all children of
-        weight 0 traced too. `draws`: `_draws`'; `scales`: `_shade`'s.
+        weight 0 traced too. `draws`: `_draws`'; `scales`: `_shade`'s (for lights traced
+        at 1: a tree traced once); `prune`: `_children`'s (default: not `cached`).
         """
+        prune = not cached if prune is None else prune
         index = dr.arange(mi.UInt32, dr.width(si.p))
         levels, counts = [], []
         for depth in range(1, self.max_depth):
@@ -459,7 +463,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                     break
                 capacity = capacities[depth - 1]
             link, ray, index, live, count = self._children(
-                si, bsdf, index, active, prune=not cached, capacity=capacity)
+                si, bsdf, index, active, prune=prune, capacity=capacity)
             if count is None and dr.width(index) == 0:
                 break
             if count is not None:

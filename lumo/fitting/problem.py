@@ -185,9 +185,9 @@ class Problem:
 
     def gauss_newton_step(self, x, g, gram) -> tuple[np.ndarray, np.ndarray]:
         """The Gauss-Newton step from `x` (`g = J^T r`, `gram = J^T J`) within the bounds,
-        and which components it takes to a bound: a component whose step would cross
-        its bound moves to the bound, and the others take the step of the problem with
-        that move fixed (the minimum on the bound)."""
+        and which components it takes to a bound: the component whose step reaches its
+        bound first stops there, the others take the step of the problem with that move
+        fixed, and so on (the minimum on the bounds it meets)."""
         lo, hi = self.packing.bounds().T
         step, target = np.zeros(len(x)), np.zeros(len(x))
         pinned = np.zeros(len(x), dtype=bool)
@@ -196,12 +196,14 @@ class Problem:
             step[pinned] = target[pinned] - x[pinned]
             rhs = g[free] + gram[np.ix_(free, pinned)] @ step[pinned]
             step[free] = -np.linalg.lstsq(gram[np.ix_(free, free)], rhs, rcond=None)[0]
+            bound = np.where(step < 0, lo, hi)
             crossing = free & ((x + step < lo) | (x + step > hi))
             if not crossing.any():
                 break
-            target[crossing] = np.where(x[crossing] + step[crossing] < lo[crossing],
-                                        lo[crossing], hi[crossing])
-            pinned |= crossing
+            # The share of its step at which each crossing component meets its bound.
+            share = np.where(crossing, (bound - x) / np.where(crossing, step, 1.0), np.inf)
+            first = int(np.argmin(share))
+            target[first], pinned[first] = bound[first], True
         return step, pinned
 
     def gauss_newton_excess(self, x, g, gram) -> np.ndarray:

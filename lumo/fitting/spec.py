@@ -50,8 +50,9 @@ The format (paths are relative to the fit file):
     resolution = [64, 64]                   # optional: overrides the film's size
     reseed = false                          # optional: new samples at every evaluation
     specialise = true                       # optional: trace once where the scene allows
-    memory_limit = "2GiB"                   # optional: what a fit's traces may hold
-                                            #   (default: half the machine's memory)
+    memory_limit = "2GiB"                   # optional: the traces a fit keeps take
+                                            #   half of it at most (default: half
+                                            #   the machine's memory)
     sampler = "auto"                        # optional: what draws the fit's samples
     target_spp = 256                        # optional: spp and seed of synthetic
     target_seed = 1                         #   targets (default: the fit's own)
@@ -154,8 +155,10 @@ class RenderSpec:
     """`[render]`: samples per pixel and seed (the same every render of a fit), the
     film's size, new samples per evaluation (`reseed`), the spp and seed of synthetic
     targets (None: the fit's own), whether to trace once where the scene allows
-    (`specialise`), the sampler that draws the fit's samples, and the memory a fit's
-    traces may take (`memory_limit`, bytes; None: `default_memory_limit()`).
+    (`specialise`), the sampler that draws the fit's samples, and the memory that
+    bounds a fit's traces (`memory_limit`, bytes, of which the traces kept take half at
+    most, `lumo.render.renderer.Traces`; None: `default_memory_limit()`, on each of a
+    sharded fit's workers too).
 
     `sampler` is a Mitsuba sampler plugin (`SAMPLERS`) that draws the fit's own camera
     and light samples in place of the scene's, which still renders targets with other

@@ -123,8 +123,9 @@ def scaled_light(scene: mi.Scene, key: str) -> tuple[int, str] | None:
 def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     """Why a fit of `fitted_keys` cannot trace `scene` once and shade the cached hits
     at every step, or None if it can: the integrator must split trace from shade
-    (`lumo_whitted`, which then traces the mirror and refracted rays anew each time),
-    and every fitted key must belong to a BSDF or scale a light (`scaled_light`).
+    (`lumo_whitted`; it traces the mirror and refracted rays once too where no fitted
+    key bends them, `fixed_tree`, else anew each time), and every fitted key must
+    belong to a BSDF or scale a light (`scaled_light`).
     `params`: the scene's `mi.traverse`, where the caller has it."""
     integrator = scene.integrator()
     if not isinstance(integrator, TraceOnce):

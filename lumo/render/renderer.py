@@ -12,17 +12,18 @@ literals, so a new `x` reuses the kernels compiled for the first one: a fit comp
 on its first step only (tested with Dr.Jit's kernel history).
 
 Trace once (`specialise`, the default): where the scene's integrator splits tracing
-from shading (`lumo_whitted`) and every fitted key is a BSDF's, the camera samples,
+from shading (`lumo_whitted`) and every fitted key is a BSDF's or a light's intensity
+(which a trace holds at 1 and shading scales by), the camera samples,
 their first hits, the light directions and the shadow rays' blockers are traced once
 per seed, and every later render or Jacobian evaluates the BSDFs there: the same
 images, from the same sampler draws. The tree of mirror and refracted rays is traced
 with them where no fitted key bends a ray (`lumo.render.analysis.fixed_tree`), else
 anew at every render (`eta` moves it). `coverage()` gives the pixels a fitted material
 reaches where pixels depend on their first hits alone; the others are constant in every
-parameter. Without mirror or refracted rays traced anew, the pass that shades the
-trace and gives the Jacobian is frozen (`dr.freeze`, `freeze`) where it calls the
-BSDFs through pointers: recorded on its first calls, then replayed without tracing its
-Python or traversing its derivative graph. A fit's sums
+parameter. The pass that shades the trace and gives the Jacobian is frozen
+(`dr.freeze`, `freeze`) where it calls the BSDFs through pointers (a tree traced anew
+laid out in buffers of fixed sizes, `capacities`): recorded on its first calls, then
+replayed without tracing its Python or traversing its derivative graph. A fit's sums
 (`lumo.render.sums.ResidualSums`) are frozen wherever they apply.
 """
 
@@ -111,13 +112,15 @@ class Traces:
                     room -= size
             pending = fits if i in fits else [i]
         held = {j: _at_one(self.scenes[j], self.scaled[j]) for j in pending}
-        scheduled = {j: self.scenes[j].integrator().schedule_trace(
-            self.scenes[j], self.scenes[j].sensors()[0], seed, spp, self.sampler,
-            tree=self.trees[j], scaled=tuple(self.scaled[j].values())) for j in pending}
-        self._last = None  # freed before the new ones are evaluated
-        dr.eval()
-        for j, values in held.items():  # the lights' own values back
-            _at_one(self.scenes[j], self.scaled[j], values)
+        try:
+            scheduled = {j: self.scenes[j].integrator().schedule_trace(
+                self.scenes[j], self.scenes[j].sensors()[0], seed, spp, self.sampler,
+                tree=self.trees[j], scaled=tuple(self.scaled[j].values())) for j in pending}
+            self._last = None  # freed before the new ones are evaluated
+            dr.eval()
+        finally:
+            for j, values in held.items():  # the lights' own values back
+                _at_one(self.scenes[j], self.scaled[j], values)
         for j, traced in scheduled.items():
             traced = self.scenes[j].integrator().finish_trace(self.scenes[j], traced)
             size = trace_bytes(traced)
@@ -220,8 +223,8 @@ class Renderer:
         freeze: record a traced-once scene's Jacobian pass (`dr.freeze`) and replay
             its kernels at every later parameter vector, without tracing its Python or
             traversing its derivative graph again (where its BSDFs are called through
-            pointers; not where mirror or refracted rays are traced anew, whose tree
-            changes size with `eta`), and a fit's sums (`ResidualSums`).
+            pointers; a tree traced anew, which changes size with `eta`, in buffers
+            of `capacities`), and a fit's sums (`ResidualSums`).
     """
 
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
@@ -359,9 +362,13 @@ class Renderer:
         scene, capacities = self.scenes[i], self._capacities[i]
         widths = scene.integrator().tree_widths(scene, self.traced(i))
         room = _room(widths)
-        self._capacities[i] = tuple(max(room[k] if k < len(room) else 0,
-                                        capacities[k] if k < len(capacities) else 0)
-                                    for k in range(max(len(room), len(capacities))))
+        grown = tuple(max(room[k] if k < len(room) else 0,
+                          capacities[k] if k < len(capacities) else 0)
+                      for k in range(max(len(room), len(capacities))))
+        if grown == capacities:
+            raise RuntimeError(f"lumo: the ray tree of target {i} outgrew its capacities "
+                               f"{capacities}, and its traced widths {widths} do not")
+        self._capacities[i] = grown
 
     def coverage(self, keys: Sequence[str] | None = None) -> np.ndarray | None:
         """Per target, the pixels `(targets, height, width, channels)` that some camera

@@ -77,6 +77,7 @@ class ResidualSums:
             keep |= weight[:, 1] != 0
             keep |= weight[:, 2] != 0
             kept = np.flatnonzero(keep)
+            pixels = len(weight)
             # A trace with filtered shadow rays or a ray tree is shaded in full.
             whole = traced.filters[0] or traced.tree is not None or traced.draws is not None
             self.selective &= not whole
@@ -99,7 +100,7 @@ class ResidualSums:
                 # A trace the renderer does not keep (`memory_limit`): its pass asks for
                 # it again at each call; or, for a quarter of its pixels or fewer (a
                 # coarse step's), keeps theirs.
-                if index is not None and 4 * len(kept) <= len(weight):
+                if index is not None and 4 * len(kept) <= pixels:
                     fields = self._inputs(integrator.select(traced, index))
                     dr.eval(fields)
                     index = None
@@ -266,13 +267,16 @@ JOINED_SAMPLES = 1 << 20
 def _shading_groups(renderer: Renderer) -> list[list[int]]:
     """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
     directly, with the same type and parameter values, under the same integrator,
-    without filtered shadow rays or a tree of mirror and refracted rays, the renderer
-    keeps their traces, and their samples are at most `JOINED_SAMPLES`; else each
-    alone."""
+    without filtered shadow rays, a tree of mirror and refracted rays or lights that a
+    fitted intensity scales, the renderer keeps their traces, and their samples are at
+    most `JOINED_SAMPLES`; else each alone."""
     def shading(i):
         traced = renderer.traced(i)
+        # Joined traces pair their lights by place, not by emitter: none whose lights a
+        # fitted intensity scales.
         if (not isinstance(traced.shader, mi.BSDF) or traced.filters[0]
-                or traced.tree is not None or traced.draws is not None):
+                or traced.tree is not None or traced.draws is not None
+                or traced.intensities):
             return None
         params = mi.traverse(traced.shader)
         values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())

@@ -116,3 +116,21 @@ def test_the_gauss_newton_step_stops_at_a_bound_and_solves_the_rest(root):
         fixed = hi0 - x[0]
         rest = np.linalg.lstsq(A[:, 1:], b - A @ x - A[:, 0] * fixed, rcond=None)[0]
         np.testing.assert_allclose(step, [fixed, rest[0]], rtol=1e-12)
+
+
+def test_the_bound_the_step_meets_first_is_the_one_it_stops_at(root):
+    """Two coupled components whose unconstrained step takes both past a bound: the
+    one that meets its bound first stops there, and the other is the minimum given it
+    (in units of each range, from the middle: (1, 0.005) of the range, not (1, 0))."""
+    from lumo.fitting.problem import Problem
+
+    problem = Problem(lumo.load_spec(root / "fits" / "phong_sphere.toml").replace(
+        scene_set={"resolution": 8}))
+    lo, hi = problem.packing.bounds().T
+    span = hi - lo
+    x = lo + 0.5 * span
+    gram = np.array([[1.0, 0.99], [0.99, 1.0]]) / np.outer(span, span)
+    g = np.array([-2.0, 0.0]) / span
+    step, pinned = problem.gauss_newton_step(x, g, gram)
+    np.testing.assert_allclose((x + step - lo) / span, [1.0, 0.005], atol=1e-12)
+    assert list(pinned) == [True, False]

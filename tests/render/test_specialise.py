@@ -44,6 +44,13 @@ CASES = {
     # A light's intensity scales its light: traced at 1, shaded times the value.
     "point light's intensity": ("phong_sphere", [{"light_x": 2}, {"light_x": -3}],
                                 ["light.intensity.value", "mat.ks"], {"resolution": 24}),
+    # Traced anew, the tree's lights hold their values: not scaled again.
+    "a light's intensity behind glass, with eta": (
+        "hall_sphere", [{}], ["back.intensity.value", "glass.eta"], {"resolution": 12}),
+    # Children of weight 0 whose weight carries a derivative: counted in the capacities.
+    "a mirror weight of 0 fitted with eta": (
+        "hall_sphere", [{}], ["glass.eta", "glass.ks_mirror"],
+        {"resolution": 12, "ks_mirror": 0.0}),
     "directional light's irradiance": ("photometric_phong", [{}],
                                        ["light.irradiance.value", "mat.ks", "mat.n"],
                                        {"width": 24, "height": 24, "half_width": 12.0,
@@ -525,6 +532,31 @@ def test_a_tree_traced_anew_replays_frozen_at_every_eta(root):
     for eta in (1.35, 1.9):
         frozen.render_with_jacobian(np.array([eta, x0[1]]))
     assert [f.n_recordings for f in frozen._frozen.values()] == recordings
+
+
+def test_residual_sums_of_targets_whose_scaled_light_is_another_in_the_list(root, tmp_path):
+    """A fitted light's intensity in targets whose emitters come in another order (one
+    target has a fill light first): each light scaled by its own value, the sums those
+    of the images and Jacobians."""
+    source = (root / "scenes" / "phong_sphere.xml").read_text()
+    fill = ('    <emitter type="point" id="afill">\n'
+            '        <point name="position" x="-3" y="1" z="3"/>\n'
+            '        <rgb name="intensity" value="10"/>\n    </emitter>\n')
+    first = tmp_path / "fill_first.xml"
+    first.write_text(source.replace('    <emitter type="point" id="light">',
+                                    fill + '    <emitter type="point" id="light">', 1))
+    assert first.read_text() != source
+    keys = ["light.intensity.value", "mat.ks"]
+
+    def scenes():
+        return [lumo.load_scene(first, {"resolution": 16}),
+                lumo.load_scene(root / "scenes" / "phong_sphere.xml", {"resolution": 16})]
+
+    renderer = Renderer(scenes(), keys, spp=2)
+    reference = Renderer(scenes(), keys, spp=2, freeze=False)
+    x = renderer.current_values() * 1.1
+    images, jacobian = reference.render_with_jacobian(x)
+    _check_sums(renderer, x, images, jacobian)
 
 
 def test_residual_sums_join_targets_with_different_lights(root, tmp_path):
