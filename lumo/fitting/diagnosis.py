@@ -140,8 +140,12 @@ def _unresolved(problem: Problem, x) -> dict[str, float]:
     """The components of a highlight's parameters whose (nonzero) Jacobian column covers
     fewer than `MIN_PIXELS` pixels, with the number it covers. Uses the Jacobian at `x`
     (cached by the fit)."""
-    squares = np.square(problem.jacobian_of_residuals(x), dtype=np.float64)
-    total, fourth = squares.sum(axis=0), np.square(squares).sum(axis=0)
+    J = problem.jacobian_of_residuals(x)
+    total, fourth = np.zeros(J.shape[1]), np.zeros(J.shape[1])
+    for a in range(0, J.shape[0], 1 << 18):  # block by block: no m x p copies
+        squares = np.square(J[a:a + (1 << 18)], dtype=np.float64)
+        total += squares.sum(axis=0)
+        fourth += np.square(squares).sum(axis=0)
     # Over all targets together: each view's pixels add to what the fit sees.
     ratio = np.divide(total * total, fourth, out=np.zeros_like(total), where=fourth > 0)
     pixels = ratio / problem.targets.shape[-1]
@@ -192,7 +196,7 @@ def _stalled(problem: Problem, x, uncertainty) -> str | None:
     changes no answer): a sentence giving the step and, where two parameters correlate
     beyond `TRADE_ABOVE`, the pair and what the targets determine (`ks F(eta)` where
     one is the other's lobe's Fresnel index); else None."""
-    J = problem.jacobian_of_residuals(x).astype(np.float64)
+    J = np.asarray(problem.jacobian_of_residuals(x), dtype=np.float64)
     r = problem.residual_numpy(x)
     g, gram = J.T @ r, J.T @ J
     excess = problem.gauss_newton_excess(x, g, gram)
