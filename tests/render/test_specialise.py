@@ -44,13 +44,12 @@ CASES = {
     # A light's intensity scales its light: traced at 1, shaded times the value.
     "point light's intensity": ("phong_sphere", [{"light_x": 2}, {"light_x": -3}],
                                 ["light.intensity.value", "mat.ks"], {"resolution": 24}),
-    # Traced anew, the tree's lights hold their values: not scaled again.
-    "a light's intensity behind glass, with eta": (
-        "hall_sphere", [{}], ["back.intensity.value", "glass.eta"], {"resolution": 12}),
-    # Children of weight 0 whose weight carries a derivative: counted in the capacities.
-    "a mirror weight of 0 fitted with eta": (
-        "hall_sphere", [{}], ["glass.eta", "glass.ks_mirror"],
-        {"resolution": 12, "ks_mirror": 0.0}),
+    # Behind glass with eta fitted, the tree traced anew in buffers of fixed sizes: its
+    # lights hold their values (not scaled again), and children of weight 0 whose
+    # weight carries a derivative are counted in the buffers' sizes.
+    "a light's intensity and a mirror weight of 0 behind glass, with eta": (
+        "hall_sphere", [{}], ["back.intensity.value", "glass.eta", "glass.ks_mirror"],
+        {"resolution": 12, "ks_mirror": 0.0, "max_depth": 4}),
     "directional light's irradiance": ("photometric_phong", [{}],
                                        ["light.irradiance.value", "mat.ks", "mat.n"],
                                        {"width": 24, "height": 24, "half_width": 12.0,
@@ -266,7 +265,7 @@ def _check_sums(renderer, x, images, jacobian):
 
 
 @pytest.mark.parametrize("name, keys, values", [
-    ("hall_sphere", ["glass.kt", "glass.nt"], {"kt": 0.5, "nt": 40}),
+    ("hall_sphere", ["glass.kt", "glass.nt"], {"kt": 0.5, "nt": 40, "max_depth": 4}),
     ("hall_slab", ["glass.ks_mirror", "glass.kt_refract", "glass.kd"], {})])
 def test_a_fit_that_bends_no_ray_traces_the_whole_tree_once(root, name, keys, values):
     """Where no fitted parameter moves a mirror or refracted ray (`eta`), their tree is
@@ -507,7 +506,7 @@ def test_a_tree_traced_anew_replays_frozen_at_every_eta(root):
     `eta` whose levels hold other numbers of rays (the pebble's: the sphere's hold the
     same at every `eta`); capacities too small for a level are found, grown and the
     pass run again."""
-    scene = _scenes(root, "hall_mesh", [{}], resolution=16)[0]
+    scene = _scenes(root, "hall_mesh", [{}], resolution=16, max_depth=4)[0]
     keys = ["glass.eta", "glass.ks_mirror"]
     traced = Renderer([scene()], keys, spp=2, freeze=False)
     frozen = Renderer([scene()], keys, spp=2)
