@@ -139,9 +139,11 @@ class Problem:
                             seed=r.seed if render.target_seed is None else render.target_seed)
 
     def residual_numpy(self, x) -> np.ndarray:
-        images = self.render(x).astype(np.float64)
-        r = self.sqrt_w[:, None, None, None] * (images - self.targets)
-        return r[self.masks]
+        images = self.render(x)
+        # Target by target: no float64 copy of every image at once.
+        return np.concatenate([w * (image - target)[mask] for w, image, target, mask in
+                               zip(self.sqrt_w, images, self.targets, self.masks,
+                                   strict=True)])
 
     def loss(self, x) -> float:
         r = self.residual_numpy(x)
