@@ -24,6 +24,10 @@ from lumo.render.analysis import sample_reach
 from lumo.render.renderer import Renderer
 from lumo.render.scene import load_scene, outside_domain
 
+# The float32 steps of a parameter's value below which a Gauss-Newton step is not
+# judged (`Problem.gauss_newton_excess`): renders in float32 resolve no finer.
+FLOAT32_STEPS = 4
+
 
 class Problem:
     """The scenes, the renderer, the targets and the packing of one fit."""
@@ -212,13 +216,18 @@ class Problem:
         """How far the Gauss-Newton step from `x` (`gauss_newton_step`) moves each
         value, in the solver's tolerances: `atol + rtol |u|` of the unconstrained value,
         or, for a component it takes to a bound (which a transform reaches only in the
-        limit), `atol + rtol |x|`. At most 1 at the minimum, to that tolerance."""
+        limit), `atol + rtol |x|`; and never less than `FLOAT32_STEPS` float32 steps of
+        the value (what the renders resolve of a parameter). At most 1 at the minimum,
+        to that tolerance."""
         solver = self.spec.solver
         step, pinned = self.gauss_newton_step(x, g, gram)
+        lo, hi = self.packing.bounds().T
+        resolved = FLOAT32_STEPS * np.spacing(np.abs(x).astype(np.float32)).astype(np.float64)
         u = self.packing.to_unconstrained(x)
         moved = self.packing.to_unconstrained(x + step)
-        excess = np.abs(moved - u) / (solver.atol + solver.rtol * np.abs(u))
-        bound = np.abs(step) / (solver.atol + solver.rtol * np.abs(x))
+        du = np.abs(self.packing.to_unconstrained(np.clip(x + resolved, lo, hi)) - u)
+        excess = np.abs(moved - u) / np.maximum(solver.atol + solver.rtol * np.abs(u), du)
+        bound = np.abs(step) / np.maximum(solver.atol + solver.rtol * np.abs(x), resolved)
         return np.where(pinned, bound, excess)
 
     def jacobian_of_residuals(self, x) -> np.ndarray:

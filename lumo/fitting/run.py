@@ -134,8 +134,9 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
                 f"Jacobian where it stopped, not the fitted values' uncertainty"))
     except Exception as exc:  # the steps ran: their result is kept, and the failure named
         uncertainty, status = None, solution.status
+        said = str(exc).strip().splitlines()
         reason = (f"the fit ran ({solution.status}), but its standard errors and diagnosis "
-                  f"failed: {type(exc).__name__}: {str(exc).strip().splitlines()[0]}")
+                  f"failed: {type(exc).__name__}" + (f": {said[0]}" if said else ""))
     return FitResult(
         status=status,
         reason=reason,

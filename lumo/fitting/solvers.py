@@ -315,8 +315,10 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
                     np.array_equal(r, last[1]) and np.array_equal(J, last[2]):
                 # The renders show no change between two points: the solver's steps are
                 # below what they resolve, and no step can be judged any more. It ends
-                # at its last accepted point.
+                # at its last accepted point; the evaluation counts as a step (the
+                # fit's history has it).
                 done = True
+                count += 1
                 break
             last = (x, r, J)
             u, leaves, x, done, result = _host(steps.step(u, leaves, r, J, x, codes, lo, hi))

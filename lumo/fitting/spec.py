@@ -432,6 +432,9 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
     parameters = []
     for name, p in parameters_data.items():
         field = f"parameters.{name}"
+        if "[" in name or "]" in name:
+            r.fail(field, f"a parameter's name takes no brackets, got {name!r}: results "
+                   f"name a colour's components name[r], name[g], name[b]")
         if not isinstance(p, dict):
             r.fail(field, f"expected a table, got {p!r}")
         r.keys(p, _PARAMETER, field)

@@ -103,9 +103,25 @@ def test_under_the_front_light_alone_the_fit_stalls_and_names_ks_f_eta(sphere_sp
     assert result.status == "stalled"
     assert "ks F(eta)" in result.reason and "Gauss-Newton step" in result.reason
     assert result.to_json()["uncertainty"]["meaningful"] is False
-    # With all five lights the same starts converge, and say so.
+    # With all five lights the same starts converge, and say so; a step for each
+    # evaluation, the last one's residuals those of the one before (the renders
+    # resolve no change there).
     every = lumo.fit(spec.replace(targets=sphere_spec.targets))
     assert every.status == "successful" and max(every.relative_errors().values()) < 1e-4
+    assert len(every.history) == every.steps
+
+
+def test_a_converged_fit_is_not_stalled_by_tolerances_below_float32(sphere_spec):
+    """Tolerances finer than the renders resolve: the last Gauss-Newton step is below a
+    few float32 steps of each value, and the fit is converged, not stalled."""
+    import dataclasses
+
+    spec = sphere_spec.replace(
+        scene_set={**sphere_spec.scene_set, "resolution": 32},
+        solver=dataclasses.replace(sphere_spec.solver, rtol=1e-12, atol=1e-12))
+    result = lumo.fit(spec)
+    assert result.status == "successful", result.reason
+    assert max(result.relative_errors().values()) < 1e-5
 
 
 # --------------------------------------------------------------------------------------

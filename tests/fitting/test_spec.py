@@ -59,6 +59,8 @@ def test_defaults_and_transforms():
     (["parameters", "n", "truth"], 0.5, "field 'parameters.n.truth': 0.5 lies outside"),
     (["parameters", "n", "key"], DELETE, "field 'parameters.n.key': missing"),
     (["parameters", "n", "transform"], "logg", "unknown transform 'logg' (did you mean 'log'?)"),
+    (["parameters", "n[1]"], {"key": "mat.n", "init": 10.0, "bounds": [1.0, 1000.0]},
+     "field 'parameters.n[1]': a parameter's name takes no brackets"),
     (["solver"], {"method": "lmm"}, "unknown method 'lmm' (did you mean 'lm'?)"),
     (["solver"], {"max_steps": 0}, "field 'solver.max_steps': must be >= 1"),
     (["render"], {"spp": 2.5}, "field 'render.spp': expected an integer"),
