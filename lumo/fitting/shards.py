@@ -14,6 +14,7 @@ its `settings.cluster` says at which evaluation.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 
 import numpy as np
 
@@ -61,8 +62,11 @@ class Shard:
         from lumo.render import backend
 
         backend.set_variant(variant)
-        self.problem = p = Problem(spec.replace(targets=tuple(spec.targets[i]
-                                                              for i in indices)))
+        spec = spec.replace(targets=tuple(spec.targets[i] for i in indices))
+        if spec.render.memory_limit is None:
+            spec = spec.replace(render=dataclasses.replace(
+                spec.render, memory_limit=_worker_memory()))
+        self.problem = p = Problem(spec)
         self.residuals = {None: Residuals(p.renderer, p.targets, p.sqrt_w, p.masks)}
         if stride is not None:
             self.residuals[stride] = Residuals(p.renderer, p.targets, p.sqrt_w,
@@ -70,6 +74,19 @@ class Shard:
 
     def sums(self, x, stride: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
         return self.residuals[stride].normal(x)
+
+
+def _worker_memory() -> int | None:
+    """The memory the Dask worker running this may use (its `memory_limit`), which a
+    shard's traces share as a fit's share the machine's (`[render] memory_limit`); None
+    where the worker has no limit (a fit's default then)."""
+    from distributed import get_worker
+
+    try:
+        limit = get_worker().memory_manager.memory_limit
+    except ValueError:  # not on a worker
+        return None
+    return int(limit) if limit else None
 
 
 class Shards:

@@ -97,3 +97,15 @@ def test_the_command_line_says_where_the_targets_went(root, cluster, capsys):
     path = root / "fits" / "cooktorrance_sphere.toml"
     assert main(["fit", str(path), "--quiet", "--scheduler", cluster.scheduler_address]) == 0
     assert "targets sharded over 2 Dask workers: [[0, 1, 2], [3, 4]]" in capsys.readouterr().out
+
+
+def test_a_shard_bounds_its_traces_by_its_workers_memory(cluster):
+    """Where the fit file gives no `memory_limit`, a shard takes its Dask worker's (half
+    of it for the traces it keeps), not its host's half: workers that share a host
+    share its memory."""
+    from lumo.fitting.shards import _worker_memory
+
+    with distributed.Client(cluster.scheduler_address) as client:
+        limits = {w["memory_limit"] for w in client.scheduler_info()["workers"].values()}
+        assert client.submit(_worker_memory, pure=False).result() in limits
+    assert _worker_memory() is None  # not on a worker: the fit's default
