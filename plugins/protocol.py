@@ -217,12 +217,17 @@ def seeded(sensor: mi.Sensor, seed, spp: int,
         sampler.set_sample_count(spp)
     spp = sampler.sample_count()
     sampler.set_samples_per_wavefront(spp)
-    film = sensor.film()
+    sampler.seed(seed, sampled_pixels(sensor.film()) * spp)
+    return sampler, spp
+
+
+def sampled_pixels(film: mi.Film) -> int:
+    """The pixels a render of `film` draws camera samples for: its crop and, where it
+    samples its border, the filter's border around it."""
     size = film.crop_size()
     if film.sample_border():
         size += 2 * film.rfilter().border_size()
-    sampler.seed(seed, dr.prod(size) * spp)
-    return sampler, spp
+    return int(size[0]) * int(size[1])
 
 
 @runtime_checkable

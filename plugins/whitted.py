@@ -441,7 +441,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return tuple(sampler.next_2d() for _ in range(max(self.max_depth - 2, 0)))
 
     def _tree(self, scene, draws, si, bsdf, active, filters, cached=False,
-              capacities=None, scales=None, prune=None):
+              capacities=None, prune=None):
         """The levels of the tree of delta rays below the hits `si`, breadth first, and
         with `capacities` their counts (`shade_within`; else None).
 
@@ -449,8 +449,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         local terms' radiance; or, `cached`, a `_Level`: the links without the weights
         and, in place of the radiance, what gives it at any BSDF parameters that bend
         no ray (the hits, their emitted radiance and their lights), all children of
-        weight 0 traced too. `draws`: `_draws`'; `scales`: `_shade`'s (for lights traced
-        at 1: a tree traced once); `prune`: `_children`'s (default: not `cached`).
+        weight 0 traced too (their lights are the scene's at its values: a cached tree's
+        are scaled when shaded, `_cached_levels`). `draws`: `_draws`'; `prune`:
+        `_children`'s (default: not `cached`).
         """
         prune = not cached if prune is None else prune
         index = dr.arange(mi.UInt32, dr.width(si.p))
@@ -487,7 +488,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             else:
                 local = emitted
                 if shade:
-                    local += self._shade(si, bsdf, lights, si.is_valid(), scales)
+                    local += self._shade(si, bsdf, lights, si.is_valid())
                 # Computed in the next level's compaction launch, all channels together.
                 dr.schedule(local)
                 levels.append((link, local))

@@ -40,7 +40,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SceneError
-from lumo.plugins.protocol import TraceOnce, seeded
+from lumo.plugins.protocol import TraceOnce, sampled_pixels, seeded
 from lumo.plugins.scene import local_only
 from lumo.render.analysis import fitted_bsdf, fixed_tree, scaled_light, trace_once
 from lumo.render.arrays import frozen_call, new_scope
@@ -136,11 +136,7 @@ class Traces:
 
     def _samples(self, i: int, spp: int) -> int:
         """The camera samples of scene `i`'s trace at `spp` (its film and border)."""
-        film = self.scenes[i].sensors()[0].film()
-        size = film.crop_size()
-        if film.sample_border():
-            size += 2 * film.rfilter().border_size()
-        return int(size[0]) * int(size[1]) * spp
+        return sampled_pixels(self.scenes[i].sensors()[0].film()) * spp
 
     def forget(self, seed: int) -> None:
         """Forget the traces of `seed`."""
