@@ -7,6 +7,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from lumo.render.renderer import isolated
+
 # The fewest pixels a coarse fit's subset keeps (`coarse_stride`): a few parameters'
 # worth of equations many times over, and far below the pixels of a large target.
 COARSE_PIXELS = 16384
@@ -67,10 +69,16 @@ class Residuals:
         # weights and targets, for the host's sums.
         sums = getattr(renderer, "residual_sums", None)
         self.sums = None if sums is None else sums(targets, scale * mask)
+        self._data = (targets, scale, mask)
         if self.sums is None:
-            self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
-            self.scale = scale.reshape(-1)[self.index]
-            self.targets = self.scale * targets.reshape(-1)[self.index]
+            self._for_host()
+
+    def _for_host(self) -> None:
+        """The masked pixels' weights and targets, for the host's sums."""
+        targets, scale, mask = self._data
+        self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
+        self.scale = scale.reshape(-1)[self.index]
+        self.targets = self.scale * targets.reshape(-1)[self.index]
 
     def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
         """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""
@@ -95,7 +103,21 @@ class Residuals:
         kept, self._kept = self._kept, None
         if kept is not None and np.array_equal(kept[0], x):
             return kept[1]
-        sums = self._host_sums(x) if self.sums is None else self.sums(x)
+        sums = None
+        if self.sums is not None:
+            try:
+                sums = self.sums(x)
+            except RuntimeError as exc:
+                if not isolated(exc):
+                    raise
+                # A BSDF whose calls are isolated from what the scene derives from a
+                # fitted value when it is updated (roughplastic's sampling weight from
+                # its diffuse reflectance): the renderer's Jacobian, a pass per
+                # component, and the sums on the host from then on.
+                self.sums = None
+                self._for_host()
+        if sums is None:
+            sums = self._host_sums(x)
         if self.hook is not None:
             self.hook(x, 0.5 * sums[0])
         if keep:

@@ -492,7 +492,7 @@ class Renderer:
                     else:
                         developed = self._fused(i, values, seed, traced)
                 except RuntimeError as exc:
-                    if not _isolated(exc):
+                    if not isolated(exc):
                         raise
                     # A pass whose BSDF calls are isolated from edges to what the scene
                     # derives from a fitted value when it is updated (roughplastic's
@@ -620,7 +620,7 @@ def _room(widths) -> tuple[int, ...]:
     return tuple(int(w) + int(w) // 4 + 64 for w in widths)
 
 
-def _isolated(exc: BaseException) -> bool:
+def isolated(exc: BaseException) -> bool:
     """Whether `exc` (or what caused it: a frozen function's recording) is Dr.Jit's
     refusal to propagate derivatives into an isolated scope (`dr.isolate_grad`)."""
     while exc is not None:

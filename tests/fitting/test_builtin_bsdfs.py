@@ -172,3 +172,25 @@ def test_a_bsdf_that_reads_a_fitted_value_on_the_host_is_fitted_unfrozen(tmp_pat
     result = lumo.fit(spec)
     assert result.status == "successful", result.reason
     assert result.relative_errors()["alpha"] < 1e-4
+
+
+def test_a_bsdf_isolated_from_its_fitted_value_is_fitted_through_the_host(tmp_path):
+    """`roughplastic` derives its sampling weight from `diffuse_reflectance` when it is
+    updated, out of reach of the fit's pass through its calls (`dr.isolate_grad`): the
+    fit's sums come from the renderer's Jacobian, a pass per component, instead of the
+    error ending the fit (a user's roughplastic ball under a lamp ended so)."""
+    path = tmp_path / "roughplastic_diffuse.xml"
+    # A backdrop too: two materials, so that shading calls the BSDFs through pointers.
+    backdrop = ('<shape type="rectangle"><transform name="to_world"><scale value="3"/>'
+                '<translate z="-2"/></transform><bsdf type="diffuse"/></shape></scene>')
+    path.write_text(SCENE.replace("{bsdf}", '<bsdf type="roughplastic" id="mat">'
+                                            '<float name="alpha" value="0.2"/></bsdf>')
+                    .replace("</scene>", backdrop))
+    spec = lumo.FitSpec(
+        scene=path,
+        parameters=(lumo.ParameterSpec("kd", "mat.diffuse_reflectance.value",
+                                       0.3, (0.0, 1.0), 0.5),),
+        targets=(lumo.TargetSpec(synthetic=True, set={"light_angle": 20}),))
+    result = lumo.fit(spec)
+    assert result.status == "successful", result.reason
+    assert result.relative_errors()["kd"] < 1e-4
