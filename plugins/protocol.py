@@ -190,6 +190,7 @@ class Traced(NamedTuple):
     read: tuple | None  # the fields of `si` kept, the rest zeros; or None: all
     tree: tuple | None = None  # the levels of the mirror and refracted rays, traced once
     intensities: tuple = ()  # (index, name): emitters traced at 1 of their parameter name
+    moved: tuple = ()  # the indices of emitters lit anew at each shading (their place fitted)
 
     def packed(self) -> tuple:
         """The trace as a frozen pass's input: of an interaction kept in part, only the
@@ -238,14 +239,16 @@ class TraceOnce(Protocol):
 
     def schedule_trace(self, scene: mi.Scene, sensor: mi.Sensor, seed, spp: int,
                        sampler: mi.Sampler | None = None, tree: bool = False,
-                       scaled: tuple = ()) -> Traced:
+                       scaled: tuple = (), moved: tuple = ()) -> Traced:
         """The trace of the camera samples of `seed`, drawn by `sampler` (None: the
         sensor's; `seeded`), scheduled (`dr.schedule`), not evaluated: the traces of
         several scenes evaluated together (one `dr.eval()`) are one kernel. Then
         `finish_trace` each. `tree`: no fitted parameter bends a ray, so the tree of
         mirror and refracted rays is traced now too; `scaled`: `(index, name)` of the
         emitters that the scene holds at 1 of their parameter `name` for this trace,
-        whose light shading scales by the value they hold then."""
+        whose light shading scales by the value they hold then; `moved`: the indices
+        of the emitters whose light shading makes anew, at the values the scene holds
+        then (a fitted position)."""
 
     def finish_trace(self, scene: mi.Scene, traced: Traced) -> Traced:
         """A scheduled trace, once evaluated, made ready to shade."""

@@ -71,6 +71,14 @@ _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
 # that parameter (`mi.traverse` names): a fit of it traces them once (`schedule_trace`).
 SCALED = {"PointLight": "intensity.value", "SpotLight": "intensity.value",
           "DirectionalEmitter": "irradiance.value"}
+# The emitters whose light at a point follows from a parameter that places them, by
+# class name, and that parameter: a fit of it traces the rest once and lights the
+# cached hits anew at each shading (`schedule_trace`'s `moved`), shadow rays included.
+# Their `sample_direction` draws nothing from its sample.
+MOVED = {"PointLight": "position"}
+# What lighting a cached hit anew reads of it (besides what its BSDF reads): where it
+# is, its normals and frame, its time and wavelengths.
+_RELIT = ("n", "p", "sh_frame", "time", "wavelengths")
 
 
 def _concat(*arrays):
@@ -93,6 +101,7 @@ def _concat(*arrays):
 
 class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     SCALED = SCALED
+    MOVED = MOVED
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
@@ -160,19 +169,34 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         and the emitter's place in `scene.emitters()`.
         `filters` is `(filtered, tested)` from `_rays`. None of it depends on a BSDF
         parameter: the shadow factor through the crossings is `_factor`'s."""
-        filtered, tested = filters
         lit = active & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-        lights = []
-        for index, emitter in enumerate(scene.emitters()):
-            ds, radiance = emitter.sample_direction(si, next_2d(lit), lit)
-            ok = lit & (ds.pdf > 0)
-            crossings = None
-            if filtered:
-                crossings = self._crossings(scene, si, ds.p, ok)
-            elif tested:
-                ok &= ~scene.ray_test(si.spawn_ray_to(ds.p), ok)
-            lights.append((si.to_local(ds.d), ok, radiance, crossings, index))
-        return lights
+        return [self._light(scene, emitter, index, si, next_2d(lit), lit, filters)
+                for index, emitter in enumerate(scene.emitters())]
+
+    def _light(self, scene, emitter, index, si, sample, lit, filters):
+        """What `emitter` (`scene.emitters()[index]`) brings to `si` where `lit`, its
+        sample `sample`: an entry of `_lights`."""
+        filtered, tested = filters
+        ds, radiance = emitter.sample_direction(si, sample, lit)
+        ok = lit & (ds.pdf > 0)
+        crossings = None
+        if filtered:
+            crossings = self._crossings(scene, si, ds.p, ok)
+        elif tested:
+            ok &= ~scene.ray_test(si.spawn_ray_to(ds.p), ok)
+        return si.to_local(ds.d), ok, radiance, crossings, index
+
+    def _relit(self, scene, traced):
+        """`traced.lights` with the lights of the emitters `traced.moved` made anew at
+        the cached first hits, at the values the scene holds (attached to them): a trace
+        keeps `(None, lit, None, None, index)` for them."""
+        if not traced.moved:
+            return traced.lights
+        emitters = scene.emitters()
+        return [self._light(scene, emitters[index], index, traced.si, mi.Point2f(0.5), lit,
+                            traced.filters) if index in traced.moved else
+                (wo, lit, radiance, crossings, index)
+                for wo, lit, radiance, crossings, index in traced.lights]
 
     def _shade(self, si, bsdf, lights, active, scales=None):
         """`I_a K_a + sum_i S_i I_i f(V, L_i) |N.L_i|` from the lights of `_lights`, the
@@ -193,7 +217,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     # ------------------------------------------------------------- trace once, shade
     def schedule_trace(self, scene, sensor, seed, spp, sampler=None, tree=False,
-                       scaled=()):
+                       scaled=(), moved=()):
         """What no BSDF parameter moves, traced once for the camera samples of `seed`:
         the first hits, what the emitters bring to them (directions, radiance, the
         shadow rays' blockers and the surfaces they cross) and the emitters seen
@@ -204,7 +228,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         `mi.render` gives. `scaled`: `(index, name)` of the emitters whose radiance is
         its parameter `name` times what it is at 1 (a point, spot or directional light's
         intensity, `SCALED`), which the scene holds at 1 for this trace: `shade`
-        multiplies their light by the value they hold then. Scheduled (`dr.schedule`),
+        multiplies their light by the value they hold then. `moved`: the indices of
+        the emitters that a fitted parameter places (`MOVED`), whose light `shade` makes
+        anew at the cached hits (`_relit`), with its shadow rays. Scheduled (`dr.schedule`),
         not evaluated: the traces of several scenes evaluated together (one
         `dr.eval()`) are one kernel; then `finish_trace` each."""
         with dr.suspend_grad():
@@ -220,9 +246,16 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             traces, filters = self._rays(scene)
             lights = []
             if self.max_depth >= 2:
-                lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters)
+                lit = valid & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                for index, emitter in enumerate(scene.emitters()):
+                    sample = sampler.next_2d(lit)  # drawn as `sample` draws it
+                    lights.append((None, lit, None, None, index) if index in moved else
+                                  self._light(scene, emitter, index, si, sample, lit,
+                                              filters))
             rays = traces and self.max_depth >= 2
             read = None if rays else _read(scene)
+            if read is not None and moved:
+                read = tuple(sorted({*read, *_RELIT}))
             kept = si if read is None else kept_interaction({n: getattr(si, n) for n in read})
             levels = draws = None
             if rays:
@@ -236,7 +269,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
                             lights=lights, weight=weight, pos=pos,
                             wavelengths=ray.wavelengths, spp=spp, draws=draws,
                             filters=filters, read=read, tree=levels,
-                            intensities=tuple(scaled))
+                            intensities=tuple(scaled), moved=tuple(moved))
             dr.schedule(traced.si, bsdf, valid, emitted, lights, weight, pos, levels, draws)
         return traced
 
@@ -268,11 +301,12 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         right only where no count exceeds its capacity and the last is 0). Without
         `capacities`, or without a tree traced anew, `counts` is None."""
         L = traced.emitted
+        # An emitter lit anew (`_relit`) has its light at the values the scene holds.
         scales = {index: mi.traverse(scene.emitters()[index])[name]
-                  for index, name in traced.intensities}
+                  for index, name in traced.intensities if index not in traced.moved}
         if self.max_depth >= 2:  # the local terms, as in `sample`
-            L = L + self._shade(traced.si, traced.shader, traced.lights, traced.valid,
-                                scales)
+            L = L + self._shade(traced.si, traced.shader, self._relit(scene, traced),
+                                traced.valid, scales)
         counts = None
         if traced.tree is not None:
             L += self._sum_tree(self._cached_levels(traced, scales))

@@ -66,12 +66,12 @@ def run(args) -> int:
     errors = result.relative_errors()
     unidentifiable = set((result.uncertainty or {}).get("unidentifiable", []))
 
-    def fmt(v):
+    def fmt(v, digits=6):
         if v is None:
             return "-"
         if isinstance(v, list):
-            return "(" + ", ".join(f"{x:.6g}" for x in v) + ")"
-        return v if isinstance(v, str) else f"{v:.6g}"
+            return "(" + ", ".join(f"{x:.{digits}g}" for x in v) + ")"
+        return v if isinstance(v, str) else f"{v:.{digits}g}"
 
     for name, p in result.parameters.items():
         err = errors[name]
@@ -87,8 +87,9 @@ def run(args) -> int:
             se = "unidentifiable"
         elif se is not None and (result.uncertainty or {}).get("caveat"):
             se = "not meaningful"
-        table.add_row(name, fmt(p["truth"]), fmt(p["init"]), fmt(p["value"]),
-                      se if isinstance(se, str) else fmt(se),
+        label = name if p.get("target") is None else f"{name} (target {p['target']})"
+        table.add_row(label, fmt(p["truth"]), fmt(p["init"]), fmt(p["value"]),
+                      se if isinstance(se, str) else fmt(se, 3),
                       "-" if err is None else f"{err:.2e}")
     console.print(table)
     if result.status != "successful":

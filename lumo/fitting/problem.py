@@ -17,6 +17,7 @@ from lumo.errors import SpecError
 from lumo.fitting.params import Packing
 from lumo.fitting.photometric import read_mask, read_target
 from lumo.fitting.reference import render_reference
+from lumo.fitting.result import relative_error
 from lumo.fitting.spec import FitSpec, default_memory_limit
 from lumo.fitting.uncertainty import covariance, own_noise
 from lumo.io import read_exr
@@ -41,7 +42,8 @@ class Problem:
                                  reseed=spec.render.reseed, specialise=spec.render.specialise,
                                  sampler=spec.render.fit_sampler(spec.solver.method),
                                  source=spec.source,
-                                 memory_limit=spec.render.memory_limit or default_memory_limit())
+                                 memory_limit=spec.render.memory_limit or default_memory_limit(),
+                                 scopes=[p.target for p in self.packing.parameters])
         if self.renderer.size != sum(self.packing.sizes):
             for p in self.packing.parameters:
                 width = 3 if any(c.key == p.key and c.channel is not None
@@ -156,15 +158,25 @@ class Problem:
     @property
     def labels(self) -> list[str]:
         """A name per component of the packing: the parameter's, with `[r]`, `[g]`,
-        `[b]` for RGB."""
+        `[b]` for RGB and `[x]`, `[y]`, `[z]` for a point."""
         labels = []
-        for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
-            labels += [p.name] if size == 1 else [f"{p.name}[{c}]" for c in "rgb"]
+        for p, axes in zip(self.packing.parameters, self.axes, strict=True):
+            labels += [p.name] if axes is None else [f"{p.name}[{c}]" for c in axes]
         return labels
 
+    @property
+    def axes(self) -> list[str | None]:
+        """Per parameter of the packing, the names of its components (`rgb`, or `xyz`
+        for a point), None for one value."""
+        axes, i = [], 0
+        for size in self.packing.sizes:
+            axes.append(None if size == 1 else self.renderer.components[i].axes)
+            i += size
+        return axes
+
     def relative_errors(self, x) -> dict[str, float] | None:
-        """Per parameter, `max |x - truth| / |truth|` over its components; None if any
-        truth is unknown."""
+        """Per parameter, `max |x - truth| / |truth|` over its components (a point's:
+        `|x - truth| / |truth|`, the vectors' lengths); None if any truth is unknown."""
         return self.scalar_errors(x, self.x_truth)
 
     def scalar_errors(self, x, x_truth) -> dict[str, float] | None:
@@ -172,9 +184,8 @@ class Problem:
         if any(p.truth is None for p in self.packing.parameters):
             return None
         values, truths = self.packing.unflatten(x), self.packing.unflatten(x_truth)
-        return {name: float(np.max(np.abs(np.subtract(values[name], truths[name]))
-                                   / np.maximum(np.abs(truths[name]), 1e-30)))
-                for name in values}
+        return {p.name: relative_error(values[p.name], truths[p.name], axes)
+                for p, axes in zip(self.packing.parameters, self.axes, strict=True)}
 
     def plain_render_seconds(self, repeats: int = 3) -> float:
         """The time of one plain render of every target at the initial values (the
@@ -294,7 +305,12 @@ class Problem:
             i += size
             out[p.name] = {"value": values[p.name], "init": inits[p.name], "truth": truth,
                            "standard_error": se, "key": p.key}
+            if p.target is not None:
+                out[p.name]["target"] = p.target
+            if self.axes[len(out) - 1] == "xyz":
+                out[p.name]["axes"] = "xyz"
         return out
+
 
 
 def check_scalars(spec: FitSpec, parameters) -> tuple:

@@ -32,6 +32,15 @@ def check_output(directory, inputs, written=("result.json",)) -> None:
                             f"write the fit's output to another folder (-o)")
 
 
+def relative_error(value, truth, axes: str | None = None) -> float:
+    """`max |value - truth| / |truth|` over the components of a value, a colour's
+    channels; for a point (`axes` `xyz`), `|value - truth| / |truth|` of the vectors."""
+    value, truth = np.atleast_1d(value), np.atleast_1d(truth)
+    if axes == "xyz":
+        return float(np.linalg.norm(value - truth) / max(np.linalg.norm(truth), 1e-30))
+    return float(np.max(np.abs(value - truth) / np.maximum(np.abs(truth), 1e-30)))
+
+
 @dataclasses.dataclass(frozen=True)
 class FitResult:
     """The outcome of one fit.
@@ -91,7 +100,9 @@ class FitResult:
         return {name: p["value"] for name, p in self.parameters.items()}
 
     def relative_errors(self) -> dict[str, float | None]:
-        """`max |value - truth| / |truth|` per parameter, None where truth is unknown."""
+        """Per parameter, `max |value - truth| / |truth|` (a point's, `|value - truth| /
+        |truth|` of the vectors: `relative_error`), None where
+        truth is unknown."""
         errors: dict[str, float | None] = {}
         for name, p in self.parameters.items():
             if p.get("map"):  # the RMS relative error over its observed texels
@@ -100,8 +111,7 @@ class FitResult:
             if p["truth"] is None:
                 errors[name] = None
                 continue
-            value, truth = np.atleast_1d(p["value"]), np.atleast_1d(p["truth"])
-            errors[name] = float(np.max(np.abs(value - truth) / np.maximum(np.abs(truth), 1e-30)))
+            errors[name] = relative_error(p["value"], p["truth"], p.get("axes"))
         return errors
 
     def to_json(self) -> dict[str, Any]:

@@ -18,6 +18,10 @@ The format (paths are relative to the fit file):
     weight = 1.0                            #   optional weight of its residuals
     noise = 0.01                            #   optional: Gaussian noise of this sigma
     noise_seed = 0                          #   added to a synthetic target
+    [targets.parameters.light_a]            #   optional: a parameter of this target's
+    key = "light.position"                  #   scene alone (its light), as below; a
+    init = [0.45, 0.7, 0.75]                #   point's init and truth take 3 numbers,
+    bounds = [-3.0, 3.0]                    #   its bounds apply to each
 
     [parameters.ks]                         # one table per fitted parameter
     key = "mat.ks"                          #   a mi.traverse key
@@ -115,6 +119,8 @@ class ParameterSpec:
             None takes `default_transform(bounds)`, as a fit file does.
         smoothness: for texels, the weight `w` of extra residuals `sqrt(w) (x_a - x_b)`
             over every pair of side-by-side texels of each channel (0: none).
+        target: the index of the one target whose scene it applies to (a
+            `[targets.parameters]` table), or None: every target's.
     """
 
     name: str
@@ -124,6 +130,7 @@ class ParameterSpec:
     truth: Scalar | pathlib.Path | None = None
     transform: str | None = None  # None: `default_transform(bounds)`, as in a fit file
     smoothness: float = 0.0
+    target: int | None = None
 
     def __post_init__(self):
         if self.transform is None:
@@ -279,7 +286,7 @@ def default_transform(bounds: tuple[float, float]) -> str:
 _TOP = {"scene", "targets", "parameters", "solver", "render"}
 _SCENE = {"file", "set"}
 _TARGET = {"image", "synthetic", "set", "mask", "weight", "noise", "noise_seed", "reference",
-           "reference_set"}
+           "reference_set", "parameters"}
 _PARAMETER = {"key", "init", "bounds", "truth", "transform", "smoothness"}
 _SOLVER = {f.name for f in dataclasses.fields(SolverSpec)}
 _RENDER = {f.name for f in dataclasses.fields(RenderSpec)}
@@ -320,7 +327,7 @@ class _Reader:
     def scalar_or_vector(self, value: Any, field: str) -> Scalar:
         if isinstance(value, list):
             if len(value) not in (1, 3):
-                self.fail(field, f"expected a number or 3 numbers (RGB), got {value!r}")
+                self.fail(field, f"expected a number or 3 numbers (RGB, a point), got {value!r}")
             return tuple(self.number(v, field) for v in value)
         return self.number(value, field)
 
@@ -362,6 +369,56 @@ def _optional_name(r: _Reader, table: dict, key: str, field: str) -> str | None:
     if value is not None and (not isinstance(value, str) or not value):
         r.fail(f"{field}.{key}", f"expected a Mitsuba plugin name, got {value!r}")
     return value
+
+
+def _parameter(r: _Reader, name: str, p: Any, field: str,
+               target: int | None = None) -> ParameterSpec:
+    """One `[parameters.NAME]` table (or a target's own, `target` its index)."""
+    if "[" in name or "]" in name:
+        r.fail(field, f"a parameter's name takes no brackets, got {name!r}: results "
+               f"name a colour's components name[r], name[g], name[b]")
+    if not isinstance(p, dict):
+        r.fail(field, f"expected a table, got {p!r}")
+    r.keys(p, _PARAMETER, field)
+    for required in ("key", "init", "bounds"):
+        if required not in p:
+            r.fail(f"{field}.{required}", "missing")
+    if not isinstance(p["key"], str) or not p["key"]:
+        r.fail(f"{field}.key", f"expected a mi.traverse key, got {p['key']!r}")
+    bounds = p["bounds"]
+    if not isinstance(bounds, list) or len(bounds) != 2:
+        r.fail(f"{field}.bounds", f"expected [lo, hi], got {bounds!r}")
+    lo, hi = (r.number(b, f"{field}.bounds") for b in bounds)
+    if not lo < hi:
+        r.fail(f"{field}.bounds", f"lo must be < hi, got [{lo}, {hi}]")
+    # A texture map's init and truth may be images (`lumo.fitting.texels`, which
+    # checks them against the map and the bounds).
+    init = _value_or_image(r, p["init"], f"{field}.init")
+    truth = _value_or_image(r, p["truth"], f"{field}.truth") if "truth" in p else None
+    for label, value in (("init", init), ("truth", truth)):
+        if value is None or isinstance(value, pathlib.Path):
+            continue
+        for v in _components(value):
+            if not lo <= v <= hi:
+                r.fail(f"{field}.{label}", f"{v} lies outside the bounds [{lo}, {hi}]")
+    if (truth is not None and not isinstance(truth, pathlib.Path)
+            and not isinstance(init, pathlib.Path)
+            and len(_components(truth)) != len(_components(init))):
+        r.fail(f"{field}.truth", "must have as many components as init")
+    transform = p.get("transform", default_transform((lo, hi)))
+    if transform not in TRANSFORMS:
+        r.fail(
+            f"{field}.transform",
+            f"unknown transform {transform!r}{did_you_mean(str(transform), TRANSFORMS)}",
+        )
+    if transform == "log" and lo <= 0:
+        r.fail(f"{field}.transform", f"log needs bounds above 0, got [{lo}, {hi}]")
+    if transform in ("bounded", "fold") and not (math.isfinite(lo) and math.isfinite(hi)):
+        r.fail(f"{field}.transform", f"{transform} needs finite bounds")
+    smoothness = r.number(p.get("smoothness", 0.0), f"{field}.smoothness")
+    if smoothness < 0:
+        r.fail(f"{field}.smoothness", f"must be >= 0, got {smoothness}")
+    return ParameterSpec(name, p["key"], init, (lo, hi), truth, transform, smoothness, target)
 
 
 def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
@@ -426,58 +483,21 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
             )
         )
 
-    parameters_data = r.table(data, "parameters", "parameters", required=True)
-    if not parameters_data:
+    parameters = [_parameter(r, name, p, f"parameters.{name}")
+                  for name, p in r.table(data, "parameters", "parameters").items()]
+    for i, t in enumerate(targets_data):
+        for name, p in r.table(t, "parameters", f"targets[{i}].parameters").items():
+            parameters.append(_parameter(r, name, p, f"targets[{i}].parameters.{name}", i))
+    if not parameters:
         r.fail("parameters", "no parameter to fit")
-    parameters = []
-    for name, p in parameters_data.items():
-        field = f"parameters.{name}"
-        if "[" in name or "]" in name:
-            r.fail(field, f"a parameter's name takes no brackets, got {name!r}: results "
-                   f"name a colour's components name[r], name[g], name[b]")
-        if not isinstance(p, dict):
-            r.fail(field, f"expected a table, got {p!r}")
-        r.keys(p, _PARAMETER, field)
-        for required in ("key", "init", "bounds"):
-            if required not in p:
-                r.fail(f"{field}.{required}", "missing")
-        if not isinstance(p["key"], str) or not p["key"]:
-            r.fail(f"{field}.key", f"expected a mi.traverse key, got {p['key']!r}")
-        bounds = p["bounds"]
-        if not isinstance(bounds, list) or len(bounds) != 2:
-            r.fail(f"{field}.bounds", f"expected [lo, hi], got {bounds!r}")
-        lo, hi = (r.number(b, f"{field}.bounds") for b in bounds)
-        if not lo < hi:
-            r.fail(f"{field}.bounds", f"lo must be < hi, got [{lo}, {hi}]")
-        # A texture map's init and truth may be images (`lumo.fitting.texels`, which
-        # checks them against the map and the bounds).
-        init = _value_or_image(r, p["init"], f"{field}.init")
-        truth = _value_or_image(r, p["truth"], f"{field}.truth") if "truth" in p else None
-        for label, value in (("init", init), ("truth", truth)):
-            if value is None or isinstance(value, pathlib.Path):
-                continue
-            for v in _components(value):
-                if not lo <= v <= hi:
-                    r.fail(f"{field}.{label}", f"{v} lies outside the bounds [{lo}, {hi}]")
-        if (truth is not None and not isinstance(truth, pathlib.Path)
-                and not isinstance(init, pathlib.Path)
-                and len(_components(truth)) != len(_components(init))):
-            r.fail(f"{field}.truth", "must have as many components as init")
-        transform = p.get("transform", default_transform((lo, hi)))
-        if transform not in TRANSFORMS:
-            r.fail(
-                f"{field}.transform",
-                f"unknown transform {transform!r}{did_you_mean(str(transform), TRANSFORMS)}",
-            )
-        if transform == "log" and lo <= 0:
-            r.fail(f"{field}.transform", f"log needs bounds above 0, got [{lo}, {hi}]")
-        if transform in ("bounded", "fold") and not (math.isfinite(lo) and math.isfinite(hi)):
-            r.fail(f"{field}.transform", f"{transform} needs finite bounds")
-        smoothness = r.number(p.get("smoothness", 0.0), f"{field}.smoothness")
-        if smoothness < 0:
-            r.fail(f"{field}.smoothness", f"must be >= 0, got {smoothness}")
-        parameters.append(ParameterSpec(name, p["key"], init, (lo, hi), truth, transform,
-                                        smoothness))
+    seen: dict[str, str] = {}
+    for p in parameters:
+        field = (f"parameters.{p.name}" if p.target is None
+                 else f"targets[{p.target}].parameters.{p.name}")
+        if p.name in seen:
+            r.fail(field, f"the name '{p.name}' is taken by {seen[p.name]}: names are "
+                   f"unique across the fit")
+        seen[p.name] = field
 
     solver_data = r.table(data, "solver", "solver")
     r.keys(solver_data, _SOLVER, "solver")
@@ -573,6 +593,8 @@ def spec_data(spec: FitSpec) -> dict[str, Any]:
             target["mask"] = str(t.mask)
         data["targets"].append(target)
     for p in spec.parameters:
+        into = data["parameters"] if p.target is None else \
+            data["targets"][p.target].setdefault("parameters", {})
         entry: dict[str, Any] = {"key": p.key, "bounds": list(p.bounds),
                                  "transform": p.transform}
         if p.smoothness:
@@ -583,7 +605,7 @@ def spec_data(spec: FitSpec) -> dict[str, Any]:
                 entry[name] = str(value)
             elif value is not None:
                 entry[name] = list(value) if isinstance(value, tuple) else value
-        data["parameters"][p.name] = entry
+        into[p.name] = entry
     if isinstance(data["render"].get("resolution"), tuple):
         data["render"]["resolution"] = list(data["render"]["resolution"])
     return data

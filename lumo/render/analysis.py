@@ -120,12 +120,24 @@ def scaled_light(scene: mi.Scene, key: str) -> tuple[int, str] | None:
     return None
 
 
+def moved_light(scene: mi.Scene, key: str) -> int | None:
+    """The index in `scene.emitters()` of the emitter that `key` places (a point
+    light's position: `lumo_whitted`'s `MOVED`), else None."""
+    moved = getattr(scene.integrator(), "MOVED", {})
+    emitter_id, _, name = key.partition(".")
+    for index, emitter in enumerate(scene.emitters()):
+        if emitter.id() == emitter_id and moved.get(_kind(emitter)) == name:
+            return index
+    return None
+
+
 def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     """Why a fit of `fitted_keys` cannot trace `scene` once and shade the cached hits
     at every step, or None if it can: the integrator must split trace from shade
     (`lumo_whitted`; it traces the mirror and refracted rays once too where no fitted
     key bends them, `fixed_tree`, else anew each time), and every fitted key must
-    belong to a BSDF or scale a light (`scaled_light`).
+    belong to a BSDF, scale a light (`scaled_light`) or place one (`moved_light`:
+    shading lights the cached hits anew, shadow rays included).
     `params`: the scene's `mi.traverse`, where the caller has it."""
     integrator = scene.integrator()
     if not isinstance(integrator, TraceOnce):
@@ -133,15 +145,16 @@ def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     params = mi.traverse(scene) if params is None else params
     for key in fitted_keys:
         if (key in params and fitted_bsdf(scene, params, key) is None
-                and scaled_light(scene, key) is None):
+                and scaled_light(scene, key) is None and moved_light(scene, key) is None):
             return f"'{key}' is not a BSDF's parameter: it can move rays or lights"
     return None
 
 
 def fixed_tree(scene: mi.Scene, fitted_keys, params) -> bool:
-    """Whether no fitted key (each a BSDF's or a light's intensity, `trace_once`) can
-    move a mirror or refracted ray (`lumo.plugins.protocol.bends`): a fit then traces
-    their tree once. `params`: the scene's `mi.traverse`."""
+    """Whether no fitted key (each a BSDF's or a light's, `trace_once`) can move a
+    mirror or refracted ray (`lumo.plugins.protocol.bends`) or the lights of their hits
+    (a light's position): a fit then traces their tree once. `params`: the scene's
+    `mi.traverse`."""
     for key in fitted_keys:
         bsdf = fitted_bsdf(scene, params, key)
         if bsdf is None:
@@ -204,6 +217,20 @@ def _kind(obj) -> str:
     return str(obj).split("[", 1)[0].strip() or type(obj).__name__
 
 
+def _emitter(scene: mi.Scene, index: int, fitted_keys) -> str:
+    """The emitter `scene.emitters()[index]` as the analysis names it, with its fitted
+    parameters and how a fit traced once treats them."""
+    emitter = scene.emitters()[index]
+    fitted = []
+    for key in fitted_keys:
+        if moved_light(scene, key) == index:
+            fitted.append(f"{key.partition('.')[2]} (lit anew at each step)")
+        elif (scaled_light(scene, key) or (None,))[0] == index:
+            fitted.append(f"{key.partition('.')[2]} (scales its light)")
+    return f"{emitter.id() or '?'} ({_kind(emitter)}" + (
+        f"; fitted: {', '.join(dict.fromkeys(fitted))})" if fitted else ")")
+
+
 def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
     """Analyse `scene`; `fitted_keys` are the `mi.traverse` keys a fit changes."""
     params = mi.traverse(scene)
@@ -253,7 +280,8 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         trace_once=trace,
         sums=_sums(scene, trace),
         shadows=shadows,
-        emitters=tuple(f"{e.id() or '?'} ({_kind(e)})" for e in scene.emitters()),
+        emitters=tuple(_emitter(scene, index, fitted_keys) for index in range(
+            len(scene.emitters()))),
         integrator=_kind(scene.integrator()),
         resolution=resolution,
         fitted_coverage=fitted_coverage,

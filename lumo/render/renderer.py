@@ -42,7 +42,7 @@ import numpy as np
 from lumo.errors import SceneError
 from lumo.plugins.protocol import TraceOnce, sampled_pixels, seeded
 from lumo.plugins.scene import local_only
-from lumo.render.analysis import fitted_bsdf, fixed_tree, scaled_light, trace_once
+from lumo.render.analysis import fitted_bsdf, fixed_tree, moved_light, scaled_light, trace_once
 from lumo.render.arrays import frozen_call, new_scope
 from lumo.render.film import (
     develop,
@@ -71,7 +71,8 @@ class Traces:
 
     def __init__(self, scenes: Sequence[mi.Scene], traceable: Sequence[bool],
                  sampler: mi.Sampler | None = None, trees: Sequence[bool] | None = None,
-                 budget: int | None = None, scaled: Sequence[dict] | None = None):
+                 budget: int | None = None, scaled: Sequence[dict] | None = None,
+                 moved: Sequence[tuple] | None = None):
         self.scenes = scenes
         self.traceable = traceable
         self.sampler = sampler
@@ -80,6 +81,9 @@ class Traces:
         # (`lumo.render.analysis.scaled_light`), which a trace holds at 1.
         self.trees = [False] * len(scenes) if trees is None else trees
         self.scaled = [{} for _ in scenes] if scaled is None else scaled
+        # Per scene, the emitters a fitted key places (`moved_light`), lit anew at each
+        # shading.
+        self.moved = [() for _ in scenes] if moved is None else moved
         self.budget = budget
         self._cache: dict[tuple[int, int, int], object] = {}
         self._held = 0  # the bytes the cache holds
@@ -115,7 +119,8 @@ class Traces:
         try:
             scheduled = {j: self.scenes[j].integrator().schedule_trace(
                 self.scenes[j], self.scenes[j].sensors()[0], seed, spp, self.sampler,
-                tree=self.trees[j], scaled=tuple(self.scaled[j].values())) for j in pending}
+                tree=self.trees[j], scaled=tuple(self.scaled[j].values()),
+                moved=self.moved[j]) for j in pending}
             self._last = None  # freed before the new ones are evaluated
             dr.eval()
         finally:
@@ -226,7 +231,8 @@ class Renderer:
     def __init__(self, scenes: Sequence[mi.Scene] | mi.Scene, keys: Sequence[str], *,
                  spp: int = 4, seed: int = 0, resolution: tuple[int, int] | None = None,
                  reseed: bool = False, specialise: bool = True, freeze: bool = True,
-                 sampler: str | None = None, source=None, memory_limit: int | None = None):
+                 sampler: str | None = None, source=None, memory_limit: int | None = None,
+                 scopes: Sequence[int | None] | None = None):
         scenes = [scenes] if isinstance(scenes, mi.Scene | str | os.PathLike) else scenes
         self.scenes = [load_scene(s) if isinstance(s, str | os.PathLike) else s
                        for s in scenes]
@@ -248,7 +254,7 @@ class Renderer:
             self.spp = self.sampler.sample_count()
         self.sampler_name = sampler if self.sampler is not None else None
         self._evaluations = 0
-        self.values = SceneValues(self.scenes, self.keys, source)
+        self.values = SceneValues(self.scenes, self.keys, source, scopes)
         if resolution is not None:
             for params in self.params:
                 set_resolution(params, resolution, source)
@@ -257,8 +263,9 @@ class Renderer:
             raise SceneError(f"the targets' scenes have different film sizes: {sorted(sizes)}",
                              file=source)
         self.traceable = [specialise and not self.reseed
-                          and trace_once(s, self.keys, p) is None
-                          for s, p in zip(self.scenes, self.params, strict=True)]
+                          and trace_once(s, self.scene_keys(i), p) is None
+                          for i, (s, p) in enumerate(zip(self.scenes, self.params,
+                                                         strict=True))]
         # The fitted values opaque from the start, as every pass leaves them: a literal
         # there at a frozen pass's first call and an array at the next would record it
         # again.
@@ -269,12 +276,16 @@ class Renderer:
         self._sums_allowed: dict[tuple, bool] = {}  # (seed, spp) -> `residual_sums` applies
         self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
         self.traces = Traces(self.scenes, self.traceable, self.sampler,
-                             [t and fixed_tree(s, self.keys, p) for t, s, p in
-                              zip(self.traceable, self.scenes, self.params, strict=True)],
+                             [t and fixed_tree(s, self.scene_keys(i), p) for i, (t, s, p) in
+                              enumerate(zip(self.traceable, self.scenes, self.params,
+                                            strict=True))],
                              budget=None if memory_limit is None else memory_limit // 2,
-                             scaled=[{key: scaled_light(s, key) for key in self.keys
+                             scaled=[{key: scaled_light(s, key) for key in self.scene_keys(i)
                                       if scaled_light(s, key) is not None}
-                                     for s in self.scenes])
+                                     for i, s in enumerate(self.scenes)],
+                             moved=[tuple(sorted({moved_light(s, key)
+                                                  for key in self.scene_keys(i)} - {None}))
+                                    for i, s in enumerate(self.scenes)])
         # Passes through the integrator, per target: a primal render, a reverse pass, or
         # a forward pass that gives the image and every tangent at once; shading cached
         # hits counts as one too.
@@ -297,6 +308,21 @@ class Renderer:
     def size(self) -> int:
         """The length of the parameter vector."""
         return self.values.size
+
+    def scene_keys(self, i: int) -> list[str]:
+        """The fitted keys that apply to scene `i` (the keys of every scene, and its
+        own)."""
+        return list(dict.fromkeys(self.components[k].key for k in self.values.local[i]))
+
+    def _columns(self, i: int, jacobian: np.ndarray) -> np.ndarray:
+        """Scene `i`'s Jacobian over every component from the one over its own
+        (`SceneValues.local`, last axis): 0 for the components of other scenes."""
+        local = self.values.local[i]
+        if len(local) == self.size:
+            return jacobian
+        full = np.zeros(jacobian.shape[:-1] + (self.size,), dtype=jacobian.dtype)
+        full[..., local] = jacobian
+        return full
 
     def current_values(self) -> np.ndarray:
         """The parameter vector as the (first) scene holds it now."""
@@ -373,13 +399,14 @@ class Renderer:
         unless every scene is traced once and its pixels depend on their first hits
         alone (`lumo.plugins.scene.local_only`)."""
         if (not all(self.traceable) or not all(local_only(s) for s in self.scenes)
-                or any(self.traces.scaled)):  # a light's intensity moves every pixel it lights
+                or any(self.traces.scaled) or any(self.traces.moved)):
+            # A light's intensity or place moves every pixel it lights.
             return None
         masks = []
         for i, (scene, params) in enumerate(zip(self.scenes, self.params, strict=True)):
             traced = self.traced(i)
             fitted = [fitted_bsdf(scene, params, key)
-                      for key in (self.keys if keys is None else keys)]
+                      for key in (self.scene_keys(i) if keys is None else keys)]
             with dr.suspend_grad():
                 hits = mi.Bool(False)
                 for bsdf in fitted:
@@ -502,9 +529,9 @@ class Renderer:
                     developed = self._tangents_one_by_one(i, x, seed, traced)
             # The scene keeps plain values (a frozen pass left those of its recording).
             self.values.assign(values, only=i)
-            image, jacobian = split_channels(developed, self.size)
+            image, jacobian = split_channels(developed, len(self.values.local[i]))
             images.append(image)
-            jacobians.append(jacobian)
+            jacobians.append(self._columns(i, jacobian))
         self.renders += len(self.scenes)
         self._cache_x = x.copy()
         self._cache_images = np.stack(images)
@@ -536,7 +563,7 @@ class Renderer:
             weight, pos, wavelengths, spp = traced.weight, traced.pos, traced.wavelengths, \
                 traced.spp
         grads = []
-        for k in range(self.size):
+        for k in self.values.local[i]:
             self.values.assign_tangent(values, i, k)
             with dr.resume_grad():
                 if traced is not None:
@@ -549,7 +576,7 @@ class Renderer:
                 grads.append(dr.grad(L))
                 L = dr.detach(L)
         self.values.assign(values, only=i)
-        self.renders += self.size - 1
+        self.renders += len(self.values.local[i]) - 1
         with dr.suspend_grad():
             return develop_tangents(sensor.film(), L, grads, valid, weight, pos,
                                     wavelengths, spp)
@@ -565,12 +592,12 @@ class Renderer:
         self.values.assign(values, only=i)
         with dr.suspend_grad():
             channels = [np.asarray(mi.render(scene, spp=self.spp, seed=seed))]
-        for k in range(self.size):
+        for k in self.values.local[i]:
             self.values.assign_tangent(values, i, k)
             channels.append(np.asarray(integrator.render_forward(
                 scene, params=self.params[i], seed=seed, spp=self.spp)))
         self.values.assign(values, only=i)
-        self.renders += self.size
+        self.renders += len(self.values.local[i])
         return np.concatenate(channels, axis=-1)
 
     def _frozen_pass(self, i: int, capacities):

@@ -112,7 +112,6 @@ class ResidualSums:
                          self._pass_of(scenes[0], traced)))
             del traced, traces
         self._groups = [_Group(*entry) for entry in data]
-        self._upper = np.triu_indices(renderer.size)
 
     @property
     def groups(self) -> list[list[int]]:
@@ -197,7 +196,7 @@ class ResidualSums:
         # The fitted keys as the BSDF's own traverse names them: its property (`ks`),
         # or its texture's value (`reflectance.value`).
         fitted = {key.rsplit(".", 1)[-1] if values.properties[key][2] is shader
-                  else key.split(".", 1)[1] for key in self.renderer.keys
+                  else key.split(".", 1)[1] for key in self.renderer.scene_keys(i)
                   if fitted_bsdf(scene, values, key) is shader}
         others = [key for key in params.keys() if key not in fitted]
 
@@ -215,8 +214,7 @@ class ResidualSums:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         p = r.size
-        terms = 1 + p + p * (p + 1) // 2  # |r|^2, J^T r, the upper triangle of J^T J
-        total = 0.0
+        loss, g, gram = 0.0, np.zeros(p), np.zeros((p, p))
         for group in self._groups:
             first = group.scenes[0]
             fields = group.fields if group.fields is not None else \
@@ -242,7 +240,17 @@ class ResidualSums:
                     break
                 r.values.assign(values, only=first)
                 r.grow(first)
-            total = total + np.asarray(rows).reshape(terms, -1).sum(axis=1)
+            # The group's sums over its scenes' own components (`SceneValues.local`):
+            # |r|^2, J^T r, the upper triangle of J^T J.
+            local = r.values.local[first]
+            q = len(local)
+            total = np.asarray(rows).reshape(1 + q + q * (q + 1) // 2, -1).sum(axis=1)
+            loss += total[0]
+            g[local] += total[1:1 + q]
+            block = np.empty((q, q))
+            upper = np.triu_indices(q)
+            block[upper] = block.T[upper] = total[1 + q:]
+            gram[np.ix_(local, local)] += block
             # The scene a pass assigns holds its recording's leaves after a replay. Where
             # the scene is the pass's input (shading through pointers), it gets its
             # values back now, or the next call would see another layout and record
@@ -253,10 +261,7 @@ class ResidualSums:
             else:
                 r.values.assign(values, only=first)
         r.renders += len(r.scenes)
-        g = total[1:1 + p]
-        gram = np.empty((p, p))
-        gram[self._upper] = gram.T[self._upper] = total[1 + p:]
-        return float(total[0]), g, gram
+        return float(loss), g, gram
 
 
 # The most camera samples whose traces `ResidualSums` joins for one pass: past it, a
@@ -271,12 +276,14 @@ def _shading_groups(renderer: Renderer) -> list[list[int]]:
     fitted intensity scales, the renderer keeps their traces, and their samples are at
     most `JOINED_SAMPLES`; else each alone."""
     def shading(i):
+        if len(renderer.values.local[i]) != renderer.size:  # a parameter of its own
+            return None
         traced = renderer.traced(i)
         # Joined traces pair their lights by place, not by emitter: none whose lights a
         # fitted intensity scales.
         if (not isinstance(traced.shader, mi.BSDF) or traced.filters[0]
                 or traced.tree is not None or traced.draws is not None
-                or traced.intensities):
+                or traced.intensities or traced.moved):
             return None
         params = mi.traverse(traced.shader)
         values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())

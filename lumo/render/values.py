@@ -1,8 +1,10 @@
 """The fitted parameters' values in the scenes of a fit.
 
 The parameter vector `x` has one entry per `Component`: a Float key takes one, a
-Color3f key three. Values reach the kernels as opaque variables (`dr.opaque`), never as
-literals, so a new `x` reuses the kernels compiled for the first one.
+Color3f or Point3f key (a point light's `position`) three. A key applies to every
+scene, or to one (a target's own light). Values reach the kernels as opaque variables
+(`dr.opaque`), never as literals, so a new `x` reuses the kernels compiled for the
+first one.
 """
 
 from __future__ import annotations
@@ -18,37 +20,57 @@ from lumo.errors import SceneError
 from lumo.render.scene import check_key
 
 
+def _axes(value) -> str | None:
+    """The names of a fitted 3-vector's components (`rgb`, `xyz`), None for another
+    value."""
+    return "rgb" if isinstance(value, mi.Color3f) else (
+        "xyz" if isinstance(value, mi.Point3f) else None)
+
+
 @dataclasses.dataclass(frozen=True)
 class Component:
-    """One entry of the parameter vector: a scene key and, for colours, a channel."""
+    """One entry of the parameter vector: a scene key, for a 3-vector its component
+    (`axes[channel]`, `rgb` or `xyz`), and the scene it applies to (None: every one)."""
 
     key: str
-    channel: int | None  # None for a Float parameter, 0..2 for a Color3f one
+    channel: int | None  # None for a Float parameter, 0..2 for a 3-vector's
+    scene: int | None = None
+    axes: str = "rgb"
 
     @property
     def label(self) -> str:
-        return self.key if self.channel is None else f"{self.key}[{'rgb'[self.channel]}]"
+        label = self.key if self.channel is None else f"{self.key}[{self.axes[self.channel]}]"
+        return label if self.scene is None else f"{label}@{self.scene}"
 
 
 class SceneValues:
-    """The values of the `keys` in every one of `scenes`, written and read as one vector.
+    """The values of the `keys` in `scenes`, written and read as one vector.
 
     Arguments:
-        scenes: the scenes; keys: `mi.traverse` keys of Float or Color3f parameters,
-            present in every scene; source: the fit file, for errors.
+        scenes: the scenes; keys: `mi.traverse` keys of Float, Color3f or Point3f
+            parameters; scopes: per key, the index of the one scene it applies to, or
+            None for every scene (the default for all); source: the fit file, for errors.
 
     Raises:
-        SceneError: a key is missing from a scene, or is not a Float or Color3f.
+        SceneError: a key is missing from a scene it applies to, or is not a Float,
+            Color3f or Point3f, or one key applies to a scene twice.
     """
 
-    def __init__(self, scenes: Sequence[mi.Scene], keys: Sequence[str], source=None):
+    def __init__(self, scenes: Sequence[mi.Scene], keys: Sequence[str], source=None,
+                 scopes: Sequence[int | None] | None = None):
         self.keys = list(keys)
+        self.scopes = [None] * len(self.keys) if scopes is None else list(scopes)
         self.params = [mi.traverse(s) for s in scenes]
         self.components: list[Component] = []
-        for key in self.keys:
-            for params in self.params:
-                check_key(params, key, file=source)
-            value = self.params[0][key]
+        for key, scope in zip(self.keys, self.scopes, strict=True):
+            within = range(len(self.params)) if scope is None else [scope]
+            for i in within:
+                check_key(self.params[i], key, file=source)
+                if sum(k == key and s in (None, i)
+                       for k, s in zip(self.keys, self.scopes, strict=True)) > 1:
+                    raise SceneError(f"parameter '{key}' is fitted twice in target {i}'s "
+                                     f"scene", file=source)
+            value = self.params[within[0]][key]
             if not dr.is_array_v(value):
                 shown = " ".join(repr(value).split())
                 shown = shown if len(shown) <= 60 else shown[:57] + "..."
@@ -58,10 +80,10 @@ class SceneValues:
                     f"{self.params[0].properties[key][2].class_name()} keeps it outside "
                     f"Dr.Jit); lumo fits Float and Color3f values and bitmaps' texels "
                     f"(`<texture>.data`)", file=source)
-            if isinstance(value, mi.Color3f):
-                self.components += [Component(key, c) for c in range(3)]
+            if _axes(value) is not None:
+                self.components += [Component(key, c, scope, _axes(value)) for c in range(3)]
             elif isinstance(value, mi.Float) and dr.width(value) == 1:
-                self.components.append(Component(key, None))
+                self.components.append(Component(key, None, scope))
             elif isinstance(self.params[0].properties[key][2], mi.Texture):
                 raise SceneError(
                     f"parameter '{key}' is a texture's texels ({dr.width(value)} values); "
@@ -71,12 +93,22 @@ class SceneValues:
                 raise SceneError(
                     f"parameter '{key}' is a {type(value).__name__} of width "
                     f"{dr.width(value)}; lumo fits Float and Color3f values", file=source)
-        # The fitted keys alone, for `assign`: an update schedules every key it holds.
-        self._fitted = []
-        for params in self.params:
-            fitted = params.copy()
-            fitted.keep(self.keys)
-            self._fitted.append(fitted)
+        # Per scene, the components that apply to it, and its fitted keys alone, for
+        # `assign`: an update schedules every key it holds.
+        self.local = [[k for k, c in enumerate(self.components) if c.scene in (None, i)]
+                      for i in range(len(self.params))]
+        # An emitter's place (a point light's position) apart: its update reads the
+        # value on the host (the emitter keeps a scalar copy), which a frozen pass
+        # cannot record; the emitter samples the value as written (`attach`).
+        self._fitted, self._placed = [], []
+        for i, params in enumerate(self.params):
+            keys = {self.components[k].key for k in self.local[i]}
+            placed = {key for key in keys if isinstance(params.properties[key][2], mi.Emitter)
+                      and isinstance(params[key], mi.Point3f)}
+            for kept, held in ((self._fitted, keys - placed), (self._placed, placed)):
+                copy = params.copy()
+                copy.keep(sorted(held))
+                kept.append(copy)
         # Scenes that hold a replayed frozen pass's leaves, with the values they stand
         # for, written back before the scenes are next read (`write_back`).
         self._deferred: dict[int, list] = {}
@@ -87,28 +119,42 @@ class SceneValues:
         return len(self.components)
 
     def current(self) -> np.ndarray:
-        """The parameter vector as the (first) scene holds it now."""
+        """The parameter vector as the scenes hold it now (the first, for a key of
+        every scene)."""
         self.write_back()
         x = []
         for comp in self.components:
-            value = np.array(self.params[0][comp.key], dtype=np.float64).reshape(-1)
+            params = self.params[comp.scene or 0]
+            value = np.array(params[comp.key], dtype=np.float64).reshape(-1)
             x.append(value[0] if comp.channel is None else value[comp.channel])
         return np.array(x)
 
     def assign(self, values, only: int | None = None) -> None:
         """Write Dr.Jit `mi.Float` values (one per component) into every scene (or
-        into scene `only`)."""
+        into scene `only`), each component into the scenes it applies to."""
         if len(values) != self.size:
             raise ValueError(f"expected {self.size} parameter values, got {len(values)}")
-        by_key: dict[str, list] = {}
-        for comp, v in zip(self.components, values, strict=True):
-            by_key.setdefault(comp.key, []).append(v)
         for i in range(len(self.params)) if only is None else [only]:
-            params = self._fitted[i]
-            for key, vs in by_key.items():
-                params[key] = mi.Color3f(*vs) if len(vs) == 3 else vs[0]
-            params.update()
-            self._deferred.pop(i, None)
+            self._write(i, [values[k] for k in self.local[i]])
+
+    def _holder(self, i: int, key: str) -> mi.SceneParameters:
+        """The parameters of scene `i` that write `key`."""
+        return self._placed[i] if key in self._placed[i] else self._fitted[i]
+
+    def _write(self, i: int, values, placed: bool = True) -> None:
+        """Write scene `i`'s own components' values (`local[i]`'s order) into it, and
+        update what the scene derives from them (an emitter's place only where
+        `placed`)."""
+        by_key: dict[str, list] = {}
+        for k, v in zip(self.local[i], values, strict=True):
+            by_key.setdefault(self.components[k].key, []).append(v)
+        for key, vs in by_key.items():
+            params = self._holder(i, key)
+            params[key] = type(params[key])(*vs) if len(vs) == 3 else vs[0]
+        self._fitted[i].update()
+        if placed:
+            self._placed[i].update()
+        self._deferred.pop(i, None)
 
     def assign_vector(self, x: np.ndarray, grad_index: int | None = None):
         """Write `x` into every scene as opaque values; enable the gradient of entry
@@ -123,19 +169,20 @@ class SceneValues:
         return None if grad_index is None else values[grad_index]
 
     def assign_tangent(self, values, i: int, k: int) -> None:
-        """Write `values` into scene `i`, the key of component `k` with its gradient
+        """Write `values` into scene `i`, the key of component `k` (one of `local[i]`)
+        with its gradient
         enabled and set to that component's unit tangent (the others' keys plain), and
         the tangent carried into what the scene derives from it: the input a forward
         render (`render_forward`) differentiates."""
         self.assign(values, only=i)
         component = self.components[k]
-        params = self._fitted[i]
+        params = self._holder(i, component.key)
         value = type(params[component.key])(dr.detach(params[component.key]))
         dr.enable_grad(value)
         if component.channel is None:
             dr.set_grad(value, 1.0)
         else:
-            dr.set_grad(value, mi.Color3f(*[float(c == component.channel) for c in range(3)]))
+            dr.set_grad(value, type(value)(*[float(c == component.channel) for c in range(3)]))
         params[component.key] = value
         params.update()
         # What the update derived from the value inside the scene's objects (a BSDF's
@@ -145,13 +192,13 @@ class SceneValues:
         dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
 
     def attach(self, values, i: int) -> list:
-        """Fresh leaves with gradients from `values`, written into scene `i` only: the
-        graph of one scene's pass, whose edges are kept, must not reach into
-        another's."""
-        leaves = [mi.Float(v) for v in values]
+        """Fresh leaves with gradients from `values` (one per component), for the
+        components of scene `i` (`local[i]`), written into scene `i` only: the graph
+        of one scene's pass, whose edges are kept, must not reach into another's."""
+        leaves = [mi.Float(values[k]) for k in self.local[i]]
         for leaf in leaves:
             dr.enable_grad(leaf)
-        self.assign(leaves, only=i)
+        self._write(i, leaves, placed=False)
         return leaves
 
     def defer(self, i: int, values) -> None:
@@ -166,5 +213,6 @@ class SceneValues:
             self.assign(values, only=i)
 
     def replaced(self, i: int) -> list:
-        """The values scene `i` holds now for the fitted keys (which a pass replaces)."""
-        return [self.params[i][key] for key in self.keys]
+        """The values scene `i` holds now for its fitted keys (which a pass replaces)."""
+        return [self.params[i][key] for key in dict.fromkeys(
+            self.components[k].key for k in self.local[i])]

@@ -61,6 +61,12 @@ def test_defaults_and_transforms():
     (["parameters", "n", "transform"], "logg", "unknown transform 'logg' (did you mean 'log'?)"),
     (["parameters", "n[1]"], {"key": "mat.n", "init": 10.0, "bounds": [1.0, 1000.0]},
      "field 'parameters.n[1]': a parameter's name takes no brackets"),
+    (["targets", 0, "parameters"], {"light": {"key": "light.position", "init": [0, 0, 9],
+                                              "bounds": [-3.0, 3.0]}},
+     "field 'targets[0].parameters.light.init': 9.0 lies outside the bounds [-3.0, 3.0]"),
+    (["targets", 0, "parameters"], {"n": {"key": "light.position", "init": [0, 0, 1],
+                                          "bounds": [-3.0, 3.0]}},
+     "field 'targets[0].parameters.n': the name 'n' is taken by parameters.n"),
     (["solver"], {"method": "lmm"}, "unknown method 'lmm' (did you mean 'lm'?)"),
     (["solver"], {"max_steps": 0}, "field 'solver.max_steps': must be >= 1"),
     (["render"], {"spp": 2.5}, "field 'render.spp': expected an integer"),
@@ -119,3 +125,22 @@ def test_a_parameter_built_in_python_takes_a_fit_files_default_transform(tmp_pat
         from_file = load_spec(tmp_path / "f.toml").parameters[0].transform
         built = lumo.ParameterSpec("p", "mat.p", bounds[0], bounds).transform
         assert from_file == built == expected
+
+
+def test_a_targets_own_parameters(root):
+    """`[targets.parameters.NAME]` applies to that target's scene alone; names are
+    unique across the fit, and the tables come back from `spec_data` where they were."""
+    from lumo.fitting.spec import spec_data
+
+    spec = load_spec(root / "fits" / "phong_lights.toml")
+    own = {p.name: p.target for p in spec.parameters}
+    assert own == {"ks": None, "n": None, "light_a": 0, "light_b": 1}
+    light = spec.parameters[-1]
+    assert light.init == (-2.3, 0.3, 2.7) and light.bounds == (-6.0, 6.0)
+    assert light.transform == "bounded"
+    data = spec_data(spec)
+    assert list(data["targets"][1]["parameters"]) == ["light_b"]
+    assert parse_spec(data, spec.source) == spec
+    # A fit of none but the targets' own parameters is a fit.
+    data["parameters"] = {}
+    assert len(parse_spec(data, spec.source).parameters) == 2

@@ -46,8 +46,10 @@ def test_depth_and_whether_a_fit_traces_once(root, phong_scene_path):
     a = analyse(phong, ["mat.ks", "mat.n"])
     assert a.depth == 1 and a.trace_once is None
     assert "trace once, shade each step: yes" in a.lines()
-    moved = analyse(phong, ["light.position"]).trace_once
-    assert "'light.position' is not a BSDF's parameter" in moved
+    moved = analyse(phong, ["light.position", "light.intensity.value"])
+    assert moved.trace_once is None
+    assert ("emitters: light (PointLight; fitted: position (lit anew at each step), "
+            "intensity.value (scales its light))") in moved.lines()
     assert analyse(phong, ["light.intensity.value", "mat.ks"]).trace_once is None
     glass = lumo.load_scene(root / "scenes" / "hall_sphere.xml", {"resolution": 8})
     g = analyse(glass, ["glass.eta"])

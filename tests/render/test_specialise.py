@@ -113,12 +113,17 @@ def test_teapot_with_self_shadowing(root):
 
 
 def test_what_cannot_be_traced_once_is_rendered_in_full(root, phong_scene_path):
-    # A light's position moves its light (its intensity only scales it); new samples
+    # A spot light's cone changes which hits its light reaches (a point light's
+    # position is lit anew at each shading, its intensity only scales it); new samples
     # every evaluation change the trace; Mitsuba's own integrators do not split
     # tracing from shading.
     phong = lumo.load_scene(phong_scene_path, {"resolution": 8})
-    assert trace_once(phong, ["light.position"]) is not None
+    assert trace_once(phong, ["light.position"]) is None
     assert Renderer([phong], ["light.intensity.value"]).traceable == [True]
+    spot = mi.load_dict({"type": "scene", "integrator": {"type": "lumo_whitted"},
+                         "ball": {"type": "sphere"}, "spot": {"type": "spot"}})
+    assert "'spot.cutoff_angle' is not a BSDF's parameter" in trace_once(
+        spot, ["spot.cutoff_angle"])
     assert Renderer([phong], ["mat.ks"], reseed=True).traceable == [False]
     assert Renderer([phong], ["mat.ks"]).traceable == [True]
     prb = mi.load_dict({"type": "scene", "integrator": {"type": "prb"},

@@ -1,0 +1,108 @@
+"""A light's position fitted through the trace-once path, per target: the cached
+first hits lit anew at each shading, shadow rays included, give the images, Jacobians
+and sums of rendering in full."""
+
+import drjit as dr
+import numpy as np
+import pytest
+from references import central_difference
+from test_specialise import _close, _host_sums, _scenes, _weights
+
+from lumo.errors import SceneError
+from lumo.plugins.scene import occluders
+from lumo.render.renderer import Renderer
+
+# Two targets, each under its own light, whose position is that target's own parameter;
+# the lights' intensity is one parameter of both (which also scales the light).
+SETS = [{"light_x": 1.5, "light_y": -1.0}, {"light_x": -2.0, "light_y": 0.5, "light_z": 2.5}]
+KEYS = ["mat.ks", "mat.n", "light.position", "light.position", "light.intensity.value"]
+SCOPES = [None, None, 0, 1, None]
+
+
+def _renderers(root, *options):
+    """The pebble's two targets rendered with each of `options` (default: in full,
+    traced once and frozen, and traced once, not frozen)."""
+    scenes = _scenes(root, "phong_shadow", SETS, resolution=24)
+    return [Renderer([s() for s in scenes], KEYS, scopes=SCOPES, spp=2, seed=3, **option)
+            for option in options or ({"specialise": False}, {}, {"freeze": False})]
+
+
+def test_a_moved_light_lights_the_cached_hits_as_a_full_render_does(root):
+    general, special, traced = _renderers(root)
+    assert occluders(general.scenes[0])  # the pebble shadows the floor
+    assert all(special.traceable) and not any(general.traceable)
+    assert special.traces.moved == [(0,), (0,)]
+    x0 = general.current_values()
+    np.testing.assert_allclose(x0[2:], [1.5, -1.0, 3.0, -2.0, 0.5, 2.5, 20.0, 20.0, 20.0])
+    for x in (x0, x0 + np.array([0.1, 5.0, 0.3, -0.2, 0.4, 0.2, 0.3, -0.5, 2.0, 3.0, 1.0])):
+        ig, jg = general.render_with_jacobian(x)
+        for renderer in (special, traced):  # frozen (two BSDFs: through pointers), and not
+            i, j = renderer.render_with_jacobian(x)
+            assert _close(ig, i) and _close(jg, j)
+        # A target's light moves its image alone.
+        assert np.abs(jg[0, ..., 2:5]).max() > 0 and np.abs(jg[1, ..., 2:5]).max() == 0
+        assert np.abs(jg[1, ..., 5:8]).max() > 0 and np.abs(jg[0, ..., 5:8]).max() == 0
+    # The shadow moved with the light: some floor pixels lit at one point, dark at the other.
+    lit = general.render(x0)[0].sum(axis=-1) > 0
+    assert np.any(lit != (general.render(x)[0].sum(axis=-1) > 0))
+
+
+def test_the_positions_jacobian_matches_central_differences(root):
+    """The Jacobian in a light's position is the images' derivative (the sphere alone,
+    no shadow edge). A pixel whose stencil straddles the terminator, where `max(0,
+    N.L)` has a kink, has no difference to compare with: those whose second-order
+    differences at h and 2h disagree by over 1e-3 of the column's largest are left out
+    (3 of the 1152 pixels per target, in one column). The bar is three times the
+    largest error measured elsewhere (2.1e-4, llvm_ad_rgb); a column 0.5% off fails."""
+    scenes = _scenes(root, "phong_sphere", SETS, resolution=24)
+    renderer = Renderer([s() for s in scenes], KEYS, scopes=SCOPES, spp=2, seed=3)
+    assert all(renderer.traceable)
+    x = renderer.current_values()
+    _, jacobian = renderer.render_with_jacobian(x)
+    h = 0.005
+    for k in range(2, 8):
+        difference = central_difference(renderer, x, k, h)
+        scale = np.abs(difference).max()
+        assert scale > 0
+        kink = np.abs(central_difference(renderer, x, k, h, order=2)
+                      - central_difference(renderer, x, k, 2 * h, order=2)) > 1e-3 * scale
+        assert kink.sum() <= 0.01 * kink.size
+        for off, fails in ((1.0, False), (1.005, True)):
+            err = np.abs(off * jacobian[..., k] - difference)[~kink].max() / scale
+            assert (err >= 6e-4) == fails, (renderer.components[k].label, off, err)
+
+
+def test_residual_sums_of_moved_lights_are_the_images_and_jacobians(root):
+    _, special, traced = _renderers(root)
+    x = special.current_values()
+    targets = traced.render(x * 1.05).astype(np.float64)
+    scale = _weights(targets)
+    sums = special.residual_sums(targets, scale)
+    assert sums is not None and sums.groups == [[0], [1]]  # a light of its own each
+    ys = [x * (1 - 0.03 * k) for k in range(3)]
+    got = [sums(y) for y in ys]  # one call after another, as in a fit
+    assert [f.n_recordings for f in sums.passes] == [1, 1]
+    for y, sums_y in zip(ys, got, strict=True):
+        for a, b in zip(sums_y, _host_sums(traced, y, targets, scale), strict=True):
+            assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+
+
+def test_a_moved_light_compiles_nothing_after_the_first_step(root):
+    (special,) = _renderers(root, {})
+    x = special.current_values()
+    special.render_with_jacobian(x)
+    special.render_with_jacobian(x * 1.01)
+    dr.set_flag(dr.JitFlag.KernelHistory, True)
+    try:
+        dr.kernel_history()  # clear
+        special.render_with_jacobian(x * 1.02)
+        compiled = [k for k in dr.kernel_history() if not k.get("cache_hit", True)]
+    finally:
+        dr.set_flag(dr.JitFlag.KernelHistory, False)
+    assert compiled == []
+
+
+def test_one_key_fitted_twice_in_a_scene_is_refused(root):
+    scenes = _scenes(root, "phong_sphere", SETS, resolution=8)
+    with pytest.raises(SceneError, match="'light.position' is fitted twice in target 0"):
+        Renderer([s() for s in scenes], ["light.position", "light.position"], scopes=[None, 0])
