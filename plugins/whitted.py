@@ -26,6 +26,8 @@ as Hall assumes. Properties:
 
     ambient       RGB   the ambient intensity I_a (default 0); K_a comes from the BSDF's
                         `ka` attribute (0 where it has none)
+    exposure      float a scale on the whole image (default 1): a camera's exposure
+    white_balance RGB   gains on the image's channels (default 1)
     shadows       bool  trace shadow rays (default true)
     hide_emitters bool  do not show emitters seen directly by the camera (default false)
     max_depth     int   the longest branch of the ray tree, in segments, as in
@@ -45,7 +47,9 @@ what its live rays cost; or, for a frozen pass (`shade_within`), laid out in a b
 of a given size, so that no size depends on `eta`.
 
 It derives from Mitsuba's `ADIntegrator`, so `mi.render(scene, params)` differentiates
-it in forward and reverse mode.
+it in forward and reverse mode. `mi.traverse` gives `integrator.ambient`,
+`integrator.exposure` and `integrator.white_balance` (`IMAGE`; `integrator` is its id
+where the scene gives none): a fit of them traces once too.
 
 For fits it implements `lumo.plugins.protocol.TraceOnce`: `schedule_trace(scene, sensor,
 seed, spp, sampler)` (then `dr.eval()` and `finish_trace`) and `shade(scene, traced)` split a
@@ -76,6 +80,9 @@ SCALED = {"PointLight": "intensity.value", "SpotLight": "intensity.value",
 # cached hits anew at each shading (`schedule_trace`'s `moved`), shadow rays included.
 # Their `sample_direction` draws nothing from its sample.
 MOVED = {"PointLight": "position"}
+# The integrator's parameters (`mi.traverse` names, `integrator.<name>`) that a fit
+# traces once with: they act at shading alone.
+IMAGE = ("ambient", "exposure", "white_balance")
 # What lighting a cached hit anew reads of it (besides what its BSDF reads): where it
 # is, its normals and frame, its time and wavelengths.
 _RELIT = ("n", "p", "sh_frame", "time", "wavelengths")
@@ -102,6 +109,7 @@ def _concat(*arrays):
 class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
     SCALED = SCALED
     MOVED = MOVED
+    IMAGE = IMAGE
 
     def __init__(self, props: mi.Properties):
         super().__init__(props)
@@ -112,8 +120,16 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         if isinstance(ambient, float | int):
             ambient = float(ambient)
         self.ambient = mi.Color3f(ambient)
+        self.exposure = mi.Float(float(props.get("exposure", 1.0)))
+        balance = props.get("white_balance", 1.0)
+        self.white_balance = mi.Color3f(float(balance) if isinstance(balance, float | int)
+                                        else balance)
         dr.make_opaque(self.ambient)  # scenes that differ in it share their kernels
-        # Fixed at load (the integrator exposes no parameters): decided once.
+        if not self.id():  # `integrator.exposure`, ..., in a scene loaded from XML too
+            self.set_id("integrator")
+        # Literals (1 where not given, which multiplies nothing): a frozen pass that
+        # does not fit them reads no variable it was not given.
+        # Decided at load, and on once the ambient is written (`parameters_changed`).
         self._ambient_on = bool(dr.any(dr.max(self.ambient) > 0))
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
@@ -121,6 +137,18 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         if self.max_blockers < 0:
             raise ValueError(f"lumo_whitted: 'max_blockers' must be >= 0, "
                              f"got {self.max_blockers}")
+
+    def traverse(self, callback):
+        for name in IMAGE:
+            callback.put(name, getattr(self, name), mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys=()):
+        # A written ambient (a fit's) is on: its derivative at 0 is not.
+        self._ambient_on |= "ambient" in keys or not keys
+
+    def _image(self, L):
+        """`L` with the image's exposure and white balance."""
+        return L * (self.exposure * self.white_balance)
 
     def _rays(self, scene):
         """`(traces, (filtered, tested))`: whether the scene needs mirror or refracted
@@ -152,7 +180,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             dr.schedule(L, valid)
             L += self._ray_tree(scene, self._draws(sampler), si, bsdf, active & valid,
                                 filters)
-        return L, valid, [], None
+        return self._image(L), valid, [], None
 
     # ------------------------------------------------------------------ local terms
     def _local(self, scene, si, bsdf, next_2d, active, filters):
@@ -316,7 +344,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             levels, counts = self._tree(scene, traced.draws, traced.si, traced.shader,
                                         traced.valid, traced.filters, capacities=capacities)
             L += self._sum_tree(levels)
-        return L, counts
+        return self._image(L), counts
 
     def tree_widths(self, scene, traced) -> tuple[int, ...]:
         """The rays of each level of `traced`'s tree traced anew, at the BSDFs' current
@@ -581,7 +609,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return mi.Spectrum(0.0) if below is None else below
 
     def to_string(self):
-        return (f"WhittedIntegrator[ambient={self.ambient}, shadows={self.shadows}, "
+        return (f"WhittedIntegrator[ambient={self.ambient}, exposure={self.exposure}, "
+                f"white_balance={self.white_balance}, shadows={self.shadows}, "
                 f"max_depth={self.max_depth}, max_blockers={self.max_blockers}]")
 
 

@@ -420,14 +420,25 @@ def _traded(uncertainty) -> dict[str, str]:
     """Per label along a direction the targets do not see that it shares with others
     (`Uncertainty.trades`), the sentence that names them and what is determined."""
     out = {}
-    for labels, kind in uncertainty.trades:
+    for labels, kind, signs in uncertainty.trades:
         names = list(dict.fromkeys(label.split("[")[0] for label in labels))
         if len(names) < 2:
             continue  # a colour's channels among themselves: said per parameter
         pair = ", ".join(names[:-1]) + f" and {names[-1]}"
-        determined = {"product": f"their product ({' x '.join(names)})",
-                      "ratio": f"their ratio ({' / '.join(names)})"}.get(
-            kind, "a combination of them")
+        if kind == "product" and len(names) == 2:
+            determined = f"their product ({' x '.join(names)})"
+        elif kind == "product":  # each one of a side times each one of the other
+            sides = [list(dict.fromkeys(label.split("[")[0] for label, sign
+                                        in zip(labels, signs, strict=True) if sign == side))
+                     for side in (1, -1)]
+            products = [f"{a} x {b}" for a in sides[0] for b in sides[1]]
+            determined = f"the products {', '.join(products)}"
+        elif kind == "ratio" and len(names) == 2:
+            determined = f"their ratio ({' / '.join(names)})"
+        elif kind == "ratio":
+            determined = f"the ratios {', '.join(f'{names[0]} / {b}' for b in names[1:])}"
+        else:
+            determined = "a combination of them"
         sentence = (f"{pair} unidentifiable apart: they trade, and the targets determine "
                     f"{determined}, not each; fix one, or add targets that separate them")
         out.update({label: sentence for label in labels})

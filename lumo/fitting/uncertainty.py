@@ -70,9 +70,10 @@ class Uncertainty:
     own_noise: tuple[float | None, ...] | None = None
     caveat: str = ""
     # Per direction along which the targets do not move (a singular value below
-    # `rcond`) that two or more parameters share: their labels, and what the targets
-    # determine of them (`product`, `ratio` or `combination`; `_trade`).
-    trades: tuple[tuple[tuple[str, ...], str], ...] = ()
+    # `rcond`) that two or more parameters share: their labels, what the targets
+    # determine of them (`product`, `ratio` or `combination`; `_trade`) and the sign of
+    # each one's change along it (+1 or -1; () for a combination).
+    trades: tuple[tuple[tuple[str, ...], str, tuple[int, ...]], ...] = ()
 
     def to_json(self) -> dict:
         return {
@@ -89,8 +90,8 @@ class Uncertainty:
                                           else list(self.own_noise)),
             "meaningful": not self.caveat,
             "caveat": self.caveat,
-            "trades": [{"parameters": list(names), "determined": kind}
-                       for names, kind in self.trades],
+            "trades": [{"parameters": list(names), "determined": kind, "signs": list(signs)}
+                       for names, kind, signs in self.trades],
         }
 
 
@@ -143,9 +144,9 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
                 # The direction in the physical values (the columns were scaled).
                 direction = vt[k][shared] / norms[good][shared]
                 trades.append((tuple(labels[good[j]] for j in shared),
-                               _trade(direction, None if values is None else
-                                      np.asarray(values, dtype=np.float64)[
-                                          [good[j] for j in shared]])))
+                               *_trade(direction, None if values is None else
+                                       np.asarray(values, dtype=np.float64)[
+                                           [good[j] for j in shared]])))
     keep = [j for j in range(p) if j not in bad]
     se: list[float | None] = [None] * p
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
@@ -175,18 +176,19 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
                        method, groups, unit, trades=tuple(trades))
 
 
-def _trade(direction: np.ndarray, values: np.ndarray | None) -> str:
+def _trade(direction: np.ndarray, values: np.ndarray | None) -> tuple[str, tuple[int, ...]]:
     """What the targets determine of parameters whose values can move along `direction`
-    without moving them: where it changes each one by the same fraction of its value
-    (to 1e-3), their `product` (the fractions of opposite signs: `kd` against a light's
-    intensity) or their `ratio` (of one sign); else a `combination`."""
+    without moving them, and the sign of each one's change: where it changes each one
+    by the same fraction of its value (to 1e-3), `product` (fractions of both signs:
+    `kd` against a light's intensity; each product of one of either sign, and each ratio
+    of two of one sign) or `ratio` (all of one sign); else a `combination`, ()."""
     if values is None or np.any(values == 0):
-        return "combination"
+        return "combination", ()
     relative = direction / values
     if np.ptp(np.abs(relative)) > 1e-3 * np.abs(relative).max():
-        return "combination"
-    signs = np.sign(relative)
-    return "ratio" if np.all(signs == signs[0]) else "product"
+        return "combination", ()
+    signs = tuple(int(v) for v in np.sign(relative))
+    return ("ratio" if len(set(signs)) == 1 else "product"), signs
 
 
 def _cluster_index(labels: np.ndarray) -> tuple[np.ndarray, int]:

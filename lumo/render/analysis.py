@@ -131,13 +131,22 @@ def moved_light(scene: mi.Scene, key: str) -> int | None:
     return None
 
 
+def image_scale(scene: mi.Scene, params: mi.SceneParameters, key: str) -> bool:
+    """Whether `key` is one of the integrator's parameters that act at shading alone
+    (`lumo_whitted`'s `IMAGE`: the ambient term, the exposure, the white balance)."""
+    integrator = scene.integrator()
+    return (key in params and params.properties[key][2] is integrator
+            and key.rpartition(".")[2] in getattr(integrator, "IMAGE", ()))
+
+
 def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     """Why a fit of `fitted_keys` cannot trace `scene` once and shade the cached hits
     at every step, or None if it can: the integrator must split trace from shade
     (`lumo_whitted`; it traces the mirror and refracted rays once too where no fitted
     key bends them, `fixed_tree`, else anew each time), and every fitted key must
-    belong to a BSDF, scale a light (`scaled_light`) or place one (`moved_light`:
-    shading lights the cached hits anew, shadow rays included).
+    belong to a BSDF, scale a light (`scaled_light`), place one (`moved_light`:
+    shading lights the cached hits anew, shadow rays included) or be the integrator's
+    own (`image_scale`).
     `params`: the scene's `mi.traverse`, where the caller has it."""
     integrator = scene.integrator()
     if not isinstance(integrator, TraceOnce):
@@ -145,7 +154,8 @@ def trace_once(scene: mi.Scene, fitted_keys=(), params=None) -> str | None:
     params = mi.traverse(scene) if params is None else params
     for key in fitted_keys:
         if (key in params and fitted_bsdf(scene, params, key) is None
-                and scaled_light(scene, key) is None and moved_light(scene, key) is None):
+                and scaled_light(scene, key) is None and moved_light(scene, key) is None
+                and not image_scale(scene, params, key)):
             return f"'{key}' is not a BSDF's parameter: it can move rays or lights"
     return None
 
@@ -158,8 +168,8 @@ def fixed_tree(scene: mi.Scene, fitted_keys, params) -> bool:
     for key in fitted_keys:
         bsdf = fitted_bsdf(scene, params, key)
         if bsdf is None:
-            if scaled_light(scene, key) is not None:
-                continue  # a light's intensity moves no ray
+            if scaled_light(scene, key) is not None or image_scale(scene, params, key):
+                continue  # a light's intensity, the image's scale: they move no ray
             return False
         # The property: the key's last part, or, for a texture's value, its second.
         name = key.rsplit(".", 1)[-1] if params.properties[key][2] is bsdf else \

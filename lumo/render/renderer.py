@@ -42,7 +42,14 @@ import numpy as np
 from lumo.errors import SceneError
 from lumo.plugins.protocol import TraceOnce, sampled_pixels, seeded
 from lumo.plugins.scene import local_only
-from lumo.render.analysis import fitted_bsdf, fixed_tree, moved_light, scaled_light, trace_once
+from lumo.render.analysis import (
+    fitted_bsdf,
+    fixed_tree,
+    image_scale,
+    moved_light,
+    scaled_light,
+    trace_once,
+)
 from lumo.render.arrays import frozen_call, new_scope
 from lumo.render.film import (
     develop,
@@ -399,8 +406,12 @@ class Renderer:
         unless every scene is traced once and its pixels depend on their first hits
         alone (`lumo.plugins.scene.local_only`)."""
         if (not all(self.traceable) or not all(local_only(s) for s in self.scenes)
-                or any(self.traces.scaled) or any(self.traces.moved)):
-            # A light's intensity or place moves every pixel it lights.
+                or any(self.traces.scaled) or any(self.traces.moved)
+                or any(image_scale(s, p, key) for s, p in zip(self.scenes, self.params,
+                                                               strict=True)
+                       for key in self.keys)):
+            # A light's intensity or place moves every pixel it lights, the image's
+            # scale every pixel.
             return None
         masks = []
         for i, (scene, params) in enumerate(zip(self.scenes, self.params, strict=True)):

@@ -206,4 +206,24 @@ def test_a_direction_the_targets_do_not_see_names_what_they_determine(depends_on
     J = np.column_stack([f[:, 0] * da, f[:, 0] * db, rng.normal(size=50)])
     u = covariance(J, rng.normal(size=50), ["a", "b", "c"], values=[a, b, 1.0])
     assert set(u.unidentifiable) == {"a", "b"}
-    assert u.trades == ((("a", "b"), determined),)
+    assert [trade[:2] for trade in u.trades] == [(("a", "b"), determined)]
+
+
+@pytest.mark.parametrize("trade,said", [
+    ((("kd[r]", "intensity[r]"), "product", (1, -1)), "their product (kd x intensity)"),
+    ((("intensity[r]", "intensity[g]", "e_a", "e_b"), "product", (1, 1, -1, -1)),
+     "the products intensity x e_a, intensity x e_b"),
+    ((("a", "b", "c"), "ratio", (1, 1, 1)), "the ratios a / b, a / c"),
+    ((("a", "b"), "combination", ()), "a combination of them"),
+])
+def test_a_trade_names_what_the_targets_determine(trade, said):
+    """Parameters that trade along one direction: two of opposite signs determine their
+    product; more, each product of one of either sign (a light's intensity against the
+    exposures of two targets under it)."""
+    from types import SimpleNamespace
+
+    from lumo.fitting.diagnosis import _traded
+
+    sentences = set(_traded(SimpleNamespace(trades=(trade,))).values())
+    assert len(sentences) == 1
+    assert f"the targets determine {said}, not each" in sentences.pop()

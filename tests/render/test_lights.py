@@ -106,3 +106,27 @@ def test_one_key_fitted_twice_in_a_scene_is_refused(root):
     scenes = _scenes(root, "phong_sphere", SETS, resolution=8)
     with pytest.raises(SceneError, match="'light.position' is fitted twice in target 0"):
         Renderer([s() for s in scenes], ["light.position", "light.position"], scopes=[None, 0])
+
+
+def test_exposure_white_balance_and_ambient_shade_the_cached_hits(root):
+    """The integrator's exposure (each target's own), white balance and ambient term
+    act at shading: traced once, the images and Jacobians of rendering in full."""
+    keys = ["integrator.exposure", "integrator.exposure", "integrator.white_balance",
+            "integrator.ambient", "mat.ks"]
+    scopes = [0, 1, None, None, None]
+    scenes = _scenes(root, "phong_shadow", SETS, resolution=24)
+    general, special = (Renderer([s() for s in scenes], keys, scopes=scopes, spp=2, seed=3,
+                                 **option) for option in ({"specialise": False}, {}))
+    assert all(special.traceable) and special.coverage() is None  # every pixel moves
+    x0 = general.current_values()
+    np.testing.assert_allclose(x0, [1, 1, 1, 1, 1, 0, 0, 0, 0.4])
+    x = np.array([0.8, 1.3, 1.1, 0.9, 1.2, 0.1, 0.2, 0.05, 0.5])
+    ig, jg = general.render_with_jacobian(x)
+    i, j = special.render_with_jacobian(x)
+    assert _close(ig, i) and _close(jg, j)
+    # The exposure is a scale on the image: its column is the image over it.
+    np.testing.assert_allclose(jg[0, ..., 0], ig[0] / 0.8, rtol=1e-5, atol=1e-7)
+    assert np.abs(jg[1, ..., 0]).max() == 0 and np.abs(jg[0, ..., 1]).max() == 0
+    assert np.abs(jg[..., 5:8]).max() > 0  # the ambient term, on from 0
+    # White balance: channel c's gain moves channel c alone.
+    assert np.abs(jg[..., 0, 2]).max() > 0 and np.abs(jg[..., 1, 2]).max() == 0
