@@ -75,11 +75,12 @@ _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
 # that parameter (`mi.traverse` names): a fit of it traces them once (`schedule_trace`).
 SCALED = {"PointLight": "intensity.value", "SpotLight": "intensity.value",
           "DirectionalEmitter": "irradiance.value"}
-# The emitters whose light at a point follows from a parameter that places them, by
-# class name, and that parameter: a fit of it traces the rest once and lights the
-# cached hits anew at each shading (`schedule_trace`'s `moved`), shadow rays included.
-# Their `sample_direction` draws nothing from its sample.
-MOVED = {"PointLight": "position"}
+# The emitters whose light at a point follows from parameters that place or turn them,
+# by class name, and those parameters (a directional light's direction: lumo's own
+# keys, `lumo.render.values.DIRECTION`): a fit of them traces the rest once and lights
+# the cached hits anew at each shading (`schedule_trace`'s `moved`), shadow rays
+# included. Their `sample_direction` draws nothing from its sample.
+MOVED = {"PointLight": ("position",), "DirectionalEmitter": ("theta", "phi")}
 # The integrator's parameters (`mi.traverse` names, `integrator.<name>`) that a fit
 # traces once with: they act at shading alone.
 IMAGE = ("ambient", "exposure", "white_balance")

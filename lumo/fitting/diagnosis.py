@@ -27,7 +27,7 @@ def _property(problem: Problem, key: str) -> tuple[object, str, str]:
     name; for a texture's value (`mat.alpha.value`), the BSDF and its property."""
     prefix, _, name = key.rpartition(".")
     params = problem.renderer.params[0]
-    owner = params.properties[key][2]
+    owner = params.properties[key][2] if key in params else None  # None: a direction
     if isinstance(owner, mi.Texture):
         bsdf = fitted_bsdf(problem.renderer.scenes[0], params, key)
         if bsdf is not None:

@@ -98,7 +98,10 @@ class Analysis:
 def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
     """The BSDF that the fitted `key` belongs to: its owner, or, for a texture's value
     (`mat.reflectance.value`, Mitsuba's BSDFs' texture-valued properties), the scene's
-    BSDF named by the key's first part; None for anything else (a light, a shape)."""
+    BSDF named by the key's first part; None for anything else (a light, a shape, a
+    light's direction: `lumo.render.values.DIRECTION`)."""
+    if key not in params:
+        return None
     owner = params.properties[key][2]
     if isinstance(owner, mi.BSDF):
         return owner
@@ -121,12 +124,13 @@ def scaled_light(scene: mi.Scene, key: str) -> tuple[int, str] | None:
 
 
 def moved_light(scene: mi.Scene, key: str) -> int | None:
-    """The index in `scene.emitters()` of the emitter that `key` places (a point
-    light's position: `lumo_whitted`'s `MOVED`), else None."""
+    """The index in `scene.emitters()` of the emitter that `key` places or turns (a
+    point light's position, a directional light's `theta` and `phi`: `lumo_whitted`'s
+    `MOVED`), else None."""
     moved = getattr(scene.integrator(), "MOVED", {})
     emitter_id, _, name = key.partition(".")
     for index, emitter in enumerate(scene.emitters()):
-        if emitter.id() == emitter_id and moved.get(_kind(emitter)) == name:
+        if emitter.id() == emitter_id and name in moved.get(_kind(emitter), ()):
             return index
     return None
 

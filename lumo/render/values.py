@@ -5,6 +5,12 @@ Color3f or Point3f key (a point light's `position`) three. A key applies to ever
 scene, or to one (a target's own light). Values reach the kernels as opaque variables
 (`dr.opaque`), never as literals, so a new `x` reuses the kernels compiled for the
 first one.
+
+A directional light's direction has two keys of lumo's own (`DIRECTION`), which
+`mi.traverse` does not list: `<light>.theta`, the angle in degrees of the direction
+toward the light from +z, and `<light>.phi`, its azimuth in degrees about +z from +x
+toward +y. They are written as the light's `to_world`, whose +z the light shines
+along.
 """
 
 from __future__ import annotations
@@ -18,6 +24,42 @@ import numpy as np
 
 from lumo.errors import SceneError
 from lumo.render.scene import check_key
+
+DIRECTION = ("theta", "phi")
+
+
+def direction_of(params: mi.SceneParameters, key: str) -> str | None:
+    """The `to_world` key of the directional light whose direction `key` gives (one of
+    `DIRECTION`), else None."""
+    prefix, _, name = key.rpartition(".")
+    transform = f"{prefix}.to_world"
+    if name not in DIRECTION or key in params or transform not in params:
+        return None
+    owner = params.properties[transform][2]
+    return transform if (isinstance(owner, mi.Emitter) and
+                         owner.class_name() == "DirectionalEmitter") else None
+
+
+def angles(transform) -> tuple[float, float]:
+    """`(theta, phi)` in degrees of the direction toward a directional light whose
+    `to_world` is `transform` (it shines along its +z)."""
+    toward = -np.array(transform @ mi.ScalarVector3f(0, 0, 1) if isinstance(
+        transform, mi.ScalarAffineTransform4f) else transform @ mi.Vector3f(0, 0, 1),
+        dtype=np.float64).reshape(-1)
+    toward /= np.linalg.norm(toward)
+    return (float(np.degrees(np.arccos(np.clip(toward[2], -1.0, 1.0)))),
+            float(np.degrees(np.arctan2(toward[1], toward[0]))))
+
+
+def shining(theta, phi) -> mi.AffineTransform4f:
+    """The `to_world` of a directional light whose direction toward it has the angles
+    `theta`, `phi` (degrees, `mi.Float`; attached to them)."""
+    t, f = dr.deg2rad(theta), dr.deg2rad(phi)
+    toward = mi.Vector3f(dr.sin(t) * dr.cos(f), dr.sin(t) * dr.sin(f), dr.cos(t))
+    frame = mi.Frame3f(-toward)
+    return mi.AffineTransform4f(mi.Matrix4f(
+        frame.s.x, frame.t.x, frame.n.x, 0.0, frame.s.y, frame.t.y, frame.n.y, 0.0,
+        frame.s.z, frame.t.z, frame.n.z, 0.0, 0.0, 0.0, 0.0, 1.0))
 
 
 def _axes(value) -> str | None:
@@ -48,8 +90,9 @@ class SceneValues:
 
     Arguments:
         scenes: the scenes; keys: `mi.traverse` keys of Float, Color3f or Point3f
-            parameters; scopes: per key, the index of the one scene it applies to, or
-            None for every scene (the default for all); source: the fit file, for errors.
+            parameters, or a directional light's `theta` and `phi` (`DIRECTION`);
+            scopes: per key, the index of the one scene it applies to, or None for
+            every scene (the default for all); source: the fit file, for errors.
 
     Raises:
         SceneError: a key is missing from a scene it applies to, or is not a Float,
@@ -62,14 +105,22 @@ class SceneValues:
         self.scopes = [None] * len(self.keys) if scopes is None else list(scopes)
         self.params = [mi.traverse(s) for s in scenes]
         self.components: list[Component] = []
+        # Per key of a light's direction, its `to_world` key (`direction_of`).
+        self.directions: dict[str, str] = {}
         for key, scope in zip(self.keys, self.scopes, strict=True):
             within = range(len(self.params)) if scope is None else [scope]
             for i in within:
-                check_key(self.params[i], key, file=source)
+                if direction_of(self.params[i], key) is None:
+                    check_key(self.params[i], key, file=source)
                 if sum(k == key and s in (None, i)
                        for k, s in zip(self.keys, self.scopes, strict=True)) > 1:
                     raise SceneError(f"parameter '{key}' is fitted twice in target {i}'s "
                                      f"scene", file=source)
+            transform = direction_of(self.params[within[0]], key)
+            if transform is not None:
+                self.directions[key] = transform
+                self.components.append(Component(key, None, scope))
+                continue
             value = self.params[within[0]][key]
             if not dr.is_array_v(value):
                 shown = " ".join(repr(value).split())
@@ -101,14 +152,20 @@ class SceneValues:
         # value on the host (the emitter keeps a scalar copy), which a frozen pass
         # cannot record; the emitter samples the value as written (`attach`).
         self._fitted, self._placed = [], []
+        # Per scene, the angles of each fitted light direction as loaded, for an angle
+        # that is not fitted.
+        self._angles: list[dict[str, tuple[float, float]]] = []
         for i, params in enumerate(self.params):
             keys = {self.components[k].key for k in self.local[i]}
+            turned = {self.directions[key] for key in keys if key in self.directions}
+            keys -= set(self.directions)
             placed = {key for key in keys if isinstance(params.properties[key][2], mi.Emitter)
-                      and isinstance(params[key], mi.Point3f)}
+                      and isinstance(params[key], mi.Point3f)} | turned
             for kept, held in ((self._fitted, keys - placed), (self._placed, placed)):
                 copy = params.copy()
                 copy.keep(sorted(held))
                 kept.append(copy)
+            self._angles.append({t: angles(params[t]) for t in turned})
         # Scenes that hold a replayed frozen pass's leaves, with the values they stand
         # for, written back before the scenes are next read (`write_back`).
         self._deferred: dict[int, list] = {}
@@ -125,6 +182,10 @@ class SceneValues:
         x = []
         for comp in self.components:
             params = self.params[comp.scene or 0]
+            if comp.key in self.directions:
+                x.append(angles(params[self.directions[comp.key]])[
+                    DIRECTION.index(comp.key.rpartition(".")[2])])
+                continue
             value = np.array(params[comp.key], dtype=np.float64).reshape(-1)
             x.append(value[0] if comp.channel is None else value[comp.channel])
         return np.array(x)
@@ -148,9 +209,17 @@ class SceneValues:
         by_key: dict[str, list] = {}
         for k, v in zip(self.local[i], values, strict=True):
             by_key.setdefault(self.components[k].key, []).append(v)
+        turned: dict[str, list] = {}  # a light's to_world -> its (theta, phi)
         for key, vs in by_key.items():
+            if key in self.directions:
+                transform = self.directions[key]
+                both = turned.setdefault(transform, list(self._angles[i][transform]))
+                both[DIRECTION.index(key.rpartition(".")[2])] = vs[0]
+                continue
             params = self._holder(i, key)
             params[key] = type(params[key])(*vs) if len(vs) == 3 else vs[0]
+        for transform, (theta, phi) in turned.items():
+            self._placed[i][transform] = shining(mi.Float(theta), mi.Float(phi))
         self._fitted[i].update()
         if placed:
             self._placed[i].update()
@@ -176,6 +245,14 @@ class SceneValues:
         render (`render_forward`) differentiates."""
         self.assign(values, only=i)
         component = self.components[k]
+        if component.key in self.directions:
+            value = mi.Float(dr.detach(values[k]))
+            dr.enable_grad(value)
+            dr.set_grad(value, 1.0)
+            self._write(i, [value if j == k else values[j] for j in self.local[i]])
+            dr.enqueue(dr.ADMode.Forward, value)
+            dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+            return
         params = self._holder(i, component.key)
         value = type(params[component.key])(dr.detach(params[component.key]))
         dr.enable_grad(value)
@@ -214,5 +291,5 @@ class SceneValues:
 
     def replaced(self, i: int) -> list:
         """The values scene `i` holds now for its fitted keys (which a pass replaces)."""
-        return [self.params[i][key] for key in dict.fromkeys(
+        return [self.params[i][self.directions.get(key, key)] for key in dict.fromkeys(
             self.components[k].key for k in self.local[i])]

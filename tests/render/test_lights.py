@@ -8,6 +8,7 @@ import pytest
 from references import central_difference
 from test_specialise import _close, _host_sums, _scenes, _weights
 
+import lumo
 from lumo.errors import SceneError
 from lumo.plugins.scene import occluders
 from lumo.render.renderer import Renderer
@@ -47,20 +48,16 @@ def test_a_moved_light_lights_the_cached_hits_as_a_full_render_does(root):
     assert np.any(lit != (general.render(x)[0].sum(axis=-1) > 0))
 
 
-def test_the_positions_jacobian_matches_central_differences(root):
-    """The Jacobian in a light's position is the images' derivative (the sphere alone,
-    no shadow edge). A pixel whose stencil straddles the terminator, where `max(0,
-    N.L)` has a kink, has no difference to compare with: those whose second-order
-    differences at h and 2h disagree by over 1e-3 of the column's largest are left out
-    (3 of the 1152 pixels per target, in one column). The bar is three times the
-    largest error measured elsewhere (2.1e-4, llvm_ad_rgb); a column 0.5% off fails."""
-    scenes = _scenes(root, "phong_sphere", SETS, resolution=24)
-    renderer = Renderer([s() for s in scenes], KEYS, scopes=SCOPES, spp=2, seed=3)
-    assert all(renderer.traceable)
+def _check_against_differences(renderer, columns, h):
+    """Assert that the Jacobian's `columns` at the renderer's values are the images'
+    central differences (step `h`). A pixel whose stencil straddles the terminator,
+    where `max(0, N.L)` has a kink, has no difference to compare with: those whose
+    second-order differences at h and 2h disagree by over 1e-3 of the column's largest
+    are left out (at most 1% of them). The bar, 6e-4 of the column's largest, is three
+    times the largest error measured (2.1e-4, llvm_ad_rgb); a column 0.5% off fails."""
     x = renderer.current_values()
     _, jacobian = renderer.render_with_jacobian(x)
-    h = 0.005
-    for k in range(2, 8):
+    for k in columns:
         difference = central_difference(renderer, x, k, h)
         scale = np.abs(difference).max()
         assert scale > 0
@@ -70,6 +67,40 @@ def test_the_positions_jacobian_matches_central_differences(root):
         for off, fails in ((1.0, False), (1.005, True)):
             err = np.abs(off * jacobian[..., k] - difference)[~kink].max() / scale
             assert (err >= 6e-4) == fails, (renderer.components[k].label, off, err)
+
+
+def test_the_positions_jacobian_matches_central_differences(root):
+    """The Jacobian in a light's position is the images' derivative (the sphere alone,
+    no shadow edge)."""
+    scenes = _scenes(root, "phong_sphere", SETS, resolution=24)
+    renderer = Renderer([s() for s in scenes], KEYS, scopes=SCOPES, spp=2, seed=3)
+    assert all(renderer.traceable)
+    _check_against_differences(renderer, range(2, 8), 0.005)
+
+
+def _directional(root, **options):
+    """The photometric sphere under a directional light, its direction fitted."""
+    scene = lumo.load_scene(root / "scenes" / "photometric_phong.xml", {
+        "width": 24, "height": 24, "half_width": 12.0, "radius": 10.0, "ks": 0.3,
+        "n": 20.0, "light_x": 0.4, "light_y": 0.3, "light_z": 0.8})
+    return Renderer([scene], ["light.theta", "light.phi", "mat.ks"], spp=2, seed=3,
+                    **options)
+
+
+def test_a_directional_lights_angles_are_its_direction(root):
+    special, general = _directional(root), _directional(root, specialise=False)
+    assert special.traceable == [True] and special.traces.moved == [(0,)]
+    toward = np.array([0.4, 0.3, 0.8]) / np.linalg.norm([0.4, 0.3, 0.8])
+    x0 = special.current_values()
+    np.testing.assert_allclose(x0[:2], [np.degrees(np.arccos(toward[2])),
+                                        np.degrees(np.arctan2(0.3, 0.4))], rtol=1e-5)
+    for x in (x0, x0 + np.array([5.0, -20.0, 0.1])):
+        ig, jg = general.render_with_jacobian(x)
+        i, j = special.render_with_jacobian(x)
+        assert _close(ig, i) and _close(jg, j)
+    # Written back, the angles are those the scene's light shines from.
+    np.testing.assert_allclose(special.current_values(), x, rtol=1e-5)
+    _check_against_differences(special, [0, 1], 0.05)
 
 
 def test_residual_sums_of_moved_lights_are_the_images_and_jacobians(root):
