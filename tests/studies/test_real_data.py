@@ -382,3 +382,25 @@ def test_the_gray_sphere_has_a_weak_lobe_that_predicts_held_out_lights(data):
     assert 0.98 < rows[100]["heldout_over_lambert"] < 1.0, rows[100]
     assert rows[100]["heldout_over_lambert"] < rows[10]["heldout_over_lambert"]
     assert rows[100]["heldout_over_lambert"] < rows[10000]["heldout_over_lambert"]
+
+
+def test_the_gray_spheres_lights_are_fitted_from_its_own_photographs(root, data):
+    """Each light's direction fitted with the exposure from the gray sphere's own
+    photographs, started at lights.txt (no mirror ball), comes nearer the mirror ball's
+    calibration than lights.txt is. Measured: 0.45 to 4.8 degrees from the ball (median
+    1.4; lights.txt: 1.2 to 8.5, median 2.1)."""
+    from lumo.fitting.suite import collect_cases
+    from lumo.studies.real import gray_lights
+    from lumo.studies.real.text import _gray_lights_text
+
+    cases = {c.name: c for c in collect_cases([root / "fits" / "real_gray.toml"])}
+    case = cases["real_gray/lambert_own_lights"]
+    assert sum(p.target is not None for p in case.spec.parameters) == 24
+    result = lumo.fit(case.spec)
+    assert result.status == "successful", result.reason
+    row = {"model": "lambert_own_lights", **result.values}
+    lights = gray_lights(row, data)
+    fitted = np.array([r["fitted_vs_ball"] for r in lights])
+    given = np.array([r["lights_txt_vs_ball"] for r in lights])
+    assert np.median(fitted) < 0.75 * np.median(given) and fitted.max() < 5.0, fitted
+    assert "| 12 | 1.19 |" in _gray_lights_text([row], data)

@@ -31,6 +31,9 @@ The three suites:
   the set's `lights.txt` is 1.2 to 8.5 degrees off). The sphere is nearly matte; the
   report adds the loss profile over `n` (`gray_profile`), fitted and predicting each
   light from the other 11, which shows how much the photographs say about the lobe.
+  Lambert is fitted under `lights.txt` too, and with each light's direction fitted from
+  its own photograph (`lambert_own_lights`), compared per light with the mirror ball's
+  and `lights.txt` (`gray_lights`).
 - **measured** (`../shared/data/rgl_measured`, 7 materials): a sphere of each material
   rendered by Mitsuba's `measured` plugin (values below 0 clamped to 0) under six
   light and view directions, fitted by Blinn-Phong (energy normalisation) and
@@ -69,7 +72,13 @@ from lumo.studies.real.data import (
     measured_suite,
     write_fits,
 )
-from lumo.studies.real.evaluate import ImageFit, gray_profile, heldout_spec, image_error
+from lumo.studies.real.evaluate import (
+    ImageFit,
+    gray_lights,
+    gray_profile,
+    heldout_spec,
+    image_error,
+)
 from lumo.studies.real.figures import write_figures
 from lumo.studies.real.text import gray_verdict, report_text, strongest_correlation, write_table
 
@@ -85,6 +94,7 @@ __all__ = [
     "check_data",
     "checkout_data",
     "fit_files",
+    "gray_lights",
     "gray_profile",
     "gray_suite",
     "gray_verdict",
@@ -156,6 +166,8 @@ def run(output, *, data_root=DEFAULT_DATA, workers: int = 1, force: bool = False
         uncertainty = result.get("uncertainty") or {}
         row["unidentifiable"] = " ".join(uncertainty.get("unidentifiable") or [])
         row["correlation"] = strongest_correlation(uncertainty)
+        row["covariance"] = " by ".join(v for v in (uncertainty.get("covariance"),
+                                                     uncertainty.get("clustered_by")) if v)
         rows[SUITES[suite]].append(row)
     written = [write_table(rows[k], output / f"{k}.csv") for k in rows if rows[k]]
     written += write_figures(rows, per_light, cases, results, output, data_root)

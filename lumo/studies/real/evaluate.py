@@ -23,11 +23,16 @@ class ImageFit:
     per_target: tuple[float, ...] = ()
 
 
-def started_at(spec, values: dict[str, Any]) -> tuple:
+def started_at(spec, values: dict[str, Any], targets: range | None = None) -> tuple:
     """The parameters of `spec` started at `values` (name -> value), clipped to their
-    bounds: the fit's problem built there renders the fitted model."""
-    return tuple(dataclasses.replace(p, init=_clip(values[p.name], p.bounds))
-                 for p in spec.parameters)
+    bounds: the fit's problem built there renders the fitted model. `targets`: the
+    targets kept (default all), a target's own parameters renumbered among them and
+    the others' left out."""
+    targets = range(len(spec.targets)) if targets is None else targets
+    return tuple(dataclasses.replace(p, init=_clip(values[p.name], p.bounds),
+                                     target=None if p.target is None
+                                     else targets.index(p.target))
+                 for p in spec.parameters if p.target is None or p.target in targets)
 
 
 def _clip(value, bounds):
@@ -46,7 +51,8 @@ def image_error(spec, values: dict[str, Any], *, chunk: int = 20) -> ImageFit:
     per_target = []
     for start in range(0, len(spec.targets), chunk):
         part = spec.targets[start:start + chunk]
-        problem = Problem(spec.replace(targets=part, parameters=started_at(spec, values)))
+        problem = Problem(spec.replace(targets=part, parameters=started_at(
+            spec, values, range(start, start + len(part)))))
         images = problem.renderer.render(problem.x_init).astype(np.float64)
         for i in range(len(part)):
             mask = problem.masks[i]
@@ -146,3 +152,25 @@ def gray_profile(data_root=DEFAULT_DATA, exponents=None) -> list[dict[str, float
                      "loss_over_lambert": _squares(pixels, n, (e, eks)) / base,
                      "heldout_over_lambert": held / lambert_held})
     return rows
+
+
+def gray_lights(row: dict[str, Any], data_root=DEFAULT_DATA) -> list[dict[str, float]]:
+    """Per light of the gray sphere, the angles in degrees between its directions:
+    `lights.txt`'s and the mirror ball's (`mirror_ball_lights`), and the direction
+    fitted from its photograph (the row's `theta_i`, `phi_i`: `light.theta`,
+    `light.phi`) against each."""
+    from lumo.fitting.photometric import angle_between, load_set, mirror_ball_lights
+
+    folder = pathlib.Path(data_root) / "uw_spheres"
+    given = load_set(folder / "gray").directions
+    given = given / np.linalg.norm(given, axis=1, keepdims=True)
+    ball = mirror_ball_lights(load_set(folder / "chrome"))
+    out = []
+    for i in range(len(given)):
+        theta, phi = np.radians(row[f"theta_{i}"]), np.radians(row[f"phi_{i}"])
+        fitted = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
+                           np.cos(theta)])
+        out.append({"light": i + 1, "lights_txt_vs_ball": float(angle_between(given[i], ball[i])),
+                    "fitted_vs_ball": float(angle_between(fitted, ball[i])),
+                    "fitted_vs_lights_txt": float(angle_between(fitted, given[i]))})
+    return out

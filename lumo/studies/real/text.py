@@ -7,7 +7,7 @@ import pathlib
 
 from lumo.io import write_text
 from lumo.studies.real.data import BALL_STRIDE, MEASURED_SETUPS, ball_lights
-from lumo.studies.real.evaluate import gray_profile
+from lumo.studies.real.evaluate import gray_lights, gray_profile
 from lumo.studies.report import csv_text, fmt, markdown_table
 
 
@@ -79,12 +79,19 @@ def report_text(rows, batch, data_root) -> str:
                   "![held-out photographs and predictions](ball_heldout.png)\n"]
     if rows["gray"]:
         parts.append("\n## The UW gray sphere\n\n")
-        header = ["model", "status", "reason", "fit RMSE", "fit rel.", "exposure", "ks", "n"]
+        header = ["model", "status", "reason", "fit RMSE", "fit rel.", "exposure", "ks", "n",
+                  "± from"]
         lines = [[r["model"], r["status"], r["reason"], fmt(r["fit_rmse"]),
                   fmt(r["fit_relative"]), _with_se(r, "exposure"), _with_se(r, "ks"),
-                  _with_se(r, "n")] for r in rows["gray"]]
+                  _with_se(r, "n"), r.get("covariance", "")] for r in rows["gray"]]
         parts.append(markdown_table(header, lines))
+        if any(r.get("covariance") != "clustered by targets" for r in rows["gray"]):
+            parts.append("\nA fit with as many parameters as photographs or more (each "
+                         "light's direction fitted) has too few photographs to cluster by: "
+                         "its ± are clustered by pixel, which counts the misfit of "
+                         "neighbouring pixels as independent, and are too small.\n")
         parts.append(gray_verdict(rows["gray"]))
+        parts.append(_gray_lights_text(rows["gray"], data_root))
         profile = gray_profile(data_root)
         best = min(profile, key=lambda r: r["loss_over_lambert"])
         held = min(profile, key=lambda r: r["heldout_over_lambert"])
@@ -129,6 +136,28 @@ def report_text(rows, batch, data_root) -> str:
     if batch.failed:
         parts.append(f"\nFits that failed (see `batch/`): {', '.join(batch.failed)}\n")
     return "".join(parts)
+
+
+def _gray_lights_text(rows, data_root) -> str:
+    """The gray sphere's light directions fitted from its own photographs
+    (`lambert_own_lights`) against the mirror ball's and `lights.txt`, per light."""
+    import numpy as np
+
+    own = next((r for r in rows if r["model"] == "lambert_own_lights"), None)
+    if own is None:
+        return ""
+    lights = gray_lights(own, data_root)
+    ball = np.array([r["fitted_vs_ball"] for r in lights])
+    given = np.array([r["lights_txt_vs_ball"] for r in lights])
+    return (f"\nThe light directions from the photographs (`lambert_own_lights`: Lambert, "
+            "each light's `theta` and `phi` fitted with the exposure, started at "
+            f"`lights.txt`): {ball.min():.2g} to {ball.max():.2g} degrees from the mirror "
+            f"ball's (median {np.median(ball):.2g}), where `lights.txt` is {given.min():.2g} "
+            f"to {given.max():.2g} (median {np.median(given):.2g}). Degrees between "
+            "directions, per light:\n\n" + markdown_table(
+                ["light", "lights.txt vs ball", "fitted vs ball", "fitted vs lights.txt"],
+                [[str(r["light"]), f"{r['lights_txt_vs_ball']:.2f}", f"{r['fitted_vs_ball']:.2f}",
+                  f"{r['fitted_vs_lights_txt']:.2f}"] for r in lights]))
 
 
 def gray_verdict(rows) -> str:
