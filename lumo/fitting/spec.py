@@ -593,6 +593,10 @@ def spec_data(spec: FitSpec) -> dict[str, Any]:
             target["mask"] = str(t.mask)
         data["targets"].append(target)
     for p in spec.parameters:
+        if p.target is not None and not 0 <= p.target < len(data["targets"]):
+            raise SpecError(f"target {p.target} of parameter '{p.name}' is not one of the "
+                            f"fit's {len(data['targets'])} targets", file=spec.source,
+                            field=f"parameters.{p.name}.target")
         into = data["parameters"] if p.target is None else \
             data["targets"][p.target].setdefault("parameters", {})
         entry: dict[str, Any] = {"key": p.key, "bounds": list(p.bounds),

@@ -144,3 +144,8 @@ def test_a_targets_own_parameters(root):
     # A fit of none but the targets' own parameters is a fit.
     data["parameters"] = {}
     assert len(parse_spec(data, spec.source).parameters) == 2
+    # Built in Python, a target's own parameter must name one of the fit's targets.
+    with pytest.raises(lumo.SpecError, match=r"parameters\.light_b\.target': target 1 "
+                       r"of parameter 'light_b' is not one of the fit's 1 targets"):
+        lumo.fit(spec.replace(targets=spec.targets[:1], parameters=spec.parameters[:2]
+                              + spec.parameters[3:]))

@@ -404,3 +404,17 @@ def test_the_gray_spheres_lights_are_fitted_from_its_own_photographs(root, data)
     given = np.array([r["lights_txt_vs_ball"] for r in lights])
     assert np.median(fitted) < 0.75 * np.median(given) and fitted.max() < 5.0, fitted
     assert "| 12 | 1.19 |" in _gray_lights_text([row], data)
+
+
+def test_the_balls_light_intensities_refined_with_the_material(ball_cases):
+    """Each fit light's intensity fitted as a gain on its image (the first light's fixed)
+    with Cook-Torrance: DiLiGenT's calibrated intensities hold to a few percent, and the
+    material is the one fitted under them. Measured: gains 0.987 to 1.016; ks 0.3992
+    against 0.3990, roughness 0.03239 against 0.03241."""
+    plain = lumo.fit(ball_cases["cooktorrance"])
+    refined = lumo.fit(ball_cases["cooktorrance_own_intensities"])
+    assert refined.status == plain.status == "successful"
+    gains = [v for k, v in refined.values.items() if k.startswith("gain_")]
+    assert len(gains) == 15 and all(abs(g - 1) < 0.03 for g in gains), gains
+    for name in ("ks", "roughness", "exposure"):
+        assert refined.values[name] == pytest.approx(plain.values[name], rel=0.01)

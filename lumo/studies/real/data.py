@@ -85,6 +85,16 @@ def light_angles(direction) -> tuple[float, float]:
             float(np.degrees(np.arctan2(d[1], d[0]))))
 
 
+def _direction(k: int, direction) -> dict[str, dict]:
+    """Target `k`'s own `theta_k` and `phi_k` (its light's direction), started at
+    `direction`."""
+    theta, phi = light_angles(direction)
+    return {f"theta_{k}": {"key": "light.theta", "init": theta, "bounds": [-180.0, 180.0],
+                           "transform": "identity"},
+            f"phi_{k}": {"key": "light.phi", "init": phi, "bounds": [-360.0, 360.0],
+                         "transform": "identity"}}
+
+
 def light_set(direction) -> dict[str, float]:
     """The `$light_*` scene values of a direction toward the light (normalised)."""
     d = np.asarray(direction, dtype=np.float64)
@@ -215,6 +225,20 @@ def ball_suite(data_root, fits_dir) -> str:
                   "scene": {"file": COOKTORRANCE_SCENE, "set": {"convention": "modern"}},
                   "parameters": {"exposure": dict(EXPOSURE, init=0.6), "ks": KS,
                                  "roughness": ROUGHNESS, "eta": dict(ETA, init=2.0)}})
+    # Cook-Torrance with the fit lights refined: each one's intensity (a gain on its
+    # image, the first light's fixed at 1: the exposure is the common scale), or its
+    # direction; the held-out lights stay as calibrated.
+    targets = _targets(data, folder, fit, pathlib.Path(fits_dir), data.directions)
+    gains = [dict(target, parameters={f"gain_{k}": {
+        "key": "integrator.exposure", "init": 1.0, "bounds": [0.5, 2.0],
+        "transform": "bounded"}}) if k else target for k, target in enumerate(targets)]
+    turned = [dict(target, parameters=_direction(k, data.directions[i]))
+              for k, (i, target) in enumerate(zip(fit, targets, strict=True))]
+    plain = next(case for case in cases if case["name"] == "cooktorrance")
+    for name, refined in (("cooktorrance_own_intensities", gains),
+                          ("cooktorrance_own_directions", turned)):
+        cases.append({"name": name, "scene": plain["scene"], "parameters": plain["parameters"],
+                      "targets": refined})
     comment = (
         "# The DiLiGenT ball (../shared/data/diligent_ball), real 16-bit photographs under\n"
         "# 96 calibrated lights: each model fitted on every sixth light (16), the other 80\n"
@@ -224,7 +248,9 @@ def ball_suite(data_root, fits_dir) -> str:
         "# channel 1), the light directions from light_directions.txt; the PNG targets are\n"
         "# divided by their light_intensities.txt row and their clipped pixels left out\n"
         "# (lumo.fitting.photometric). `exposure`, the light's irradiance, is the images'\n"
-        "# unknown scale. Run: lumo batch fits/real_ball.toml\n\n")
+        "# unknown scale. The last two cases refine the fit lights' intensities (a gain\n"
+        "# per light, the first one's fixed) or directions (light.theta, light.phi) with\n"
+        "# Cook-Torrance. Run: lumo batch fits/real_ball.toml\n\n")
     return _toml(comment, _photometric_suite(
         data, folder, "real_ball", fit, cases, pathlib.Path(fits_dir),
         {"kd": [round(float(a), 4) for a in albedo / albedo.max()]},
@@ -244,13 +270,8 @@ def gray_suite(data_root, fits_dir) -> str:
     # The same under lights.txt, and with each light's direction fitted from its own
     # photograph, started at lights.txt (no mirror ball).
     given = _targets(data, folder, range(len(data)), pathlib.Path(fits_dir), data.directions)
-    own = [dict(target, parameters={
-        f"theta_{i}": {"key": "light.theta", "init": theta, "bounds": [-180.0, 180.0],
-                       "transform": "identity"},
-        f"phi_{i}": {"key": "light.phi", "init": phi, "bounds": [-360.0, 360.0],
-                     "transform": "identity"}})
-        for i, (target, (theta, phi)) in enumerate(zip(
-            given, (light_angles(d) for d in data.directions), strict=True))]
+    own = [dict(target, parameters=_direction(i, data.directions[i]))
+           for i, target in enumerate(given)]
     cases = [{"name": "lambert", **lambert},
              {"name": "lambert_lights_txt", **lambert, "targets": given},
              {"name": "lambert_own_lights", **lambert, "targets": own},

@@ -66,7 +66,8 @@ def image_error(spec, values: dict[str, Any], *, chunk: int = 20) -> ImageFit:
 
 
 def heldout_spec(case_spec, data_root=DEFAULT_DATA):
-    """The ball case's fit with its targets replaced by the held-out lights.
+    """The ball case's fit with its targets replaced by the held-out lights (and
+    without the fit lights' own parameters: a held-out light is as calibrated).
 
     Returns:
         The spec and the held-out lights (0-based indices).
@@ -78,7 +79,8 @@ def heldout_spec(case_spec, data_root=DEFAULT_DATA):
     _, held = ball_lights(len(data))
     targets = tuple(TargetSpec(image=data.images[i], mask=data.mask,
                                set=light_set(data.directions[i])) for i in held)
-    return case_spec.replace(targets=targets), held
+    return case_spec.replace(targets=targets, parameters=tuple(
+        p for p in case_spec.parameters if p.target is None)), held
 
 
 # --------------------------------------------------------------------------------------

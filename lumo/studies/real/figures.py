@@ -149,8 +149,8 @@ def _ball_images(rows, cases, results, output, data_root, plt) -> pathlib.Path:
     renders = {}
     for r in rows["ball"]:
         case = cases["real_ball/" + r["model"]]
-        parameters = started_at(case.spec, _fitted(results["real_ball/" + r["model"]]))
-        spec, _ = heldout_spec(case.spec, data_root)
+        spec, _ = heldout_spec(case.spec, data_root)  # the fit lights' own parameters left
+        parameters = started_at(spec, _fitted(results["real_ball/" + r["model"]]))
         spec = spec.replace(targets=tuple(spec.targets[i] for i in picks),
                             parameters=parameters)
         problem = Problem(spec)

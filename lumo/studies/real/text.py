@@ -74,7 +74,7 @@ def report_text(rows, batch, data_root) -> str:
                           fmt(r["heldout_rmse"]), fmt(r["heldout_relative"]),
                           _with_se(r, "exposure"), _with_se(r, "ks"), _with_se(r, width),
                           _with_se(r, "eta"), r.get("correlation", "")])
-        parts += [markdown_table(header, lines),
+        parts += [markdown_table(header, lines), _ball_refined_text(rows["ball"], data_root),
                   "\n![fit and held-out errors](ball_errors.png)\n\n"
                   "![held-out photographs and predictions](ball_heldout.png)\n"]
     if rows["gray"]:
@@ -136,6 +136,42 @@ def report_text(rows, batch, data_root) -> str:
     if batch.failed:
         parts.append(f"\nFits that failed (see `batch/`): {', '.join(batch.failed)}\n")
     return "".join(parts)
+
+
+def _ball_refined_text(rows, data_root) -> str:
+    """What refining the ball's fit lights (`cooktorrance_own_intensities`,
+    `cooktorrance_own_directions`) did to Cook-Torrance's fit and held-out errors."""
+    import numpy as np
+
+    from lumo.fitting.photometric import angle_between, load_set
+
+    by_model = {r["model"]: r for r in rows}
+    plain = by_model.get("cooktorrance")
+    gains, turned = (by_model.get(f"cooktorrance_own_{k}") for k in ("intensities", "directions"))
+    if plain is None or gains is None or turned is None:
+        return ""
+    gain = np.array([v for k, v in gains.items()
+                     if k.startswith("gain_") and not k.endswith("_se")])
+    data = load_set(pathlib.Path(data_root) / "diligent_ball")
+    fit, _ = ball_lights(len(data))
+    moved = []
+    for k, i in enumerate(fit):
+        theta, phi = np.radians(turned[f"theta_{k}"]), np.radians(turned[f"phi_{k}"])
+        fitted = [np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)]
+        calibrated = data.directions[i] / np.linalg.norm(data.directions[i])
+        moved.append(float(angle_between(np.array(fitted), calibrated)))
+
+    def errors(r):
+        return f"{r['fit_relative']:.4g} / {r['heldout_relative']:.4g}"
+
+    return (f"\nThe fit lights refined with Cook-Torrance (relative RMSE fit / held out; "
+            f"the held-out lights as calibrated): as calibrated {errors(plain)}; each fit "
+            f"light's intensity fitted (a gain, the first light's fixed) {errors(gains)}, "
+            f"the gains {gain.min():.4g} to {gain.max():.4g}; each one's direction fitted "
+            f"{errors(turned)}, the directions {min(moved):.2f} to {max(moved):.2f} "
+            "degrees from the calibration. A refined light fits its own photograph better; "
+            "only a change that holds for the lights not fitted lowers the held-out "
+            "error.\n")
 
 
 def _gray_lights_text(rows, data_root) -> str:
