@@ -11,19 +11,21 @@ Parameter values reach the kernels as opaque variables (`dr.opaque`), never as
 literals, so a new `x` reuses the kernels compiled for the first one: a fit compiles
 on its first step only (tested with Dr.Jit's kernel history).
 
-Trace once (`specialise`, the default): where the scene's integrator splits tracing
-from shading (`lumo_whitted`) and every fitted key is a BSDF's or a light's intensity
-(which a trace holds at 1 and shading scales by), the camera samples,
-their first hits, the light directions and the shadow rays' blockers are traced once
-per seed, and every later render or Jacobian evaluates the BSDFs there: the same
+Trace once (`specialise`, the default): where the scene's integrator splits tracing from
+shading (`lumo_whitted`) and every fitted key is a BSDF's, a light's intensity (which a
+trace holds at 1 and shading scales by), a light's place (a point light's position, a
+directional light's direction: shading lights the cached hits anew, its shadow rays
+traced again) or the integrator's exposure, white balance or ambient term, the camera
+samples, their first hits, the light directions and the shadow rays' blockers are traced
+once per seed, and every later render or Jacobian evaluates the BSDFs there: the same
 images, from the same sampler draws. The tree of mirror and refracted rays is traced
-with them where no fitted key bends a ray (`lumo.render.analysis.fixed_tree`), else
-anew at every render (`eta` moves it). `coverage()` gives the pixels a fitted material
+with them where no fitted key bends a ray (`lumo.render.analysis.fixed_tree`), else anew
+at every render (`eta` moves it). `coverage()` gives the pixels a fitted material
 reaches where pixels depend on their first hits alone; the others are constant in every
-parameter. The pass that shades the trace and gives the Jacobian is frozen
-(`dr.freeze`, `freeze`) where it calls the BSDFs through pointers (a tree traced anew
-laid out in buffers of fixed sizes, `capacities`): recorded on its first calls, then
-replayed without tracing its Python or traversing its derivative graph. A fit's sums
+parameter. The pass that shades the trace and gives the Jacobian is frozen (`dr.freeze`,
+`freeze`) where it calls the BSDFs through pointers (a tree traced anew laid out in
+buffers of fixed sizes, `capacities`): recorded on its first calls, then replayed
+without tracing its Python or traversing its derivative graph. A fit's sums
 (`lumo.render.sums.ResidualSums`) are frozen wherever they apply.
 """
 
@@ -212,7 +214,10 @@ class Renderer:
     Arguments:
         scenes: the scenes (`mi.Scene`, or paths of scene files, loaded with
             `lumo.load_scene`), all with the same film size.
-        keys: `mi.traverse` keys of Float or Color3f parameters, present in every scene.
+        keys: `mi.traverse` keys of Float, Color3f or Point3f parameters, or a
+            directional light's `theta` and `phi` (`lumo.render.values.DIRECTION`).
+        scopes: per key, the index of the one scene it applies to (a target's own
+            light), or None for every scene (the default for all keys).
         spp: samples per pixel; seed: the sampler's seed (the same every render, so
             that successive renders differ only through the parameters).
         sampler: the Mitsuba sampler plugin that draws the renderer's own samples
