@@ -52,7 +52,7 @@ class Problem:
                     raise SpecError(
                         f"'{p.key}' has {width} components, init has "
                         f"{len(np.atleast_1d(p.init))}", file=spec.source,
-                        field=f"parameters.{p.name}.init")
+                        field=f"{p.field}.init")
         check_domains(spec, self.renderer.params[0])
         scene_values = self.renderer.current_values()
         truth = []
@@ -324,12 +324,12 @@ def check_scalars(spec: FitSpec, parameters) -> tuple:
         if p.smoothness:
             raise SpecError(f"'{p.key}' is one value, not a bitmap texture's texels: it "
                             f"takes no smoothness", file=spec.source,
-                            field=f"parameters.{p.name}.smoothness")
+                            field=f"{p.field}.smoothness")
         for label in ("init", "truth"):
             if isinstance(getattr(p, label), pathlib.Path):
                 raise SpecError(f"'{p.key}' takes a number, not an image: it is not a "
                                 f"bitmap texture's texels", file=spec.source,
-                                field=f"parameters.{p.name}.{label}")
+                                field=f"{p.field}.{label}")
     return tuple(parameters)
 
 
@@ -373,4 +373,4 @@ def check_domains(spec: FitSpec, params) -> None:
         why = outside_domain(params, p.key, [lo, hi])
         if why is not None:
             raise SpecError(f"[{lo:g}, {hi:g}] leaves the domain of '{p.key}': {why}",
-                            file=spec.source, field=f"parameters.{p.name}.bounds")
+                            file=spec.source, field=f"{p.field}.bounds")

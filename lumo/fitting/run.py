@@ -82,14 +82,14 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     own = next((p for p in spec.parameters if p.target is not None), None)
     if client is not None and own is not None:
         raise SpecError("a fit across a Dask cluster takes no target's own parameters",
-                        file=spec.source, field=f"targets[{own.target}].parameters.{own.name}")
+                        file=spec.source, field=own.field)
     problem = load_problem(spec)
     if client is not None and isinstance(problem, TexelProblem):
         raise SpecError("a fit across a Dask cluster takes no texel parameters",
                         file=spec.source, field="parameters")
     if own is not None and isinstance(problem, TexelProblem):
         raise SpecError("a fit of texels takes no target's own parameters",
-                        file=spec.source, field=f"targets[{own.target}].parameters.{own.name}")
+                        file=spec.source, field=own.field)
     if isinstance(problem, TexelProblem):
         return fit_texels(problem, on_step)
     renderer, packing = problem.renderer, problem.packing

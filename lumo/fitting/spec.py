@@ -132,6 +132,12 @@ class ParameterSpec:
     smoothness: float = 0.0
     target: int | None = None
 
+    @property
+    def field(self) -> str:
+        """Its table in a fit file: `parameters.NAME`, or `targets[i].parameters.NAME`."""
+        return (f"parameters.{self.name}" if self.target is None
+                else f"targets[{self.target}].parameters.{self.name}")
+
     def __post_init__(self):
         if self.transform is None:
             try:
@@ -492,12 +498,18 @@ def parse_spec(data: dict, file: pathlib.Path | None = None) -> FitSpec:
         r.fail("parameters", "no parameter to fit")
     seen: dict[str, str] = {}
     for p in parameters:
-        field = (f"parameters.{p.name}" if p.target is None
-                 else f"targets[{p.target}].parameters.{p.name}")
         if p.name in seen:
-            r.fail(field, f"the name '{p.name}' is taken by {seen[p.name]}: names are "
+            r.fail(p.field, f"the name '{p.name}' is taken by {seen[p.name]}: names are "
                    f"unique across the fit")
-        seen[p.name] = field
+        seen[p.name] = p.field
+    keys: dict[str, ParameterSpec] = {}
+    for p in parameters:  # a key fitted for every target and as one target's own
+        other = keys.get(p.key)
+        if other is not None and None in (other.target, p.target):
+            r.fail(f"{p.field}.key", f"'{p.key}' is fitted for every target by "
+                   f"{(other if other.target is None else p).field}: a target's own "
+                   f"parameter takes another key")
+        keys.setdefault(p.key, p)
 
     solver_data = r.table(data, "solver", "solver")
     r.keys(solver_data, _SOLVER, "solver")

@@ -67,11 +67,11 @@ class TexelProblem(Problem):
                 continue
             if shape[2] not in (1, 3):
                 raise SpecError(f"'{p.key}' has {shape[2]} channels; lumo fits maps of 1 or 3",
-                                file=spec.source, field=f"parameters.{p.name}.key")
+                                file=spec.source, field=f"{p.field}.key")
             for other in scenes[1:]:
                 if texel_shape(mi.traverse(other), p.key) != shape:
                     raise SpecError(f"'{p.key}' has other texels in another target's scene",
-                                    file=spec.source, field=f"parameters.{p.name}.key")
+                                    file=spec.source, field=f"{p.field}.key")
             self.maps.append(TexelMap(p, shape, offset))
             offset += self.maps[-1].size
         self.texel_count = offset

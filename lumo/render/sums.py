@@ -29,7 +29,7 @@ class _Group:
     index: object  # the camera samples of the pixels kept (UInt32), or None: all
     fields: tuple | None  # the joined trace as the pass's input (`ResidualSums._inputs`);
     # None: the renderer's trace of the group's one target, asked for at each call
-    direct: bool  # whether shading calls one BSDF directly
+    direct: bool  # whether the pass reads one BSDF's values alone, not the scene
     owner: object  # `() ->` the values the pass reads of what holds the BSDFs
     make: object  # `capacities ->` the group's pass (`ResidualSums._pass`)
     passed: dict = dataclasses.field(default_factory=dict)  # capacities -> the frozen
@@ -108,7 +108,8 @@ class ResidualSums:
                     fields = None
             data.append((scenes, [aligned(weight[:, c]) for c in range(3)],
                          [aligned(target[:, c]) for c in range(3)], index, fields,
-                         isinstance(traced.shader, mi.BSDF), self._owner(scenes[0], traced),
+                         self._whole_scene(scenes[0], traced) is None,
+                         self._owner(scenes[0], traced),
                          self._pass_of(scenes[0], traced)))
             del traced, traces
         self._groups = [_Group(*entry) for entry in data]
@@ -182,15 +183,27 @@ class ResidualSums:
             traced = traced._replace(shader=None, bsdf=None)
         return traced.packed()
 
+    def _whole_scene(self, i: int, traced):
+        """`() ->` scene `i`, where its pass reads more of it than one BSDF's values: it
+        calls the BSDFs through pointers, lights the cached hits anew (`traced.moved`:
+        the lights' other values, the shapes a shadow ray meets) or adds the ambient
+        term (the integrator's); else None."""
+        if (isinstance(traced.shader, mi.BSDF) and not traced.moved
+                and not getattr(self.renderer.scenes[i].integrator(), "_ambient_on", False)):
+            return None
+        renderer = weakref.ref(self.renderer)
+        return lambda: renderer().scenes[i]
+
     def _owner(self, i: int, traced):
-        """`() ->` what holds scene `i`'s BSDF parameters that are not fitted, an input
-        of its pass so that they are read at each call, not baked in: the values of the
-        BSDF called directly (`traced`'s; the BSDF itself is no input, `_inputs`, and
-        the pass replaces its fitted values), else the scene."""
+        """`() ->` what holds scene `i`'s parameters that are not fitted, an input of its
+        pass so that they are read at each call, not baked in: the scene where the pass
+        reads more of it than one BSDF (`_whole_scene`), else the values of the BSDF
+        called directly (`traced`'s; the BSDF itself is no input, `_inputs`, and the
+        pass replaces its fitted values)."""
+        whole = self._whole_scene(i, traced)
+        if whole is not None:
+            return whole
         shader = traced.shader
-        if not isinstance(shader, mi.BSDF):
-            renderer = weakref.ref(self.renderer)
-            return lambda: renderer().scenes[i]
         params = mi.traverse(shader)  # assignments change its values in place
         scene, values = self.renderer.scenes[i], self.renderer.params[i]
         # The fitted keys as the BSDF's own traverse names them: its property (`ks`),

@@ -128,14 +128,14 @@ class SceneValues:
                 raise SceneError(
                     f"parameter '{key}' is a plain {type(value).__name__} in Mitsuba "
                     f"({shown}), which Mitsuba does not differentiate (its "
-                    f"{self.params[0].properties[key][2].class_name()} keeps it outside "
+                    f"{self.params[within[0]].properties[key][2].class_name()} keeps it outside "
                     f"Dr.Jit); lumo fits Float and Color3f values and bitmaps' texels "
                     f"(`<texture>.data`)", file=source)
             if _axes(value) is not None:
                 self.components += [Component(key, c, scope, _axes(value)) for c in range(3)]
             elif isinstance(value, mi.Float) and dr.width(value) == 1:
                 self.components.append(Component(key, None, scope))
-            elif isinstance(self.params[0].properties[key][2], mi.Texture):
+            elif isinstance(self.params[within[0]].properties[key][2], mi.Texture):
                 raise SceneError(
                     f"parameter '{key}' is a texture's texels ({dr.width(value)} values); "
                     f"a Renderer's keys take one value each (Float or Color3f): `lumo.fit` "
@@ -219,7 +219,10 @@ class SceneValues:
             params = self._holder(i, key)
             params[key] = type(params[key])(*vs) if len(vs) == 3 else vs[0]
         for transform, (theta, phi) in turned.items():
-            self._placed[i][transform] = shining(mi.Float(theta), mi.Float(phi))
+            value = shining(mi.Float(theta), mi.Float(phi))
+            if placed:  # evaluated, as its update leaves it: the same layout at each step
+                dr.make_opaque(value)
+            self._placed[i][transform] = value
         self._fitted[i].update()
         if placed:
             self._placed[i].update()

@@ -149,3 +149,11 @@ def test_a_targets_own_parameters(root):
                        r"of parameter 'light_b' is not one of the fit's 1 targets"):
         lumo.fit(spec.replace(targets=spec.targets[:1], parameters=spec.parameters[:2]
                               + spec.parameters[3:]))
+
+
+def test_a_key_fitted_for_all_targets_and_as_a_targets_own_is_refused(root):
+    spec = load_spec(root / "fits" / "phong_lights.toml")
+    shared = lumo.ParameterSpec("light", "light.position", (1.0, 1.0, 3.0), (-6.0, 6.0))
+    with pytest.raises(lumo.SpecError, match=r"field 'targets\[0\]\.parameters\.light_a\.key': "
+                       r"'light.position' is fitted for every target by parameters\.light"):
+        lumo.fit(spec.replace(parameters=(shared,) + spec.parameters))

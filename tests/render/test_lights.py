@@ -3,6 +3,7 @@ first hits lit anew at each shading, shadow rays included, give the images, Jaco
 and sums of rendering in full."""
 
 import drjit as dr
+import mitsuba as mi
 import numpy as np
 import pytest
 from references import central_difference
@@ -161,3 +162,38 @@ def test_exposure_white_balance_and_ambient_shade_the_cached_hits(root):
     assert np.abs(jg[..., 5:8]).max() > 0  # the ambient term, on from 0
     # White balance: channel c's gain moves channel c alone.
     assert np.abs(jg[..., 0, 2]).max() > 0 and np.abs(jg[..., 1, 2]).max() == 0
+
+
+@pytest.mark.parametrize("keys", [["light.position", "mat.ks"], ["mat.ks", "mat.n"]])
+def test_sums_that_call_one_bsdf_directly_read_the_scene_where_they_light_it(keys):
+    """One material on a sphere and the floor it shadows: shading calls it directly, yet
+    a light lit anew reads the scene (the light's intensity, not fitted; the shapes its
+    shadow rays meet), as the ambient term, not fitted, reads the integrator: the pass
+    takes the scene as its input, recorded once, and gives the host's sums."""
+    def scene():
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "lumo_whitted", "ambient": 0.1},
+            "sensor": {"type": "perspective", "fov": 40, "to_world": mi.ScalarTransform4f()
+                       .look_at(origin=[0, -5.5, 4], target=[0, 0, 0.3], up=[0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                "rfilter": {"type": "box"}}},
+            "mat": {"type": "lumo_phong", "id": "mat", "ks": 0.3, "n": 20.0},
+            "ball": {"type": "sphere", "center": [0, 0, 1], "bsdf": {"type": "ref", "id": "mat"}},
+            "floor": {"type": "rectangle", "to_world": mi.ScalarTransform4f().scale([4, 4, 1]),
+                      "bsdf": {"type": "ref", "id": "mat"}},
+            "light": {"type": "point", "position": [1.5, -1, 3],
+                      "intensity": {"type": "rgb", "value": 20}}})
+
+    special = Renderer([scene()], keys, spp=2, seed=1)
+    reference = Renderer([scene()], keys, spp=2, seed=1, freeze=False)
+    assert occluders(special.scenes[0]) and isinstance(special.traced(0).shader, mi.BSDF)
+    x = special.current_values()
+    targets = reference.render(x * 1.02).astype(np.float64)
+    scale = _weights(targets)
+    sums = special.residual_sums(targets, scale)
+    ys = [x * (1 - 0.01 * k) for k in range(3)]
+    got = [sums(y) for y in ys]
+    assert [f.n_recordings for f in sums.passes] == [1]
+    for y, sums_y in zip(ys, got, strict=True):
+        for a, b in zip(sums_y, _host_sums(reference, y, targets, scale), strict=True):
+            assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
