@@ -219,10 +219,7 @@ class SceneValues:
             params = self._holder(i, key)
             params[key] = type(params[key])(*vs) if len(vs) == 3 else vs[0]
         for transform, (theta, phi) in turned.items():
-            value = shining(mi.Float(theta), mi.Float(phi))
-            if placed:  # evaluated, as its update leaves it: the same layout at each step
-                dr.make_opaque(value)
-            self._placed[i][transform] = value
+            self._placed[i][transform] = shining(mi.Float(theta), mi.Float(phi))
         self._fitted[i].update()
         if placed:
             self._placed[i].update()
