@@ -76,11 +76,13 @@ _DELTA = (mi.BSDFFlags.DeltaReflection, mi.BSDFFlags.DeltaTransmission)
 SCALED = {"PointLight": "intensity.value", "SpotLight": "intensity.value",
           "DirectionalEmitter": "irradiance.value"}
 # The emitters whose light at a point follows from parameters that place or turn them,
-# by class name, and those parameters (a directional light's direction: lumo's own
-# keys, `lumo.render.values.DIRECTION`): a fit of them traces the rest once and lights
+# by class name, and those parameters (a directional light's direction and a spot
+# light's position: lumo's own keys of their `to_world`,
+# `lumo.render.values.TRANSFORMED`): a fit of them traces the rest once and lights
 # the cached hits anew at each shading (`schedule_trace`'s `moved`), shadow rays
 # included. Their `sample_direction` draws nothing from its sample.
-MOVED = {"PointLight": ("position",), "DirectionalEmitter": ("theta", "phi")}
+MOVED = {"PointLight": ("position",), "DirectionalEmitter": ("theta", "phi"),
+         "SpotLight": ("position",)}
 # The integrator's parameters (`mi.traverse` names, `integrator.<name>`) that a fit
 # traces once with: they act at shading alone.
 IMAGE = ("ambient", "exposure", "white_balance")

@@ -21,7 +21,7 @@ def run(args) -> int:
     from lumo.render import backend
     from lumo.render.analysis import analyse
     from lumo.render.scene import check_key, load_scene
-    from lumo.render.values import direction_of
+    from lumo.render.values import transform_of
 
     backend.set_variant(args.variant)
     keys: list[str] = []
@@ -34,7 +34,7 @@ def run(args) -> int:
     if args.fit:  # the keys a fit names, checked as `lumo fit` checks them
         params = mi.traverse(scene)
         for p in spec.parameters:
-            if direction_of(params, p.key) is None:
+            if transform_of(params, p.key) is None:
                 check_key(params, p.key, file=args.fit, field=f"{p.field}.key")
     for line in analyse(scene, keys).lines():
         print(line)

@@ -99,7 +99,7 @@ def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
     """The BSDF that the fitted `key` belongs to: its owner, or, for a texture's value
     (`mat.reflectance.value`, Mitsuba's BSDFs' texture-valued properties), the scene's
     BSDF named by the key's first part; None for anything else (a light, a shape, a
-    light's direction: `lumo.render.values.DIRECTION`)."""
+    light's direction: `lumo.render.values.TRANSFORMED`)."""
     if key not in params:
         return None
     owner = params.properties[key][2]

@@ -215,7 +215,8 @@ class Renderer:
         scenes: the scenes (`mi.Scene`, or paths of scene files, loaded with
             `lumo.load_scene`), all with the same film size.
         keys: `mi.traverse` keys of Float, Color3f or Point3f parameters, or a
-            directional light's `theta` and `phi` (`lumo.render.values.DIRECTION`).
+            directional light's `theta` and `phi`, a spot light's `position`
+            (`lumo.render.values.TRANSFORMED`).
         scopes: per key, the index of the one scene it applies to (a target's own
             light), or None for every scene (the default for all keys).
         spp: samples per pixel; seed: the sampler's seed (the same every render, so

@@ -62,7 +62,7 @@ def outside_domain(params: mi.SceneParameters, key: str, values) -> str | None:
     """Why `values` (a number, or a colour's channels) leave the domain that the BSDF
     holding `key` declares for it (`lumo.plugins.protocol.Domain`), or None if they do
     not (or it declares none)."""
-    if key not in params:  # a light's direction (`lumo.render.values.DIRECTION`)
+    if key not in params:  # a light's direction (`lumo.render.values.TRANSFORMED`)
         return None
     owner, name = params.properties[key][2], key.rpartition(".")[2]
     if isinstance(owner, mi.Texture) and name == "data":

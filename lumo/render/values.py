@@ -6,11 +6,11 @@ scene, or to one (a target's own light). Values reach the kernels as opaque vari
 (`dr.opaque`), never as literals, so a new `x` reuses the kernels compiled for the
 first one.
 
-A directional light's direction has two keys of lumo's own (`DIRECTION`), which
-`mi.traverse` does not list: `<light>.theta`, the angle in degrees of the direction
-toward the light from +z, and `<light>.phi`, its azimuth in degrees about +z from +x
-toward +y. They are written as the light's `to_world`, whose +z the light shines
-along.
+Keys of lumo's own, which `mi.traverse` does not list, place emitters through their
+`to_world` (`TRANSFORMED`): a directional light's direction, `<light>.theta`, the angle
+in degrees of the direction toward the light from +z, and `<light>.phi`, its azimuth in
+degrees about +z from +x toward +y (`DIRECTION`; the light shines along its +z); and a
+spot light's `<light>.position` (three components; its orientation kept).
 """
 
 from __future__ import annotations
@@ -26,27 +26,31 @@ from lumo.errors import SceneError
 from lumo.render.scene import check_key
 
 DIRECTION = ("theta", "phi")
+# lumo's own keys of an emitter's `to_world`, by the emitter's class name.
+TRANSFORMED = {"DirectionalEmitter": DIRECTION, "SpotLight": ("position",)}
 
 
-def direction_of(params: mi.SceneParameters, key: str) -> str | None:
-    """The `to_world` key of the directional light whose direction `key` gives (one of
-    `DIRECTION`), else None."""
+def transform_of(params: mi.SceneParameters, key: str) -> str | None:
+    """The `to_world` key of the emitter that `key`, one of lumo's own (`TRANSFORMED`),
+    places or turns, else None."""
     prefix, _, name = key.rpartition(".")
     transform = f"{prefix}.to_world"
-    if name not in DIRECTION or key in params or transform not in params:
+    if key in params or transform not in params:
         return None
     owner = params.properties[transform][2]
     return transform if (isinstance(owner, mi.Emitter) and
-                         owner.class_name() == "DirectionalEmitter") else None
+                         name in TRANSFORMED.get(owner.class_name(), ())) else None
 
 
-def angles(transform) -> tuple[float, float]:
+def _matrix(transform) -> np.ndarray:
+    """A `to_world`'s 4 x 4 matrix (float64)."""
+    return np.array(transform.matrix, dtype=np.float64).reshape(4, 4)
+
+
+def angles(matrix: np.ndarray) -> tuple[float, float]:
     """`(theta, phi)` in degrees of the direction toward a directional light whose
-    `to_world` is `transform` (it shines along its +z)."""
-    toward = -np.array(transform @ mi.ScalarVector3f(0, 0, 1) if isinstance(
-        transform, mi.ScalarAffineTransform4f) else transform @ mi.Vector3f(0, 0, 1),
-        dtype=np.float64).reshape(-1)
-    toward /= np.linalg.norm(toward)
+    `to_world` has the 4 x 4 `matrix` (it shines along its +z)."""
+    toward = -matrix[:3, 2] / np.linalg.norm(matrix[:3, 2])
     return (float(np.degrees(np.arccos(np.clip(toward[2], -1.0, 1.0)))),
             float(np.degrees(np.arctan2(toward[1], toward[0]))))
 
@@ -60,6 +64,15 @@ def shining(theta, phi) -> mi.AffineTransform4f:
     return mi.AffineTransform4f(mi.Matrix4f(
         frame.s.x, frame.t.x, frame.n.x, 0.0, frame.s.y, frame.t.y, frame.n.y, 0.0,
         frame.s.z, frame.t.z, frame.n.z, 0.0, 0.0, 0.0, 0.0, 1.0))
+
+
+def standing(rotation: np.ndarray, x, y, z) -> mi.AffineTransform4f:
+    """A `to_world` of `rotation` (3 x 3) at the position `(x, y, z)` (`mi.Float`;
+    attached to them)."""
+    r = rotation.tolist()
+    return mi.AffineTransform4f(mi.Matrix4f(
+        r[0][0], r[0][1], r[0][2], x, r[1][0], r[1][1], r[1][2], y,
+        r[2][0], r[2][1], r[2][2], z, 0.0, 0.0, 0.0, 1.0))
 
 
 def _axes(value) -> str | None:
@@ -105,21 +118,22 @@ class SceneValues:
         self.scopes = [None] * len(self.keys) if scopes is None else list(scopes)
         self.params = [mi.traverse(s) for s in scenes]
         self.components: list[Component] = []
-        # Per key of a light's direction, its `to_world` key (`direction_of`).
-        self.directions: dict[str, str] = {}
+        # Per key of lumo's own, its emitter's `to_world` key (`transform_of`).
+        self.transforms: dict[str, str] = {}
         for key, scope in zip(self.keys, self.scopes, strict=True):
             within = range(len(self.params)) if scope is None else [scope]
             for i in within:
-                if direction_of(self.params[i], key) is None:
+                if transform_of(self.params[i], key) is None:
                     check_key(self.params[i], key, file=source)
                 if sum(k == key and s in (None, i)
                        for k, s in zip(self.keys, self.scopes, strict=True)) > 1:
                     raise SceneError(f"parameter '{key}' is fitted twice in target {i}'s "
                                      f"scene", file=source)
-            transform = direction_of(self.params[within[0]], key)
+            transform = transform_of(self.params[within[0]], key)
             if transform is not None:
-                self.directions[key] = transform
-                self.components.append(Component(key, None, scope))
+                self.transforms[key] = transform
+                self.components += ([Component(key, None, scope)] if key.endswith(DIRECTION)
+                                    else [Component(key, c, scope, "xyz") for c in range(3)])
                 continue
             value = self.params[within[0]][key]
             if not dr.is_array_v(value):
@@ -152,20 +166,21 @@ class SceneValues:
         # value on the host (the emitter keeps a scalar copy), which a frozen pass
         # cannot record; the emitter samples the value as written (`attach`).
         self._fitted, self._placed = [], []
-        # Per scene, the angles of each fitted light direction as loaded, for an angle
-        # that is not fitted.
-        self._angles: list[dict[str, tuple[float, float]]] = []
+        # Per scene, the `to_world` of each emitter that a key of lumo's own places, as
+        # loaded: what those keys leave as it was (an angle not fitted, a spot's
+        # orientation).
+        self._loaded: list[dict[str, np.ndarray]] = []
         for i, params in enumerate(self.params):
             keys = {self.components[k].key for k in self.local[i]}
-            turned = {self.directions[key] for key in keys if key in self.directions}
-            keys -= set(self.directions)
+            turned = {self.transforms[key] for key in keys if key in self.transforms}
+            keys -= set(self.transforms)
             placed = {key for key in keys if isinstance(params.properties[key][2], mi.Emitter)
                       and isinstance(params[key], mi.Point3f)} | turned
             for kept, held in ((self._fitted, keys - placed), (self._placed, placed)):
                 copy = params.copy()
                 copy.keep(sorted(held))
                 kept.append(copy)
-            self._angles.append({t: angles(params[t]) for t in turned})
+            self._loaded.append({t: _matrix(params[t]) for t in turned})
         # Scenes that hold a replayed frozen pass's leaves, with the values they stand
         # for, written back before the scenes are next read (`write_back`).
         self._deferred: dict[int, list] = {}
@@ -182,9 +197,11 @@ class SceneValues:
         x = []
         for comp in self.components:
             params = self.params[comp.scene or 0]
-            if comp.key in self.directions:
-                x.append(angles(params[self.directions[comp.key]])[
-                    DIRECTION.index(comp.key.rpartition(".")[2])])
+            if comp.key in self.transforms:
+                transform = params[self.transforms[comp.key]]
+                name = comp.key.rpartition(".")[2]
+                x.append(angles(_matrix(transform))[DIRECTION.index(name)]
+                         if name in DIRECTION else _matrix(transform)[comp.channel, 3])
                 continue
             value = np.array(params[comp.key], dtype=np.float64).reshape(-1)
             x.append(value[0] if comp.channel is None else value[comp.channel])
@@ -209,17 +226,22 @@ class SceneValues:
         by_key: dict[str, list] = {}
         for k, v in zip(self.local[i], values, strict=True):
             by_key.setdefault(self.components[k].key, []).append(v)
-        turned: dict[str, list] = {}  # a light's to_world -> its (theta, phi)
+        turned: dict[str, dict] = {}  # an emitter's to_world -> its keys' values
         for key, vs in by_key.items():
-            if key in self.directions:
-                transform = self.directions[key]
-                both = turned.setdefault(transform, list(self._angles[i][transform]))
-                both[DIRECTION.index(key.rpartition(".")[2])] = vs[0]
+            if key in self.transforms:
+                turned.setdefault(self.transforms[key], {})[key.rpartition(".")[2]] = vs
                 continue
             params = self._holder(i, key)
             params[key] = type(params[key])(*vs) if len(vs) == 3 else vs[0]
-        for transform, (theta, phi) in turned.items():
-            self._placed[i][transform] = shining(mi.Float(theta), mi.Float(phi))
+        for transform, given in turned.items():
+            loaded = self._loaded[i][transform]
+            if "position" in given:  # a spot light, turned as loaded
+                value = standing(loaded[:3, :3], *(mi.Float(v) for v in given["position"]))
+            else:
+                theta, phi = (given.get(name, [default])[0] for name, default in zip(
+                    DIRECTION, angles(loaded), strict=True))
+                value = shining(mi.Float(theta), mi.Float(phi))
+            self._placed[i][transform] = value
         self._fitted[i].update()
         if placed:
             self._placed[i].update()
@@ -245,7 +267,7 @@ class SceneValues:
         render (`render_forward`) differentiates."""
         self.assign(values, only=i)
         component = self.components[k]
-        if component.key in self.directions:
+        if component.key in self.transforms:
             value = mi.Float(dr.detach(values[k]))
             dr.enable_grad(value)
             dr.set_grad(value, 1.0)
@@ -291,5 +313,5 @@ class SceneValues:
 
     def replaced(self, i: int) -> list:
         """The values scene `i` holds now for its fitted keys (which a pass replaces)."""
-        return [self.params[i][self.directions.get(key, key)] for key in dict.fromkeys(
+        return [self.params[i][self.transforms.get(key, key)] for key in dict.fromkeys(
             self.components[k].key for k in self.local[i])]

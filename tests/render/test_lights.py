@@ -49,25 +49,28 @@ def test_a_moved_light_lights_the_cached_hits_as_a_full_render_does(root):
     assert np.any(lit != (general.render(x)[0].sum(axis=-1) > 0))
 
 
-def _check_against_differences(renderer, columns, h):
+def _check_against_differences(renderer, columns, h, edges=0.01):
     """Assert that the Jacobian's `columns` at the renderer's values are the images'
     central differences (step `h`). A pixel whose stencil straddles the terminator,
-    where `max(0, N.L)` has a kink, has no difference to compare with: those whose
-    second-order differences at h and 2h disagree by over 1e-3 of the column's largest
-    are left out (at most 1% of them). The bar, 6e-4 of the column's largest, is three
-    times the largest error measured (2.1e-4, llvm_ad_rgb); a column 0.5% off fails."""
+    where `max(0, N.L)` has a kink, or a shadow's edge, where visibility jumps (no
+    derivative), has no difference to compare with: those whose second-order
+    differences at h and 2h disagree by over 1e-3 of the column's largest, or 1% of
+    their own, are left out (at most a share `edges` of them). The bar, 1.1e-3 of the
+    column's largest, is three times the largest error measured (3.7e-4, a directional
+    light's `phi`, llvm_ad_rgb); a column 0.5% off fails."""
     x = renderer.current_values()
     _, jacobian = renderer.render_with_jacobian(x)
     for k in columns:
         difference = central_difference(renderer, x, k, h)
         scale = np.abs(difference).max()
         assert scale > 0
-        kink = np.abs(central_difference(renderer, x, k, h, order=2)
-                      - central_difference(renderer, x, k, 2 * h, order=2)) > 1e-3 * scale
-        assert kink.sum() <= 0.01 * kink.size
+        near = central_difference(renderer, x, k, h, order=2)
+        gap = np.abs(near - central_difference(renderer, x, k, 2 * h, order=2))
+        kink = (gap > 1e-3 * scale) | (gap > 1e-2 * np.abs(near))
+        assert kink.sum() <= edges * kink.size
         for off, fails in ((1.0, False), (1.005, True)):
             err = np.abs(off * jacobian[..., k] - difference)[~kink].max() / scale
-            assert (err >= 6e-4) == fails, (renderer.components[k].label, off, err)
+            assert (err >= 1.1e-3) == fails, (renderer.components[k].label, off, err)
 
 
 def test_the_positions_jacobian_matches_central_differences(root):
@@ -197,3 +200,36 @@ def test_sums_that_call_one_bsdf_directly_read_the_scene_where_they_light_it(key
     for y, sums_y in zip(ys, got, strict=True):
         for a, b in zip(sums_y, _host_sums(reference, y, targets, scale), strict=True):
             assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
+
+
+def test_a_spot_lights_position_is_lit_anew_and_its_cone_turns_with_it(root, tmp_path):
+    """A spot light's `position` (lumo's key: its `to_world`'s translation, its
+    orientation kept) over the pebble and its floor: the cone's edge and the shadow move
+    with it, the same images and Jacobians as rendering in full, the position read back
+    as written, and the Jacobian the images' derivative away from the shadow's and the
+    cone's edges (measured: 33 to 43 of the 1728 pixel channels left out, 2.5% at most)."""
+    text = (root / "scenes" / "phong_shadow.xml").read_text()
+    start, end = text.index('    <emitter type="point"'), text.index("</emitter>") + 10
+    spot = ('    <emitter type="spot" id="spot">\n'
+            '        <float name="cutoff_angle" value="40"/>\n'
+            '        <float name="beam_width" value="30"/>\n'
+            '        <rgb name="intensity" value="30"/>\n'
+            '        <transform name="to_world">\n'
+            '            <lookat origin="1, -1.5, 3.5" target="0, 0, 0" up="0, 0, 1"/>\n'
+            '        </transform>\n    </emitter>')
+    path = tmp_path / "spot.xml"
+    path.write_text(text[:start] + spot + text[end:])
+    (tmp_path / "meshes").symlink_to(root / "scenes" / "meshes")
+    special, general = (Renderer([lumo.load_scene(path, {"resolution": 24})],
+                                 ["spot.position", "mat.ks"], spp=2, seed=3, **option)
+                        for option in ({}, {"specialise": False}))
+    assert special.traceable == [True] and special.traces.moved == [(0,)]
+    x0 = special.current_values()
+    np.testing.assert_allclose(x0, [1.0, -1.5, 3.5, 0.4], rtol=1e-6)
+    for x in (x0, x0 + np.array([0.2, 0.3, -0.1, 0.1])):
+        ig, jg = general.render_with_jacobian(x)
+        i, j = special.render_with_jacobian(x)
+        assert _close(ig, i) and _close(jg, j)
+    np.testing.assert_allclose(special.current_values(), x, rtol=1e-6)
+    special.render_with_jacobian(x0)
+    _check_against_differences(special, [0, 1, 2], 0.005, edges=0.03)
