@@ -4,7 +4,7 @@ and a log-log figure.
 
     .venv/bin/python benchmarks/scaling.py [--sizes 64 128 256 512] [--targets 3]
         [--spp 8] [--coarse on off] [--adam-steps 100] [--memory-limit none 1.5GiB]
-        [--phases] [-o DIR]
+        [--phases] [--first] [-o DIR]
 
 The job: the Cook-Torrance sphere (`scenes/cooktorrance_sphere.xml`, its kd the truth's),
 `ks`, `roughness` and `eta` fitted from `fits/cooktorrance_sphere.toml`'s starts, from
@@ -21,7 +21,8 @@ error at the end is printed, not matched), its render equivalents over the same 
 render. `--coarse on off` runs lumo both with and without its coarse steps (`[solver]
 coarse`); `--memory-limit none 1.5GiB` with the default `[render] memory_limit` and
 with that one (and prints the fitted values, to compare); `--phases` the peak resident
-set of each phase of the second fit.
+set of each phase of the second fit. `--first` measures the first fit instead, as a
+`lumo fit` of one file runs: its seconds include compiling, and the peak is its own.
 """
 
 from __future__ import annotations
@@ -106,7 +107,8 @@ def run_job(args) -> dict:
 
     job = json.loads(args.job)
     spec = job_spec(**job)
-    lumo.fit(spec)  # kernels compiled, memory allocated: as for a batch's second fit
+    if not args.first:
+        lumo.fit(spec)  # kernels compiled, memory allocated: as for a batch's second fit
     peaks = (_phase_peaks(lumo.fitting.run, lumo.fitting.problem.Problem) if args.phases
              else {})
     result = lumo.fit(spec)
@@ -135,6 +137,8 @@ def main():
                         help="lumo's [render] memory_limit, such as 1.5GiB (none: the "
                              "default, half the machine's memory); several run each job "
                              "with each")
+    parser.add_argument("--first", action="store_true",
+                        help="measure the first fit of a fresh process, not the second")
     parser.add_argument("--job", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.job:
@@ -161,7 +165,7 @@ def main():
     rows = []
     for job in jobs:
         out = subprocess.run([sys.executable, __file__, "--job", json.dumps(job)]
-                             + ["--phases"] * args.phases,
+                             + ["--phases"] * args.phases + ["--first"] * args.first,
                              capture_output=True, text=True, cwd=ROOT)
         if out.returncode != 0:
             print(f"job {job} failed:\n{out.stderr[-2000:]}", file=sys.stderr)

@@ -140,12 +140,11 @@ def _unresolved(problem: Problem, x) -> dict[str, float]:
     """The components of a highlight's parameters whose (nonzero) Jacobian column covers
     fewer than `MIN_PIXELS` pixels, with the number it covers. Uses the Jacobian at `x`
     (cached by the fit)."""
-    J = problem.jacobian_of_residuals(x)
-    total, fourth = np.zeros(J.shape[1]), np.zeros(J.shape[1])
-    for a in range(0, J.shape[0], 1 << 18):  # block by block: no m x p copies
-        squares = np.square(J[a:a + (1 << 18)], dtype=np.float64)
-        total += squares.sum(axis=0)
-        fourth += np.square(squares).sum(axis=0)
+    total = fourth = 0.0
+    for J, _ in problem.rows(x):  # target by target: no m x p copies
+        squares = np.square(J)
+        total = total + squares.sum(axis=0)
+        fourth = fourth + np.square(squares).sum(axis=0)
     # Over all targets together: each view's pixels add to what the fit sees.
     ratio = np.divide(total * total, fourth, out=np.zeros_like(total), where=fourth > 0)
     pixels = ratio / problem.targets.shape[-1]
@@ -168,11 +167,10 @@ def _misfit(problem: Problem, x) -> str | None:
     if (not all(t.synthetic for t in spec.targets) or spec.render.reseed
             or not spec.render.own_samples):
         return None
-    residuals = problem.residual_numpy(x)
-    if residuals.size == 0:
+    residuals, targets, count = problem.squares(x)
+    if count == 0:
         return None
-    rms = float(np.sqrt(np.mean(np.square(residuals))))
-    scale = float(np.sqrt(np.mean(np.square(problem.targets[problem.masks]))))
+    rms, scale = np.sqrt(residuals / count), np.sqrt(targets / count)
     noise = max(t.noise for t in spec.targets)
     if rms > max(3.0 * noise, 1e-4 * scale):
         return (f"a local minimum: the residuals' RMS is {rms:.3g} ({rms / scale:.2g} of the "
@@ -196,9 +194,7 @@ def _stalled(problem: Problem, x, uncertainty) -> str | None:
     changes no answer): a sentence giving the step and, where two parameters correlate
     beyond `TRADE_ABOVE`, the pair and what the targets determine (`ks F(eta)` where
     one is the other's lobe's Fresnel index); else None."""
-    J = np.asarray(problem.jacobian_of_residuals(x), dtype=np.float64)
-    r = problem.residual_numpy(x)
-    g, gram = J.T @ r, J.T @ J
+    _, _, g, gram = problem.rows(x).normal()
     excess = problem.gauss_newton_excess(x, g, gram)
     if not excess.max() > STALLED_AFTER:
         return None
@@ -247,12 +243,18 @@ def neighbour_correlation(problem: Problem, x) -> float | None:
     kept) that share no camera sample (`sample_reach` apart: adjacent under a box
     filter), over every target and channel; None where the residuals are 0."""
     lag = sample_reach(problem.renderer.scenes[0])
-    r = problem.sqrt_w[:, None, None, None] * (problem.renderer.render(x) - problem.targets)
-    r = np.where(problem.masks, r, 0.0)
-    both = problem.masks[:, :, lag:] & problem.masks[:, :, :-lag]
-    left, right = r[:, :, :-lag][both], r[:, :, lag:][both]
-    norm = float(np.sqrt(np.sum(left * left) * np.sum(right * right)))
-    return None if norm == 0 else float(np.sum(left * right) / norm)
+    images = problem.renderer.render(x)
+    cross = lefts = rights = 0.0
+    for w, image, target, mask in zip(problem.sqrt_w, images, problem.targets,
+                                      problem.masks, strict=True):  # target by target
+        both = mask[:, lag:] & mask[:, :-lag]
+        r = (image - target).astype(np.float64)
+        left, right = w * r[:, :-lag][both], w * r[:, lag:][both]
+        cross += float(left @ right)
+        lefts += float(left @ left)
+        rights += float(right @ right)
+    norm = float(np.sqrt(lefts * rights))
+    return None if norm == 0 else float(cross / norm)
 
 
 def _noise_limit(problem: Problem, x, uncertainty) -> str | None:
@@ -261,12 +263,8 @@ def _noise_limit(problem: Problem, x, uncertainty) -> str | None:
     part of their variance the fit's own samples give (`own_noise`), and what would
     shrink them. None where the residuals are ~0 (the fit's own noise-free samples)
     or a pattern (misfit)."""
-    targets = problem.targets[problem.masks]
-    residuals = problem.residual_numpy(x)
-    if residuals.size == 0:
-        return None
-    scale = float(np.sqrt(np.mean(np.square(targets))))
-    if float(np.sqrt(np.mean(np.square(residuals)))) <= 1e-5 * scale:
+    residuals, targets, count = problem.squares(x)
+    if count == 0 or np.sqrt(residuals / count) <= 1e-5 * np.sqrt(targets / count):
         return None
     rho = neighbour_correlation(problem, x)
     if rho is None or rho >= WHITE_BELOW:
@@ -430,7 +428,7 @@ def _traded(uncertainty) -> dict[str, str]:
         elif kind == "product":  # each one of a side times each one of the other
             sides = [list(dict.fromkeys(label.split("[")[0] for label, sign
                                         in zip(labels, signs, strict=True) if sign == side))
-                     for side in (1, -1)]
+                     for side in (signs[0], -signs[0])]  # the first's side first
             products = [f"{a} x {b}" for a in sides[0] for b in sides[1]]
             determined = f"the products {', '.join(products)}"
         elif kind == "ratio" and len(names) == 2:

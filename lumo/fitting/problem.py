@@ -19,7 +19,7 @@ from lumo.fitting.photometric import read_mask, read_target
 from lumo.fitting.reference import render_reference
 from lumo.fitting.result import relative_error
 from lumo.fitting.spec import FitSpec, default_memory_limit
-from lumo.fitting.uncertainty import covariance, own_noise
+from lumo.fitting.uncertainty import Rows, covariance, own_noise
 from lumo.io import read_exr
 from lumo.render.analysis import sample_reach
 from lumo.render.renderer import Renderer
@@ -152,8 +152,23 @@ class Problem:
                                    strict=True)])
 
     def loss(self, x) -> float:
-        r = self.residual_numpy(x)
-        return float(0.5 * np.sum(r * r))
+        """Half the sum of squares of the residuals."""
+        return 0.5 * self.squares(x)[0]
+
+    def squares(self, x) -> tuple[float, float, int]:
+        """`(|r|^2, |targets|^2, m)` over the masked pixels at `x`, target by target (no
+        float64 copy of every residual at once)."""
+        images = self.render(x)
+        residuals = targets = 0.0
+        count = 0
+        for w, image, target, mask in zip(self.sqrt_w, images, self.targets, self.masks,
+                                          strict=True):
+            r = w * (image[mask] - target[mask]).astype(np.float64)
+            residuals += float(r @ r)
+            kept = target[mask].astype(np.float64)
+            targets += float(kept @ kept)
+            count += r.size
+        return residuals, targets, count
 
     @property
     def labels(self) -> list[str]:
@@ -241,12 +256,37 @@ class Problem:
         bound = np.abs(step) / np.maximum(solver.atol + solver.rtol * np.abs(x), resolved)
         return np.where(pinned, bound, excess)
 
-    def jacobian_of_residuals(self, x) -> np.ndarray:
-        """`d r / d x` (m, p) in physical units."""
-        _, jac = self.renderer.render_with_jacobian(x)
-        # Target by target: the weighted Jacobian of every pixel is never held at once.
-        return np.concatenate([w * j[m] for w, j, m in zip(self.sqrt_w, jac, self.masks,
-                                                          strict=True)])
+    def rows(self, x) -> Rows:
+        """The Jacobian of the residuals at `x` and the residuals, target by target
+        (`Rows`: each target's in float64 only while it is used), clustered by pixel
+        and, where no target is synthetic, by target."""
+        images, jac = self.renderer.render_with_jacobian(x)
+        shape = self.masks.shape
+
+        def make(t):
+            mask, w = self.masks[t], self.sqrt_w[t]
+            return (w * jac[t][mask].astype(np.float64),
+                    w * (images[t][mask] - self.targets[t][mask]).astype(np.float64))
+
+        # Pixels that share camera samples (a filter wider than a box splats each into
+        # its neighbours) share their noise: the clusters are square tiles of the
+        # filter's reach (`sample_reach`). Measured on a prb scene with Mitsuba's
+        # default Gaussian filter, against targets with other samples: RMS z 2.0 by
+        # pixel and 1.5 by tiles of twice the reach (8 fits each), 1.48 by tiles of the
+        # reach (16 fits).
+        reach = sample_reach(self.renderer.scenes[0])
+        y, x_ = np.meshgrid(np.arange(shape[1]) // reach, np.arange(shape[2]) // reach,
+                            indexing="ij")
+        tiles = y * (shape[2] + 1) + x_
+
+        def pixels(t):
+            return np.broadcast_to(tiles[..., None], shape[1:])[self.masks[t]]
+
+        clusters = {"pixels": pixels}
+        if not any(t.synthetic for t in self.spec.targets):
+            clusters = {"targets": lambda t: np.zeros(int(self.masks[t].sum()), np.intp),
+                        **clusters}
+        return Rows(len(self.targets), make, clusters)
 
     def uncertainty(self, x):
         lo, hi = self.packing.bounds().T
@@ -255,29 +295,7 @@ class Problem:
         # noise, correlated within each image: the covariance is clustered by target
         # where there are enough; else, and for synthetic targets, by pixel (Monte
         # Carlo noise, heteroscedastic: `lumo.fitting.uncertainty`).
-        shape = self.masks.shape
-        pixels = np.broadcast_to(np.arange(np.prod(shape[:3])).reshape(shape[:3] + (1,)),
-                                 shape)[self.masks]
-        # Pixels that share camera samples (a filter wider than a box splats each into
-        # its neighbours) share their noise: the clusters are square tiles of the
-        # filter's reach (`sample_reach`). Measured on a prb scene with Mitsuba's
-        # default Gaussian filter, against targets with other samples: RMS z 2.0 by
-        # pixel and 1.5 by tiles of twice the reach (8 fits each), 1.48 by tiles of the
-        # reach (16 fits).
-        reach = sample_reach(self.renderer.scenes[0])
-        if reach > 1:
-            t, y, x_ = np.meshgrid(np.arange(shape[0]), np.arange(shape[1]) // reach,
-                                   np.arange(shape[2]) // reach, indexing="ij")
-            tiles = (t * (shape[1] + 1) + y) * (shape[2] + 1) + x_
-            pixels = np.broadcast_to(tiles[..., None], shape)[self.masks]
-        clusters = {"pixels": pixels}
-        if not any(t.synthetic for t in self.spec.targets):
-            index = np.arange(shape[0])[:, None, None, None]
-            clusters = {"targets": np.broadcast_to(index, shape)[self.masks], **clusters}
-        jacobian = self.jacobian_of_residuals(x)
-        residuals = self.residual_numpy(x)
-        result = covariance(jacobian, residuals, self.labels, scales=scales, clusters=clusters,
-                            values=x)
+        result = covariance(self.rows(x), None, self.labels, scales=scales, values=x)
         render = self.spec.render
         if render.reseed or (all(t.synthetic for t in self.spec.targets)
                              and render.own_samples):
@@ -285,10 +303,17 @@ class Problem:
             # rendered with the fit's own samples: its noise is theirs, and cancels.
             return result
         # The fit's own noise: its residuals' change to another draw of its samples.
+        rows = self.rows(x)
         images = self.renderer.render(x)  # the Jacobian's pass left them cached
         redrawn = self.renderer.render_redrawn(x, seed=_other_seed(self.renderer.seed))
-        difference = self.sqrt_w[:, None, None, None] * (redrawn - images)
-        return own_noise(result, jacobian, difference[self.masks], pixels, scales)
+
+        def difference(t):
+            J, _ = rows.make(t)
+            mask = self.masks[t]
+            return J, self.sqrt_w[t] * (redrawn[t][mask] - images[t][mask]).astype(np.float64)
+
+        return own_noise(result, Rows(rows.count, difference,
+                                      {"pixels": rows.clusters["pixels"]}), scales)
 
     def parameters_json(self, x, uncertainty=None) -> dict:
         values = self.packing.unflatten(x)

@@ -163,7 +163,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         method=spec.solver.method,
         loss=problem.loss(x),
         images=images,
-        targets=problem.targets.astype(np.float32),
+        targets=np.asarray(problem.targets, dtype=np.float32),
         source=None if spec.source is None else str(spec.source),
         inputs=spec.inputs,
         analysis=tuple(analyse(renderer.scenes[0], packing.keys).lines()),

@@ -41,10 +41,49 @@ and says which (`covariance` and `clustered_by` in the JSON).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
 RCOND = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class Rows:
+    """A Jacobian `J` (m, p) and its residuals `r` (m,) in blocks of rows, each made when
+    it is needed (a target's, from the renderer's images and Jacobian), so that the
+    m x p of them is never held in float64 at once.
+
+    `make(b)` gives block `b`'s `(J_b, r_b)` in float64; `clusters`, per clustering,
+    `b ->` the labels of block `b`'s rows (`covariance`'s), no cluster in two blocks.
+    """
+
+    count: int
+    make: Callable[[int], tuple[np.ndarray, np.ndarray]]
+    clusters: dict[str, Callable[[int], np.ndarray]] = dataclasses.field(default_factory=dict)
+
+    @staticmethod
+    def of(jacobian, residuals, clusters=None) -> Rows:
+        """`J` and `r` (and each clustering's labels) as one block."""
+        J = np.asarray(jacobian, dtype=np.float64)
+        r = np.asarray(residuals, dtype=np.float64)
+        return Rows(1, lambda b: (J, r), {name: (lambda b, v=labels: np.asarray(v))
+                                          for name, labels in (clusters or {}).items()})
+
+    def __iter__(self):
+        for b in range(self.count):
+            yield self.make(b)
+
+    def normal(self) -> tuple[int, float, np.ndarray, np.ndarray]:
+        """`(m, |r|^2, J^T r, J^T J)`."""
+        m, squares, g, gram = 0, 0.0, None, None
+        for J, r in self:
+            m += len(r)
+            squares += float(r @ r)
+            g = J.T @ r if g is None else g + J.T @ r
+            gram = J.T @ J if gram is None else gram + J.T @ J
+        return m, squares, g, gram
+
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,8 +140,9 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     """Standard errors and correlations from `J` (m, p) and the residuals `r` (m,).
 
     Arguments:
-        jacobian: derivatives of the residuals with respect to the physical values.
-        residuals: the residuals at the solution.
+        jacobian: derivatives of the residuals with respect to the physical values; or
+            `Rows`, which hold the residuals and the clusters too.
+        residuals: the residuals at the solution (None with `Rows`).
         labels: a name for each of the `p` columns.
         scales: the range of each parameter (default 1): the column test compares
             `|J_j| * scale_j` across columns.
@@ -112,18 +152,19 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         clusters: `{name: (m,) labels}`, a label per residual for each clustering
             (`targets`: the target it belongs to; `pixels`: its pixel): the
             cluster-robust covariance over the first with more clusters than
-            identifiable parameters, where `sigma` is not given.
+            identifiable parameters, where `sigma` is not given (with `Rows`, theirs).
         values: the parameters' values at the solution, which say whether a
             direction the targets do not see rescales them (`trades`).
     """
-    J = np.asarray(jacobian, dtype=np.float64)
-    r = np.asarray(residuals, dtype=np.float64)
-    m, p = J.shape
+    rows = jacobian if isinstance(jacobian, Rows) else Rows.of(jacobian, residuals, clusters)
     labels = tuple(labels)
+    p = len(labels)
+    m, squares, _, gram = rows.normal()
+    gram = np.zeros((p, p)) if gram is None else gram
     sigma_given = sigma is not None
     if sigma is None:
-        sigma = float(np.sqrt(r @ r / max(m - p, 1)))
-    norms = np.linalg.norm(J, axis=0)
+        sigma = float(np.sqrt(squares / max(m - p, 1)))
+    norms = np.sqrt(np.diag(gram))
     scales = np.ones(p) if scales is None else np.asarray(scales, dtype=np.float64)
     reach = norms * scales
     bad = set(np.flatnonzero(~(reach > rcond * reach.max())).tolist()) if reach.max() > 0 \
@@ -134,7 +175,7 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     if good:
         # The singular values and right vectors of the scaled columns, from their QR
         # factor's (p x p): those of `Js` itself, without its m x p left vectors.
-        _, s, vt = np.linalg.svd(_r_factor(J, good, norms[good]))
+        _, s, vt = np.linalg.svd(_r_factor(rows, good, norms[good]))
         condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
         for k in np.flatnonzero(s < rcond * s[0]):
             weights = np.abs(vt[k])
@@ -152,16 +193,16 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
     method, groups, unit = "iid", 0, ""
     if keep:
-        inverse = np.linalg.inv((J.T @ J)[np.ix_(keep, keep)])
+        inverse = np.linalg.inv(gram[np.ix_(keep, keep)])
         # The iid covariance is sigma^2 times this; correlations do not depend on sigma,
         # so that a noise-free fit (sigma = 0) still reports them.
         cov = inverse * sigma * sigma
         shape = inverse
-        for name, labels_ in ({} if sigma_given or clusters is None else clusters).items():
-            index, count = _cluster_index(np.asarray(labels_))
+        for name, labels_ in ({} if sigma_given else rows.clusters).items():
+            count = sum(_cluster_index(labels_(b))[1] for b in range(rows.count))
             if count <= len(keep):
                 continue
-            sandwich = inverse @ _meat(J, keep, r, index, count) @ inverse
+            sandwich = inverse @ _meat(rows, keep, labels_, count) @ inverse
             if np.all(np.diag(sandwich) > 0):
                 cov, shape, method = sandwich, sandwich, "clustered"
                 groups, unit = count, name
@@ -209,34 +250,40 @@ def _cluster_index(labels: np.ndarray) -> tuple[np.ndarray, int]:
 QR_ROWS = 1 << 18
 
 
-def _r_factor(J: np.ndarray, columns, norms) -> np.ndarray:
+def _r_factor(rows: Rows, columns, norms) -> np.ndarray:
     """The QR factor `R` of `J`'s `columns` divided by their `norms`, block by block of
     `QR_ROWS` rows (the factor of the blocks' stacked factors is the whole one's), so
     that no copy of the m x p columns is made."""
     blocks = [np.linalg.qr(J[a:a + QR_ROWS][:, columns] / norms, mode="r")
-              for a in range(0, J.shape[0], QR_ROWS)]
+              for J, _ in rows for a in range(0, J.shape[0], QR_ROWS)]
     return blocks[0] if len(blocks) == 1 else np.linalg.qr(np.vstack(blocks), mode="r")
 
 
-def _meat(J: np.ndarray, columns, r: np.ndarray, index: np.ndarray,
-          groups: int) -> np.ndarray:
+def _meat(rows: Rows, columns, labels, groups: int) -> np.ndarray:
     """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the `G = groups` clusters `g` of `J`'s
-    `columns` (`index`: each residual's, 0 to G - 1; the CR1 small-sample factor)."""
-    # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
-    pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=groups)
-                      for j in columns], axis=1)
-    return groups / (groups - 1) * pulls.T @ pulls
+    `columns` (`labels(b)`: those of block `b`'s rows; the CR1 small-sample factor)."""
+    meat = np.zeros((len(columns), len(columns)))
+    for b, (J, r) in enumerate(rows):
+        index, count = _cluster_index(labels(b))
+        # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
+        pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=count)
+                          for j in columns], axis=1)
+        meat += pulls.T @ pulls
+    return groups / (groups - 1) * meat
 
 
-def own_noise(uncertainty: Uncertainty, jacobian: np.ndarray, difference: np.ndarray,
-              pixels: np.ndarray, scales=None) -> Uncertainty:
+def own_noise(uncertainty: Uncertainty, rows: Rows, scales=None) -> Uncertainty:
     """`uncertainty` with the part of its standard errors that the fit's own samples
-    give: `difference` is the fit's residuals' change (m,) from its own samples to
-    another draw of them (another seed) at the solution, whose variance per pixel is
-    twice the fit's own noise's; its sandwich over `pixels` (a label per residual) is
-    that noise's covariance."""
-    part = covariance(jacobian, np.asarray(difference) / np.sqrt(2.0), uncertainty.labels,
-                      scales=scales, clusters={"pixels": pixels})
+    give: `rows` hold the Jacobian and, as residuals, the fit's residuals' change from
+    its own samples to another draw of them (another seed) at the solution, whose
+    variance per pixel is twice the fit's own noise's; its sandwich over the rows'
+    `pixels` clusters is that noise's covariance."""
+    def halved(b):
+        J, difference = rows.make(b)
+        return J, difference / np.sqrt(2.0)
+
+    part = covariance(Rows(rows.count, halved, rows.clusters), None, uncertainty.labels,
+                      scales=scales)
     own = tuple(None if se is None else p
                 for se, p in zip(uncertainty.standard_errors, part.standard_errors, strict=True))
     return dataclasses.replace(uncertainty, own_noise=own)

@@ -327,15 +327,6 @@ class Renderer:
         own)."""
         return list(dict.fromkeys(self.components[k].key for k in self.values.local[i]))
 
-    def _columns(self, i: int, jacobian: np.ndarray) -> np.ndarray:
-        """Scene `i`'s Jacobian over every component from the one over its own
-        (`SceneValues.local`, last axis): 0 for the components of other scenes."""
-        local = self.values.local[i]
-        if len(local) == self.size:
-            return jacobian
-        full = np.zeros(jacobian.shape[:-1] + (self.size,), dtype=jacobian.dtype)
-        full[..., local] = jacobian
-        return full
 
     def current_values(self) -> np.ndarray:
         """The parameter vector as the (first) scene holds it now."""
@@ -510,8 +501,10 @@ class Renderer:
         if (self._cache_x is not None and np.array_equal(x, self._cache_x)
                 and self._cache_jacobian is not None):
             return self._cache_images, self._cache_jacobian
+        # The last point's arrays go before the new ones are made.
+        self._cache_x = self._cache_images = self._cache_jacobian = None
         self.values.write_back()  # a frozen pass's scene is one of its inputs
-        images, jacobians = [], []
+        images = jacobians = None  # filled target by target: no list of them to stack
         seed = self.next_seed()
         for i, scene in enumerate(self.scenes):
             values = [dr.opaque(mi.Float, float(v)) for v in x]
@@ -547,12 +540,17 @@ class Renderer:
             # The scene keeps plain values (a frozen pass left those of its recording).
             self.values.assign(values, only=i)
             image, jacobian = split_channels(developed, len(self.values.local[i]))
-            images.append(image)
-            jacobians.append(self._columns(i, jacobian))
+            del developed
+            if images is None:
+                count = len(self.scenes)
+                images = np.empty((count,) + image.shape, np.float32)
+                jacobians = np.zeros((count,) + image.shape + (self.size,), np.float32)
+            images[i] = image
+            jacobians[i][..., self.values.local[i]] = jacobian
         self.renders += len(self.scenes)
         self._cache_x = x.copy()
-        self._cache_images = np.stack(images)
-        self._cache_jacobian = np.stack(jacobians)
+        self._cache_images = images
+        self._cache_jacobian = jacobians
         return self._cache_images, self._cache_jacobian
 
     def _fused(self, i: int, values, seed, traced):

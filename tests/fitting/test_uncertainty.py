@@ -58,8 +58,7 @@ def test_predicted_errors_match_the_spread_over_noise_draws(root):
 
     # The Cramer-Rao bound: the covariance at the truth with the true sigma.
     problem = Problem(base)
-    jac = problem.jacobian_of_residuals(problem.x_truth)
-    crb = np.array(covariance(jac, np.zeros(len(jac)), problem.labels,
+    crb = np.array(covariance(problem.rows(problem.x_truth), None, problem.labels,
                               sigma=sigma).standard_errors)
 
     estimates, predicted = [], []
@@ -227,3 +226,31 @@ def test_a_trade_names_what_the_targets_determine(trade, said):
     sentences = set(_traded(SimpleNamespace(trades=(trade,))).values())
     assert len(sentences) == 1
     assert f"the targets determine {said}, not each" in sentences.pop()
+
+
+@pytest.mark.parametrize("clustering", ["targets", "pixels", None])
+def test_rows_in_blocks_give_the_covariance_of_the_whole(clustering):
+    """The covariance from `Rows` made block by block (a target's at a time) is the one
+    from the whole Jacobian and residuals: standard errors, correlations and the
+    unidentifiable, clustered by target, by pixel (runs of three channels), or not."""
+    from lumo.fitting.uncertainty import Rows
+
+    rng = np.random.default_rng(4)
+    sizes = [30, 0, 45, 27, 60]  # rows per target, one target with none
+    J = rng.normal(size=(sum(sizes), 4)) * [1.0, 2.0, 0.5, 0.0]  # the last unidentifiable
+    r = rng.normal(size=sum(sizes))
+    starts = np.cumsum([0] + sizes)
+    targets = np.repeat(np.arange(len(sizes)), sizes)
+    pixels = np.concatenate([np.arange(n) // 3 + 1000 * t for t, n in enumerate(sizes)])
+    labels = {"targets": targets, "pixels": pixels}
+    clusters = {} if clustering is None else {clustering: labels[clustering]}
+    whole = covariance(J, r, ["a", "b", "c", "d"], clusters=clusters)
+    rows = Rows(len(sizes), lambda t: (J[starts[t]:starts[t + 1]], r[starts[t]:starts[t + 1]]),
+                {name: (lambda t, v=v: v[starts[t]:starts[t + 1]]) for name, v in clusters.items()})
+    blocked = covariance(rows, None, ["a", "b", "c", "d"])
+    assert blocked.method == whole.method and blocked.clusters == whole.clusters
+    assert blocked.unidentifiable == whole.unidentifiable == ("d",)
+    np.testing.assert_allclose(blocked.standard_errors[:3], whole.standard_errors[:3],
+                               rtol=1e-12)
+    np.testing.assert_allclose(np.array(blocked.correlations)[:3, :3].astype(float),
+                               np.array(whole.correlations)[:3, :3].astype(float), rtol=1e-12)
