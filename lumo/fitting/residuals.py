@@ -61,7 +61,7 @@ class Residuals:
         self.renderer = renderer
         self.hook = hook
         self._kept = None
-        targets = np.asarray(targets, dtype=np.float64)
+        targets = np.asarray(targets)  # as given (float32): float64 where it is used
         scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
                                 targets.shape)
         # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then
@@ -78,7 +78,7 @@ class Residuals:
         targets, scale, mask = self._data
         self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
         self.scale = scale.reshape(-1)[self.index]
-        self.targets = self.scale * targets.reshape(-1)[self.index]
+        self.targets = self.scale * targets.reshape(-1)[self.index].astype(np.float64)
 
     def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
         """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""

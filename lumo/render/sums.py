@@ -69,8 +69,9 @@ class ResidualSums:
             # (pixels, channels), the group's targets end to end, built channel by
             # channel (NumPy's operations along rows of three are slow).
             weight = np.concatenate([scale[i].reshape(-1, 3) for i in scenes])
+            # The targets as given (float32), their weighted value made in the pass: the
+            # same float64 product as on the host.
             target = np.concatenate([targets[i].reshape(-1, 3) for i in scenes])
-            target *= weight
             # A pixel that no weight keeps (masked, or reached by no fitted material) adds
             # nothing to any sum: it leaves, with its samples, which stay consecutive.
             keep = weight[:, 0] != 0
@@ -106,8 +107,8 @@ class ResidualSums:
                     index = None
                 else:
                     fields = None
-            data.append((scenes, [aligned(weight[:, c]) for c in range(3)],
-                         [aligned(target[:, c]) for c in range(3)], index, fields,
+            data.append((scenes, [_exact(weight[:, c]) for c in range(3)],
+                         [_exact(target[:, c]) for c in range(3)], index, fields,
                          self._whole_scene(scenes[0], traced) is None,
                          self._owner(scenes[0], traced),
                          self._pass_of(scenes[0], traced)))
@@ -323,10 +324,22 @@ def _unrecordable(exc: BaseException) -> bool:
     return False
 
 
+def _exact(values: np.ndarray):
+    """`values` in Dr.Jit as `mi.Float` where float32 holds them exactly (a target's
+    pixels, weights of 1), else as `mi.Float64`: half the memory, the same values."""
+    values = np.asarray(values)
+    single = values.astype(np.float32)
+    return aligned(single, mi.Float) if np.array_equal(single, values) else aligned(values)
+
+
 def _normal_sums(L, tangents, weight, spp, scale, target, width):
     """Per image row, the sums of `r^2`, `r u_k` and `u_j u_k` (j <= k) over its pixels
-    and channels, `r = scale P - target` and `u_k = scale D_k`, with `P` and `D_k` the
-    pixel means of the samples' radiance `L` and tangents (times the sensor's weight)."""
+    and channels, `r = scale (P - target)` (as `scale P - scale target`) and `u_k =
+    scale D_k`, with `P` and `D_k` the pixel means of the samples' radiance `L` and
+    tangents (times the sensor's weight); `scale` and `target` are Float or Float64,
+    taken to Float64."""
+    scale = [mi.Float64(s) for s in scale]
+    target = [scale[c] * mi.Float64(target[c]) for c in range(3)]
     samples = [L[c] * weight[c] for c in range(3)]
     samples += [t[c] * weight[c] for t in tangents for c in range(3)]
     dr.eval(samples)
