@@ -37,12 +37,13 @@ class Problem:
         self.spec = spec
         scenes = load_scenes(spec) if scenes is None else scenes
         self.packing = Packing(self._scalar_parameters(scenes))
+        self.memory_limit = spec.render.memory_limit or default_memory_limit()
         self.renderer = Renderer(scenes, self.packing.keys, spp=spec.render.spp,
                                  seed=spec.render.seed, resolution=spec.render.resolution,
                                  reseed=spec.render.reseed, specialise=spec.render.specialise,
                                  sampler=spec.render.fit_sampler(spec.solver.method),
                                  source=spec.source,
-                                 memory_limit=spec.render.memory_limit or default_memory_limit(),
+                                 memory_limit=self.memory_limit,
                                  scopes=[p.target for p in self.packing.parameters])
         if self.renderer.size != sum(self.packing.sizes):
             for p in self.packing.parameters:
@@ -256,17 +257,37 @@ class Problem:
         bound = np.abs(step) / np.maximum(solver.atol + solver.rtol * np.abs(x), resolved)
         return np.where(pinned, bound, excess)
 
+    @property
+    def streamed(self) -> bool:
+        """Whether the analysis renders each target's Jacobian when it uses it (`rows`):
+        the renderer's images and Jacobian of every target would take more than a
+        quarter of the fit's `memory_limit` (and its samples are fixed)."""
+        size = 4 * int(np.prod(self.masks.shape)) * (self.renderer.size + 1)
+        return size > self.memory_limit // 4 and not self.renderer.reseed
+
     def rows(self, x) -> Rows:
         """The Jacobian of the residuals at `x` and the residuals, target by target
         (`Rows`: each target's in float64 only while it is used), clustered by pixel
-        and, where no target is synthetic, by target."""
-        images, jac = self.renderer.render_with_jacobian(x)
+        and, where no target is synthetic, by target. The renderer's images and
+        Jacobian of every target are rendered once and kept, unless they would take
+        more than a quarter of the fit's `memory_limit`: then each target's is rendered
+        whenever its rows are used (`Renderer.jacobian_of`), at the cost of a render
+        per target and use."""
         shape = self.masks.shape
+        if not self.streamed:
+            images, jac = self.renderer.render_with_jacobian(x)
+
+            def rendered(t):
+                return images[t], jac[t]
+        else:
+            def rendered(t):
+                return self.renderer.jacobian_of(t, x)
 
         def make(t):
             mask, w = self.masks[t], self.sqrt_w[t]
-            return (w * jac[t][mask].astype(np.float64),
-                    w * (images[t][mask] - self.targets[t][mask]).astype(np.float64))
+            image, jacobian = rendered(t)
+            return (w * jacobian[mask].astype(np.float64),
+                    w * (image[mask] - self.targets[t][mask]).astype(np.float64))
 
         # Pixels that share camera samples (a filter wider than a box splats each into
         # its neighbours) share their noise: the clusters are square tiles of the

@@ -12,6 +12,7 @@ The problem and its residuals are `lumo.fitting.problem`'s; the checks of the st
 from __future__ import annotations
 
 import dataclasses
+import gc
 import pathlib
 import time
 from collections.abc import Callable
@@ -124,6 +125,13 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     seconds = time.perf_counter() - start
 
     x = _physical(packing, solution.u)
+    if problem.streamed:
+        # What the solve left in reference cycles freed, and Dr.Jit's cache of freed
+        # memory given back, before the analysis makes its own arrays (at 1024x1024
+        # with 12 targets, 190 MB less at the peak; the collection takes about 70 ms,
+        # spent only where the analysis is this large).
+        gc.collect()
+        dr.flush_malloc_cache()
     images = renderer.render(x)
     renders = renderer.renders
     # The analysis at the solution costs one Jacobian; it is not part of the solve's

@@ -506,52 +506,75 @@ class Renderer:
         self.values.write_back()  # a frozen pass's scene is one of its inputs
         images = jacobians = None  # filled target by target: no list of them to stack
         seed = self.next_seed()
-        for i, scene in enumerate(self.scenes):
-            values = [dr.opaque(mi.Float, float(v)) for v in x]
-            traced = self.traced(i) if self.traceable[i] else None
-            frozen = (traced is not None and self.freeze
-                      and not isinstance(traced.shader, mi.BSDF))
-            if traced is None and not isinstance(scene.integrator(), TraceOnce):
-                developed = self._render_forward(i, x, seed)
-            elif i in self._one_by_one:
-                developed = self._tangents_one_by_one(i, x, seed, traced)
-            else:
-                try:
-                    if frozen:
-                        while True:
-                            developed, counts = frozen_call(
-                                self._frozen_pass(i, self.capacities(i)), values,
-                                traced.packed(), scene, keep=self.values.replaced(i))
-                            if counts is None or not self.overflows(i, counts):
-                                break
-                            self.values.assign(values, only=i)
-                            self.grow(i)
-                    else:
-                        developed = self._fused(i, values, seed, traced)
-                except RuntimeError as exc:
-                    if not isolated(exc):
-                        raise
-                    # A pass whose BSDF calls are isolated from edges to what the scene
-                    # derives from a fitted value when it is updated (roughplastic's
-                    # sampling weight from its diffuse reflectance; a textured BSDF
-                    # called through a pointer): a pass per component instead.
-                    self._one_by_one.add(i)
-                    developed = self._tangents_one_by_one(i, x, seed, traced)
-            # The scene keeps plain values (a frozen pass left those of its recording).
-            self.values.assign(values, only=i)
-            image, jacobian = split_channels(developed, len(self.values.local[i]))
-            del developed
+        for i in range(len(self.scenes)):
+            image, jacobian = self._with_jacobian(i, x, seed)
             if images is None:
                 count = len(self.scenes)
                 images = np.empty((count,) + image.shape, np.float32)
-                jacobians = np.zeros((count,) + image.shape + (self.size,), np.float32)
-            images[i] = image
-            jacobians[i][..., self.values.local[i]] = jacobian
+                jacobians = np.empty((count,) + jacobian.shape, np.float32)
+            images[i], jacobians[i] = image, jacobian
         self.renders += len(self.scenes)
         self._cache_x = x.copy()
         self._cache_images = images
         self._cache_jacobian = jacobians
         return self._cache_images, self._cache_jacobian
+
+    def jacobian_of(self, i: int, x) -> tuple[np.ndarray, np.ndarray]:
+        """Target `i`'s image `(height, width, channels)` and Jacobian `(..., len(x))`
+        at `x`, as `render_with_jacobian` gives them, without rendering or keeping the
+        other targets' (not with `reseed`, whose samples change at every call)."""
+        if self.reseed:
+            raise ValueError("Renderer.jacobian_of: new samples at every call (reseed)")
+        new_scope()
+        x = np.asarray(x, dtype=np.float64).reshape(-1)
+        if (self._cache_x is not None and np.array_equal(x, self._cache_x)
+                and self._cache_jacobian is not None):
+            return self._cache_images[i], self._cache_jacobian[i]
+        self.values.write_back()
+        self.renders += 1
+        return self._with_jacobian(i, x, self.seed)
+
+    def _with_jacobian(self, i: int, x: np.ndarray, seed) -> tuple[np.ndarray, np.ndarray]:
+        """Scene `i`'s image and Jacobian over every component (0 for the components of
+        other scenes) at `x`, from one pass (`render_with_jacobian`)."""
+        scene = self.scenes[i]
+        values = [dr.opaque(mi.Float, float(v)) for v in x]
+        traced = self.traced(i) if self.traceable[i] else None
+        frozen = (traced is not None and self.freeze
+                  and not isinstance(traced.shader, mi.BSDF))
+        if traced is None and not isinstance(scene.integrator(), TraceOnce):
+            developed = self._render_forward(i, x, seed)
+        elif i in self._one_by_one:
+            developed = self._tangents_one_by_one(i, x, seed, traced)
+        else:
+            try:
+                if frozen:
+                    while True:
+                        developed, counts = frozen_call(
+                            self._frozen_pass(i, self.capacities(i)), values,
+                            traced.packed(), scene, keep=self.values.replaced(i))
+                        if counts is None or not self.overflows(i, counts):
+                            break
+                        self.values.assign(values, only=i)
+                        self.grow(i)
+                else:
+                    developed = self._fused(i, values, seed, traced)
+            except RuntimeError as exc:
+                if not isolated(exc):
+                    raise
+                # A pass whose BSDF calls are isolated from edges to what the scene
+                # derives from a fitted value when it is updated (roughplastic's
+                # sampling weight from its diffuse reflectance; a textured BSDF
+                # called through a pointer): a pass per component instead.
+                self._one_by_one.add(i)
+                developed = self._tangents_one_by_one(i, x, seed, traced)
+        # The scene keeps plain values (a frozen pass left those of its recording).
+        self.values.assign(values, only=i)
+        image, own = split_channels(developed, len(self.values.local[i]))
+        del developed
+        jacobian = np.zeros(image.shape + (self.size,), np.float32)
+        jacobian[..., self.values.local[i]] = own
+        return image, jacobian
 
     def _fused(self, i: int, values, seed, traced):
         """Scene `i`'s image and every tangent from one pass with every component

@@ -1,6 +1,8 @@
 """`[render] memory_limit`: the traces a fit keeps take at most half of it; the others
-are traced again each time they are needed. The result does not depend on the limit
-beyond float rounding (the sums are added in other groups), coarse steps included.
+are traced again each time they are needed, and the analysis at the solution renders a
+target's Jacobian whenever it uses it where every target's would take more than a
+quarter. The result does not depend on the limit beyond float rounding (the sums are
+added in other groups), coarse steps and standard errors included.
 
 `benchmarks/scaling.py --memory-limit none 1.5GiB --phases` measures what it saves at
 the sizes where it matters.
@@ -38,6 +40,9 @@ def test_a_fit_under_a_limit_keeps_what_fits_and_lands_where_an_unlimited_one_do
     assert kept == [True, True, False, False, False]
     assert limited.renderer.traces._held <= 2.5 * size
     np.testing.assert_array_equal(limited.targets, unlimited.targets)
+    # Nor do the images and Jacobian of every target fit in a quarter of it: the analysis
+    # renders each target's when it uses it (`Problem.rows`).
+    assert 4 * limited.masks.size * (limited.renderer.size + 1) > limited.memory_limit // 4
     for coarse in (False, True):
         free = lumo.fit(_spec(root, None, coarse))
         bound = lumo.fit(_spec(root, 5 * size, coarse))
