@@ -325,7 +325,7 @@ class Problem:
             return result
         # The fit's own noise: its residuals' change to another draw of its samples.
         rows = self.rows(x)
-        images = self.renderer.render(x)  # the Jacobian's pass left them cached
+        images = self.renderer.render(x)  # cached by the Jacobian's pass, unless streamed
         redrawn = self.renderer.render_redrawn(x, seed=_other_seed(self.renderer.seed))
 
         def difference(t):

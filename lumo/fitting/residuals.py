@@ -61,7 +61,7 @@ class Residuals:
         self.renderer = renderer
         self.hook = hook
         self._kept = None
-        targets = np.asarray(targets)  # as given (float32): float64 where it is used
+        targets = np.asarray(targets)  # as given (no copy): float64 where it is used
         scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
                                 targets.shape)
         # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then

@@ -155,10 +155,11 @@ class TexelProblem(Problem):
         data = Problem.residual_numpy(self, x)
         return np.concatenate([data, self.smoothing @ np.asarray(x[:self.texel_count])])
 
-    def loss(self, x) -> float:
-        """Half the sum of squares of the residuals, the smoothness terms' included."""
-        r = self.residual_numpy(x)
-        return float(0.5 * r @ r)
+    def squares(self, x) -> tuple[float, float, int]:
+        """`Problem.squares` with the smoothness terms among the residuals."""
+        residuals, targets, count = Problem.squares(self, x)
+        smooth = self.smoothing @ np.asarray(x[:self.texel_count])
+        return residuals + float(smooth @ smooth), targets, count + len(smooth)
 
     def errors(self, x, observed: np.ndarray | None) -> dict[str, float] | None:
         """Per map, the RMS relative error over its `observed` texels (None where its

@@ -156,6 +156,8 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         values: the parameters' values at the solution, which say whether a
             direction the targets do not see rescales them (`trades`).
     """
+    if isinstance(jacobian, Rows) and (residuals is not None or clusters is not None):
+        raise ValueError("covariance: Rows hold their residuals and clusters; give neither")
     rows = jacobian if isinstance(jacobian, Rows) else Rows.of(jacobian, residuals, clusters)
     labels = tuple(labels)
     p = len(labels)

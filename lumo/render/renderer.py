@@ -476,12 +476,13 @@ class Renderer:
                   for i in range(len(self.scenes))]
         self.traces.forget(seed)
         self.renders += len(self.scenes)
-        self._cache_x = None
+        self.forget()
         return np.stack(images)
 
     def forget(self) -> None:
-        """Drop the last point's images and Jacobian: the next call renders."""
-        self._cache_x = None
+        """Drop the last point's images and Jacobian (and free them): the next call
+        renders."""
+        self._cache_x = self._cache_images = self._cache_jacobian = None
 
     def render_with_jacobian(self, x) -> tuple[np.ndarray, np.ndarray]:
         """The images and their Jacobian `(targets, height, width, channels, len(x))`.

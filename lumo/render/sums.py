@@ -24,8 +24,9 @@ class _Group:
     """The targets one frozen pass shades, and that pass's inputs."""
 
     scenes: list[int]  # the targets, the first one's integrator and BSDF shade them all
-    scale: list  # the residual's weight per pixel (Float64, one array per channel)
-    target: list  # the targets times their weight, likewise
+    scale: list  # the residual's weight per pixel (one array per channel: Float where
+    # float32 holds it exactly, else Float64, `_exact`)
+    target: list  # the targets, likewise (the pass weights them)
     index: object  # the camera samples of the pixels kept (UInt32), or None: all
     fields: tuple | None  # the joined trace as the pass's input (`ResidualSums._inputs`);
     # None: the renderer's trace of the group's one target, asked for at each call
