@@ -161,9 +161,8 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     rows = jacobian if isinstance(jacobian, Rows) else Rows.of(jacobian, residuals, clusters)
     labels = tuple(labels)
     p = len(labels)
-    m, squares, _, gram = rows.normal()
-    gram = np.zeros((p, p)) if gram is None else gram
     sigma_given = sigma is not None
+    m, squares, gram, r_factor, meats = _reduce(rows, p, {} if sigma_given else rows.clusters)
     if sigma is None:
         sigma = float(np.sqrt(squares / max(m - p, 1)))
     norms = np.sqrt(np.diag(gram))
@@ -177,7 +176,9 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     if good:
         # The singular values and right vectors of the scaled columns, from their QR
         # factor's (p x p): those of `Js` itself, without its m x p left vectors.
-        _, s, vt = np.linalg.svd(_r_factor(rows, good, norms[good]))
+        # (The factor of the scaled columns `J D` is `R D`, of a subset of them the
+        # factor of `R`'s.)
+        _, s, vt = np.linalg.svd(np.linalg.qr(r_factor[:, good] / norms[good], mode="r"))
         condition = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
         for k in np.flatnonzero(s < rcond * s[0]):
             weights = np.abs(vt[k])
@@ -200,11 +201,12 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
         # so that a noise-free fit (sigma = 0) still reports them.
         cov = inverse * sigma * sigma
         shape = inverse
-        for name, labels_ in ({} if sigma_given else rows.clusters).items():
-            count = sum(_cluster_index(labels_(b))[1] for b in range(rows.count))
+        for name, (count, meat) in meats.items():
             if count <= len(keep):
                 continue
-            sandwich = inverse @ _meat(rows, keep, labels_, count) @ inverse
+            # CR1's small-sample factor G / (G - 1).
+            meat = count / (count - 1) * meat[np.ix_(keep, keep)]
+            sandwich = inverse @ meat @ inverse
             if np.all(np.diag(sandwich) > 0):
                 cov, shape, method = sandwich, sandwich, "clustered"
                 groups, unit = count, name
@@ -248,30 +250,35 @@ def _cluster_index(labels: np.ndarray) -> tuple[np.ndarray, int]:
     return index, len(unique)
 
 
-# The rows of the Jacobian whose QR factor `_r_factor` takes at once.
+# The rows of the Jacobian whose QR factor `_reduce` takes at once.
 QR_ROWS = 1 << 18
 
 
-def _r_factor(rows: Rows, columns, norms) -> np.ndarray:
-    """The QR factor `R` of `J`'s `columns` divided by their `norms`, block by block of
-    `QR_ROWS` rows (the factor of the blocks' stacked factors is the whole one's), so
-    that no copy of the m x p columns is made."""
-    blocks = [np.linalg.qr(J[a:a + QR_ROWS][:, columns] / norms, mode="r")
-              for J, _ in rows for a in range(0, J.shape[0], QR_ROWS)]
-    return blocks[0] if len(blocks) == 1 else np.linalg.qr(np.vstack(blocks), mode="r")
-
-
-def _meat(rows: Rows, columns, labels, groups: int) -> np.ndarray:
-    """`G / (G - 1) sum_g J_g^T r_g r_g^T J_g` over the `G = groups` clusters `g` of `J`'s
-    `columns` (`labels(b)`: those of block `b`'s rows; the CR1 small-sample factor)."""
-    meat = np.zeros((len(columns), len(columns)))
+def _reduce(rows: Rows, p: int, clusters: dict):
+    """One pass over the rows: `(m, |r|^2, J^T J, R, meats)`, `R` the QR factor of `J`
+    (p x p; block by block of `QR_ROWS` rows, the factor of the blocks' stacked factors
+    being the whole one's, so that no copy of the m x p columns is made), and per
+    clustering `(G, sum_g J_g^T r_g r_g^T J_g)` over its `G` clusters (`clusters[name](b)`:
+    the labels of block `b`'s rows), over every column."""
+    m, squares, gram = 0, 0.0, np.zeros((p, p))
+    factors = []
+    meats = {name: [0, np.zeros((p, p))] for name in clusters}
     for b, (J, r) in enumerate(rows):
-        index, count = _cluster_index(labels(b))
-        # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
-        pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=count)
-                          for j in columns], axis=1)
-        meat += pulls.T @ pulls
-    return groups / (groups - 1) * meat
+        m += len(r)
+        squares += float(r @ r)
+        gram += J.T @ J
+        factors += [np.linalg.qr(J[a:a + QR_ROWS], mode="r")
+                    for a in range(0, J.shape[0], QR_ROWS)]
+        for name, labels in clusters.items():
+            index, count = _cluster_index(labels(b))
+            # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
+            pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=count)
+                              for j in range(p)], axis=1).reshape(count, p)
+            meats[name][0] += count
+            meats[name][1] += pulls.T @ pulls
+    r_factor = (np.zeros((p, p)) if not factors else factors[0] if len(factors) == 1
+                else np.linalg.qr(np.vstack(factors), mode="r"))
+    return m, squares, gram, r_factor, {name: tuple(v) for name, v in meats.items()}
 
 
 def own_noise(uncertainty: Uncertainty, rows: Rows, scales=None) -> Uncertainty:
