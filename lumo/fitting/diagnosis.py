@@ -248,7 +248,7 @@ def neighbour_correlation(problem: Problem, x) -> float | None:
     for w, image, target, mask in zip(problem.sqrt_w, images, problem.targets,
                                       problem.masks, strict=True):  # target by target
         both = mask[:, lag:] & mask[:, :-lag]
-        r = (image - target).astype(np.float64)
+        r = image.astype(np.float64) - target
         left, right = w * r[:, :-lag][both], w * r[:, lag:][both]
         cross += float(left @ right)
         lefts += float(left @ left)

@@ -133,7 +133,9 @@ class Problem:
                 masks.append(np.ones(shape, dtype=bool))
             if unclipped is not None:
                 masks[-1] = masks[-1] & unclipped[..., None]
-        return np.stack(images).astype(np.float64), np.stack(masks)
+        # In float32, as read and rendered: each difference with a render is taken in
+        # float64 (exact for two float32 values).
+        return np.stack(images).astype(np.float32), np.stack(masks)
 
     def _synthetic(self) -> np.ndarray:
         """The targets rendered at the truth: with the fit's own samples, or, given
@@ -148,7 +150,8 @@ class Problem:
     def residual_numpy(self, x) -> np.ndarray:
         images = self.render(x)
         # Target by target: no float64 copy of every image at once.
-        return np.concatenate([w * (image - target)[mask] for w, image, target, mask in
+        return np.concatenate([w * (image[mask].astype(np.float64) - target[mask])
+                               for w, image, target, mask in
                                zip(self.sqrt_w, images, self.targets, self.masks,
                                    strict=True)])
 
@@ -164,7 +167,7 @@ class Problem:
         count = 0
         for w, image, target, mask in zip(self.sqrt_w, images, self.targets, self.masks,
                                           strict=True):
-            r = w * (image[mask] - target[mask]).astype(np.float64)
+            r = w * (image[mask].astype(np.float64) - target[mask])
             residuals += float(r @ r)
             kept = target[mask].astype(np.float64)
             targets += float(kept @ kept)
@@ -287,7 +290,7 @@ class Problem:
             mask, w = self.masks[t], self.sqrt_w[t]
             image, jacobian = rendered(t)
             return (w * jacobian[mask].astype(np.float64),
-                    w * (image[mask] - self.targets[t][mask]).astype(np.float64))
+                    w * (image[mask].astype(np.float64) - self.targets[t][mask]))
 
         # Pixels that share camera samples (a filter wider than a box splats each into
         # its neighbours) share their noise: the clusters are square tiles of the

@@ -59,7 +59,7 @@ def image_error(spec, values: dict[str, Any], *, chunk: int = 20) -> ImageFit:
             r = (images[i] - problem.targets[i])[mask]
             per_target.append(float(np.sqrt(np.mean(r * r))) if r.size else math.nan)
             squares += float(r @ r)
-            total += float(np.sum(problem.targets[i][mask] ** 2))
+            total += float(np.sum(problem.targets[i][mask].astype(np.float64) ** 2))
             count += r.size
     return ImageFit(math.sqrt(squares / count), math.sqrt(squares / total),
                     tuple(per_target))
