@@ -92,7 +92,8 @@ def run(args) -> int:
                       se if isinstance(se, str) else fmt(se, 3),
                       "-" if err is None else f"{err:.2e}")
     console.print(table)
-    if result.status != "successful":
+    if result.status != "successful" or (result.uncertainty is None and result.reason):
+        # A successful fit whose analysis failed says so too.
         console.print(f"{result.status}: {result.reason}")
     strides = [entry["coarse"] for entry in result.history if "coarse" in entry]
     if strides:

@@ -43,3 +43,13 @@ def frozen_call(function, *args, keep=()):
         if collecting:
             gc.enable()
         del keep
+
+
+def unrecordable(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) is a frozen function's refusal to record a
+    read of an evaluated variable on the host."""
+    while exc is not None:
+        if "while recording a frozen function is not supported" in str(exc):
+            return True
+        exc = exc.__cause__ or exc.__context__
+    return False

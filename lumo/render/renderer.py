@@ -52,7 +52,7 @@ from lumo.render.analysis import (
     scaled_light,
     trace_once,
 )
-from lumo.render.arrays import frozen_call, new_scope
+from lumo.render.arrays import frozen_call, new_scope, unrecordable
 from lumo.render.film import (
     develop,
     develop_tangents,
@@ -288,6 +288,7 @@ class Renderer:
         self._capacities: dict[int, tuple] = {}  # scene -> its tree's, `capacities`
         self._sums_allowed: dict[tuple, bool] = {}  # (seed, spp) -> `residual_sums` applies
         self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
+        self._unfrozen: set[int] = set()  # scenes whose Jacobian pass cannot be recorded
         self.traces = Traces(self.scenes, self.traceable, self.sampler,
                              [t and fixed_tree(s, self.scene_keys(i), p) for i, (t, s, p) in
                               enumerate(zip(self.traceable, self.scenes, self.params,
@@ -541,7 +542,7 @@ class Renderer:
         scene = self.scenes[i]
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         traced = self.traced(i) if self.traceable[i] else None
-        frozen = (traced is not None and self.freeze
+        frozen = (traced is not None and self.freeze and i not in self._unfrozen
                   and not isinstance(traced.shader, mi.BSDF))
         if traced is None and not isinstance(scene.integrator(), TraceOnce):
             developed = self._render_forward(i, x, seed)
@@ -561,6 +562,13 @@ class Renderer:
                 else:
                     developed = self._fused(i, values, seed, traced)
             except RuntimeError as exc:
+                if frozen and unrecordable(exc):
+                    # A BSDF that reads a fitted value on the host when it changes
+                    # (roughplastic's `alpha`, for its transmittance table): the pass
+                    # runs as it is, traced at every call.
+                    self._unfrozen.add(i)
+                    self.values.assign(values, only=i)
+                    return self._with_jacobian(i, x, seed)
                 if not isolated(exc):
                     raise
                 # A pass whose BSDF calls are isolated from edges to what the scene

@@ -12,7 +12,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.render.analysis import fitted_bsdf, pixel_means
-from lumo.render.arrays import aligned, frozen_call, new_scope
+from lumo.render.arrays import aligned, frozen_call, new_scope, unrecordable
 from lumo.render.film import tangents
 
 if TYPE_CHECKING:
@@ -243,7 +243,7 @@ class ResidualSums:
                     rows, counts = frozen_call(group.passed[capacities], *inputs,
                                                keep=r.values.replaced(first))
                 except RuntimeError as exc:
-                    if not _unrecordable(exc):
+                    if not unrecordable(exc):
                         raise
                     # A BSDF that reads a fitted value on the host when it changes
                     # (roughplastic's `alpha`, for its transmittance table): this
@@ -313,16 +313,6 @@ def _shading_groups(renderer: Renderer) -> list[list[int]]:
     if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):
         return [list(range(count))]
     return [[i] for i in range(count)]
-
-
-def _unrecordable(exc: BaseException) -> bool:
-    """Whether `exc` (or what caused it) is a frozen function's refusal to record a
-    read of an evaluated variable on the host."""
-    while exc is not None:
-        if "while recording a frozen function is not supported" in str(exc):
-            return True
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 def _exact(values: np.ndarray):

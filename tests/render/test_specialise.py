@@ -682,3 +682,33 @@ def test_a_fit_holds_blas_to_one_thread(root):
         _blas_threads()))
     assert before and during and all(counts == [1] * len(before) for counts in during)
     assert _blas_threads() == before
+
+
+def test_a_jacobian_pass_that_cannot_be_recorded_runs_as_it_is():
+    """Two BSDFs at the first hits (a Jacobian pass through pointers, frozen), one of
+    them Mitsuba's `roughplastic` with `alpha` fitted, which it reads on the host when
+    it changes: the pass cannot be recorded, and runs unfrozen, with the Jacobian of a
+    renderer that never freezes (it stopped the fit's analysis before)."""
+    def scene():
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "lumo_whitted"},
+            "sensor": {"type": "perspective", "fov": 45, "to_world": mi.ScalarTransform4f()
+                       .look_at(origin=[0, 2, 5], target=[0, 0.5, 0], up=[0, 1, 0]),
+                       "film": {"type": "hdrfilm", "width": 16, "height": 16,
+                                "rfilter": {"type": "box"}}},
+            "paint": {"type": "roughplastic", "id": "paint", "alpha": 0.2},
+            "box": {"type": "cube", "bsdf": {"type": "ref", "id": "paint"},
+                    "to_world": mi.ScalarTransform4f().translate([0, 0.5, 0]).scale(0.5)},
+            "floor": {"type": "rectangle", "bsdf": {"type": "diffuse"},
+                      "to_world": mi.ScalarTransform4f().rotate([1, 0, 0], -90).scale(4)},
+            "lamp": {"type": "point", "position": [1, 3, 2], "intensity": 30.0}})
+
+    frozen = Renderer([scene()], ["paint.alpha", "lamp.position"], spp=2)
+    traced = Renderer([scene()], ["paint.alpha", "lamp.position"], spp=2, freeze=False)
+    assert not isinstance(frozen.traced(0).shader, mi.BSDF)  # through pointers
+    x = frozen.current_values()
+    for y in (x, x * 1.05):
+        image, jacobian = frozen.render_with_jacobian(y)
+        expected_image, expected_jacobian = traced.render_with_jacobian(y)
+        assert _close(image, expected_image) and _close(jacobian, expected_jacobian)
+    assert frozen._unfrozen == {0}
