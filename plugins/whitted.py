@@ -192,17 +192,22 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         return self._shade(si, bsdf, self._lights(scene, si, bsdf, next_2d, active, filters),
                            active)
 
-    def _lights(self, scene, si, bsdf, next_2d, active, filters):
+    def _lights(self, scene, si, bsdf, next_2d, active, filters, moved=()):
         """Per emitter, what the light brings to `si` before the BSDF: `(wo, ok,
         radiance, crossings, index)`, the direction to it in the local frame, whether it
         is lit (and not blocked by an opaque surface), its radiance, the transmissive
         surfaces the shadow ray crosses (`_crossings`; None without filtered shadows)
-        and the emitter's place in `scene.emitters()`.
+        and the emitter's place in `scene.emitters()`; for an emitter of `moved`
+        (indices), lit anew at shading (`_relit`), `(None, lit, None, None, index)`.
         `filters` is `(filtered, tested)` from `_rays`. None of it depends on a BSDF
         parameter: the shadow factor through the crossings is `_factor`'s."""
         lit = active & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-        return [self._light(scene, emitter, index, si, next_2d(lit), lit, filters)
-                for index, emitter in enumerate(scene.emitters())]
+        lights = []
+        for index, emitter in enumerate(scene.emitters()):
+            sample = next_2d(lit)  # drawn for every emitter, as `sample` draws it
+            lights.append((None, lit, None, None, index) if index in moved else
+                          self._light(scene, emitter, index, si, sample, lit, filters))
+        return lights
 
     def _light(self, scene, emitter, index, si, sample, lit, filters):
         """What `emitter` (`scene.emitters()[index]`) brings to `si` where `lit`, its
@@ -277,12 +282,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
             traces, filters = self._rays(scene)
             lights = []
             if self.max_depth >= 2:
-                lit = valid & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                for index, emitter in enumerate(scene.emitters()):
-                    sample = sampler.next_2d(lit)  # drawn as `sample` draws it
-                    lights.append((None, lit, None, None, index) if index in moved else
-                                  self._light(scene, emitter, index, si, sample, lit,
-                                              filters))
+                lights = self._lights(scene, si, bsdf, sampler.next_2d, valid, filters,
+                                      moved)
             rays = traces and self.max_depth >= 2
             read = None if rays else _read(scene)
             if read is not None and moved:

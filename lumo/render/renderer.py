@@ -324,9 +324,8 @@ class Renderer:
         return self.values.size
 
     def scene_keys(self, i: int) -> list[str]:
-        """The fitted keys that apply to scene `i` (the keys of every scene, and its
-        own)."""
-        return list(dict.fromkeys(self.components[k].key for k in self.values.local[i]))
+        """The fitted keys that apply to scene `i` (`SceneValues.scene_keys`)."""
+        return self.values.scene_keys(i)
 
 
     def current_values(self) -> np.ndarray:

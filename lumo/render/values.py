@@ -50,7 +50,13 @@ def _matrix(transform) -> np.ndarray:
 def angles(matrix: np.ndarray) -> tuple[float, float]:
     """`(theta, phi)` in degrees of the direction toward a directional light whose
     `to_world` has the 4 x 4 `matrix` (it shines along its +z)."""
-    toward = -matrix[:3, 2] / np.linalg.norm(matrix[:3, 2])
+    return direction_angles(-matrix[:3, 2])
+
+
+def direction_angles(toward) -> tuple[float, float]:
+    """`(theta, phi)` in degrees of the direction `toward` (any length): `DIRECTION`."""
+    toward = np.asarray(toward, dtype=np.float64)
+    toward = toward / np.linalg.norm(toward)
     return (float(np.degrees(np.arccos(np.clip(toward[2], -1.0, 1.0)))),
             float(np.degrees(np.arctan2(toward[1], toward[0]))))
 
@@ -313,5 +319,9 @@ class SceneValues:
 
     def replaced(self, i: int) -> list:
         """The values scene `i` holds now for its fitted keys (which a pass replaces)."""
-        return [self.params[i][self.transforms.get(key, key)] for key in dict.fromkeys(
-            self.components[k].key for k in self.local[i])]
+        return [self.params[i][self.transforms.get(key, key)] for key in self.scene_keys(i)]
+
+    def scene_keys(self, i: int) -> list[str]:
+        """The fitted keys that apply to scene `i` (the keys of every scene, and its
+        own)."""
+        return list(dict.fromkeys(self.components[k].key for k in self.local[i]))

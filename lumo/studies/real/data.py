@@ -76,19 +76,19 @@ def ball_lights(count: int = 96) -> tuple[list[int], list[int]]:
     return fit, [i for i in range(count) if i not in fit]
 
 
-def light_angles(direction) -> tuple[float, float]:
-    """`(theta, phi)` in degrees of a direction toward the light: the keys `light.theta`
-    and `light.phi` (`lumo.render.values.DIRECTION`)."""
-    d = np.asarray(direction, dtype=np.float64)
-    d = d / np.linalg.norm(d)
-    return (float(np.degrees(np.arccos(np.clip(d[2], -1.0, 1.0)))),
-            float(np.degrees(np.arctan2(d[1], d[0]))))
+def light_direction(theta: float, phi: float) -> np.ndarray:
+    """The unit direction toward a light whose `light.theta` and `light.phi` (degrees,
+    `lumo.render.values.DIRECTION`) are `theta`, `phi`: `direction_angles`' inverse."""
+    t, f = np.radians(theta), np.radians(phi)
+    return np.array([np.sin(t) * np.cos(f), np.sin(t) * np.sin(f), np.cos(t)])
 
 
 def _direction(k: int, direction) -> dict[str, dict]:
     """Target `k`'s own `theta_k` and `phi_k` (its light's direction), started at
     `direction`."""
-    theta, phi = light_angles(direction)
+    from lumo.render.values import direction_angles
+
+    theta, phi = direction_angles(direction)
     return {f"theta_{k}": {"key": "light.theta", "init": theta, "bounds": [-180.0, 180.0],
                            "transform": "identity"},
             f"phi_{k}": {"key": "light.phi", "init": phi, "bounds": [-360.0, 360.0],

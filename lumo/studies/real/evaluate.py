@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from lumo.studies.real.data import DEFAULT_DATA, ball_lights, light_set
+from lumo.studies.real.data import DEFAULT_DATA, ball_lights, light_direction, light_set
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,9 +169,7 @@ def gray_lights(row: dict[str, Any], data_root=DEFAULT_DATA) -> list[dict[str, f
     ball = mirror_ball_lights(load_set(folder / "chrome"))
     out = []
     for i in range(len(given)):
-        theta, phi = np.radians(row[f"theta_{i}"]), np.radians(row[f"phi_{i}"])
-        fitted = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi),
-                           np.cos(theta)])
+        fitted = light_direction(row[f"theta_{i}"], row[f"phi_{i}"])
         out.append({"light": i + 1, "lights_txt_vs_ball": float(angle_between(given[i], ball[i])),
                     "fitted_vs_ball": float(angle_between(fitted, ball[i])),
                     "fitted_vs_lights_txt": float(angle_between(fitted, given[i]))})

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pathlib
 
 from lumo.io import write_text
-from lumo.studies.real.data import BALL_STRIDE, MEASURED_SETUPS, ball_lights
+from lumo.studies.real.data import BALL_STRIDE, MEASURED_SETUPS, ball_lights, light_direction
 from lumo.studies.real.evaluate import gray_lights, gray_profile
 from lumo.studies.report import csv_text, fmt, markdown_table
 
@@ -156,10 +156,9 @@ def _ball_refined_text(rows, data_root) -> str:
     fit, _ = ball_lights(len(data))
     moved = []
     for k, i in enumerate(fit):
-        theta, phi = np.radians(turned[f"theta_{k}"]), np.radians(turned[f"phi_{k}"])
-        fitted = [np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)]
+        fitted = light_direction(turned[f"theta_{k}"], turned[f"phi_{k}"])
         calibrated = data.directions[i] / np.linalg.norm(data.directions[i])
-        moved.append(float(angle_between(np.array(fitted), calibrated)))
+        moved.append(float(angle_between(fitted, calibrated)))
 
     def errors(r):
         return f"{r['fit_relative']:.4g} / {r['heldout_relative']:.4g}"
