@@ -128,9 +128,8 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     if problem.streamed:
         # The last Jacobian of every target (a solve with the sums on the host left it),
         # what the solve left in reference cycles, and Dr.Jit's cache of freed memory
-        # given back before the analysis makes its own arrays (at 1024x1024 with 12
-        # targets, 190 MB less at the peak; the collection takes about 70 ms, spent
-        # only where the analysis is this large).
+        # given back before the analysis makes its own arrays (the collection takes
+        # tens of milliseconds, spent only where the analysis is this large).
         renderer.forget()
         gc.collect()
         dr.flush_malloc_cache()
