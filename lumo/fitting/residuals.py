@@ -33,6 +33,22 @@ def strided(mask: np.ndarray, stride: int) -> np.ndarray:
     return coarse
 
 
+class MaskedScale:
+    """The residual's weight per pixel, `sqrt(w)` of its target where `mask` keeps the
+    pixel and 0 elsewhere, made a target at a time when indexed: no float64 array of
+    every target's pixels (300 MB at 12 targets of 1024x1024)."""
+
+    def __init__(self, weights, mask: np.ndarray):
+        self.weights = np.asarray(weights, dtype=np.float64)
+        self.mask = mask
+
+    def __len__(self) -> int:
+        return len(self.mask)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return np.where(self.mask[i], self.weights[i], 0.0)
+
+
 class Residuals:
     """A fit's weighted residuals `sqrt(w) (render(x) - targets)` at the masked pixels,
     handed to the solver reduced to `P + 1` numbers.
@@ -68,7 +84,7 @@ class Residuals:
         # neither the images nor the Jacobian reach the host. Else the masked pixels'
         # weights and targets, for the host's sums.
         sums = getattr(renderer, "residual_sums", None)
-        self.sums = None if sums is None else sums(targets, scale * mask)
+        self.sums = None if sums is None else sums(targets, MaskedScale(weights, mask))
         self._data = (targets, scale, mask)
         if self.sums is None:
             self._for_host()

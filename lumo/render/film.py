@@ -31,7 +31,16 @@ def splat(film, L, valid, aovs, weight, pos, wavelengths, spp):
                                  alpha=dr.select(valid, mi.Float(1), mi.Float(0)),
                                  aovs=aovs, wavelengths=wavelengths)
     film.put_block(block)
-    return film.develop()
+    image = film.develop()
+    let_go(film)
+    return image
+
+
+def let_go(film) -> None:
+    """Clear `film`'s storage to zeros, a literal that holds no memory (what it developed
+    keeps the values it read). A scene per target would otherwise hold its last splat's
+    channels: 36 MB a target at 1024x1024 with three tangents, measured."""
+    film.clear()
 
 
 def tangents(L, leaves):

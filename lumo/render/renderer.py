@@ -57,6 +57,7 @@ from lumo.render.film import (
     develop,
     develop_tangents,
     develop_with_tangents,
+    let_go,
     splat,
     split_channels,
 )
@@ -449,7 +450,9 @@ class Renderer:
         elif spp is None and self.sampler is not None:
             image = render_drawn_by(scene, seed, self.spp, self.sampler)
         else:
-            image = mi.render(scene, spp=self.spp if spp is None else spp, seed=seed)
+            image = np.asarray(mi.render(scene, spp=self.spp if spp is None else spp,
+                                         seed=seed), dtype=np.float32)
+            let_go(scene.sensors()[0].film())
         return np.asarray(image, dtype=np.float32)
 
     def render(self, x) -> np.ndarray:
@@ -644,6 +647,7 @@ class Renderer:
                 scene, params=self.params[i], seed=seed, spp=self.spp)))
         self.values.assign(values, only=i)
         self.renders += len(self.values.local[i])
+        let_go(scene.sensors()[0].film())
         return np.concatenate(channels, axis=-1)
 
     def _frozen_pass(self, i: int, capacities):
@@ -664,10 +668,10 @@ class Renderer:
             self._frozen[i, capacities] = dr.freeze(jacobian)
         return self._frozen[i, capacities]
 
-    def residual_sums(self, targets: np.ndarray, scale: np.ndarray):
-        """A fit's sums over its residual `r = scale (image - targets)` and their
-        Jacobian, computed in Dr.Jit (`lumo.render.sums.ResidualSums`); None unless
-        every scene allows it."""
+    def residual_sums(self, targets: np.ndarray, scale):
+        """A fit's sums over its residual `r = scale (image - targets)` (`scale[i]`
+        target `i`'s weights) and their Jacobian, computed in Dr.Jit
+        (`lumo.render.sums.ResidualSums`); None unless every scene allows it."""
         key = (self.seed, self.spp)  # what the traces are of
         if key not in self._sums_allowed:
             self._sums_allowed[key] = all(ResidualSums.allowed(self, i)

@@ -53,9 +53,12 @@ class ResidualSums:
     sums do not depend on Dr.Jit's thread count (its reductions over long blocks do).
     Pixels that no weight keeps (masked, or reached by no fitted material) are left out
     with their samples, which the pass gathers from the trace as it shades them.
+
+    `targets` `(targets, height, width, 3)`; `scale[i]` target `i`'s weights, its shape
+    (an array of every target's, or a `lumo.fitting.residuals.MaskedScale`).
     """
 
-    def __init__(self, renderer: Renderer, targets: np.ndarray, scale: np.ndarray):
+    def __init__(self, renderer: Renderer, targets: np.ndarray, scale):
         self.renderer = renderer
         self.width = int(targets.shape[2])
         # Whether a pass shades only the samples of the pixels some weight keeps (see

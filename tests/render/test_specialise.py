@@ -451,6 +451,42 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     assert _close(renderer.render(x), reference.render(x))
 
 
+def test_residual_sums_of_weights_made_a_target_at_a_time(root):
+    """The weights as a fit passes them (`MaskedScale`: each target's `sqrt(w)` where
+    its mask keeps the pixel, made when indexed) give the sums of the whole array."""
+    from lumo.fitting.residuals import MaskedScale
+
+    name, sets, keys, values = CASES["phong"]
+    scenes = _scenes(root, name, sets, **values)
+    renderer = Renderer([s() for s in scenes], keys, spp=2, seed=3)
+    x0 = renderer.current_values()
+    targets = renderer.render(x0 * 1.1).astype(np.float64)
+    mask = _weights(targets) > 0
+    weights = np.array([0.5, 2.0])
+    whole = renderer.residual_sums(targets, weights[:, None, None, None] * mask)(x0)
+    made = renderer.residual_sums(targets, MaskedScale(weights, mask))(x0)
+    # To float64 rounding: the same sums' passes differ by 1e-16 of |r|^2 from one
+    # recording to another.
+    for a, b in zip(made, whole, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13, atol=0)
+    assert whole[0] > 0
+
+
+def test_films_hold_no_image_after_a_render(root):
+    """A scene's film lets its storage go once it has developed (`film.let_go`): a
+    scene per target holds no image, nor a Jacobian's channels, between renders."""
+    name, sets, keys, values = CASES["phong"]
+    for specialise in (True, False):
+        renderer = Renderer([s() for s in _scenes(root, name, sets, **values)], keys,
+                            spp=2, specialise=specialise)
+        x = renderer.current_values()
+        images, _ = renderer.render_with_jacobian(x)
+        renderer.render_all()
+        assert images.max() > 0
+        for scene in renderer.scenes:
+            assert not np.asarray(scene.sensors()[0].film().bitmap()).any()
+
+
 def test_residual_sums_of_targets_that_shade_differently(root):
     """Targets whose BSDFs differ in a parameter not fitted (ks) get a pass each, with
     the same sums as the images and Jacobians."""
