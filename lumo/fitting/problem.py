@@ -98,27 +98,29 @@ class Problem:
         # The render at the start gives the shape, and is the one that
         # `plain_render_seconds` (and the solver's first step) would make anyway.
         shape = self.render(self.x_init).shape[1:]
-        images, masks = [], []
+        # In float32, as read and rendered (each difference with a render is taken in
+        # float64, exact for two float32 values), filled target by target: no list of
+        # decoded images besides.
+        images = np.empty((len(spec.targets),) + shape, np.float32)
+        masks = []
         for i, t in enumerate(spec.targets):
             unclipped = None  # a photograph's pixels that are not clipped
             if t.synthetic:
                 if synthetic is None:
                     synthetic = self._synthetic()
-                image = synthetic[i]
+                images[i] = synthetic[i]
                 if t.noise > 0:
                     rng = np.random.default_rng(t.noise_seed)
-                    image = image + rng.normal(0.0, t.noise, image.shape).astype(np.float32)
-                images.append(image)
+                    images[i] += rng.normal(0.0, t.noise, shape).astype(np.float32)
             elif t.reference is not None:
-                images.append(render_reference(spec, t, shape, field=f"targets[{i}].reference"))
+                images[i] = render_reference(spec, t, shape, field=f"targets[{i}].reference")
             elif t.image.suffix.lower() == ".png":
                 # A photograph: linear, normalised by its light's intensity; clipped
                 # pixels take no part (lumo.fitting.photometric).
-                image, unclipped = read_target(t.image, shape=shape,
-                                               field=f"targets[{i}].image")
-                images.append(image)
+                images[i], unclipped = read_target(t.image, shape=shape,
+                                                   field=f"targets[{i}].image")
             else:
-                images.append(read_exr(t.image, shape=shape, field=f"targets[{i}].image"))
+                images[i] = read_exr(t.image, shape=shape, field=f"targets[{i}].image")
             if t.mask is not None:
                 if t.mask.suffix.lower() == ".png":
                     mask = read_mask(t.mask)
@@ -133,9 +135,7 @@ class Problem:
                 masks.append(np.ones(shape, dtype=bool))
             if unclipped is not None:
                 masks[-1] = masks[-1] & unclipped[..., None]
-        # In float32, as read and rendered: each difference with a render is taken in
-        # float64 (exact for two float32 values).
-        return np.stack(images).astype(np.float32), np.stack(masks)
+        return images, np.stack(masks)
 
     def _synthetic(self) -> np.ndarray:
         """The targets rendered at the truth: with the fit's own samples, or, given
