@@ -21,7 +21,7 @@ def run(args) -> int:
     from lumo.render import backend
     from lumo.render.analysis import analyse
     from lumo.render.scene import check_key, load_scene
-    from lumo.render.values import transform_of
+    from lumo.render.values import own_keys, transform_of
 
     backend.set_variant(args.variant)
     keys: list[str] = []
@@ -35,7 +35,8 @@ def run(args) -> int:
         params = mi.traverse(scene)
         for p in spec.parameters:
             if transform_of(params, p.key) is None:
-                check_key(params, p.key, file=args.fit, field=f"{p.field}.key")
+                check_key(params, p.key, file=args.fit, field=f"{p.field}.key",
+                          own=own_keys(scene, params))
     for line in analyse(scene, keys).lines():
         print(line)
     return 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Sequence
 from typing import Any
 
 import mitsuba as mi
@@ -44,15 +45,19 @@ def load_scene(path, values: dict[str, Any] | None = None) -> mi.Scene:
                          file=path) from exc
 
 
-def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None) -> None:
-    """Raise a `SceneError` naming the keys that exist if `key` is not one of them."""
+def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None,
+              own: Sequence[str] = ()) -> None:
+    """Raise a `SceneError` naming the keys that exist if `key` is not one of them: the
+    differentiable ones, and `own`, the keys lumo fits besides
+    (`lumo.render.values.own_keys`)."""
     if key in params.keys():
         return
     differentiable = [k for k in params.keys()
                       if params.flags(k) & mi.ParamFlags.NonDifferentiable.value == 0]
+    besides = f", and lumo's own: {', '.join(own)}" if own else ""
     raise SceneError(
-        f"the scene has no parameter '{key}'{did_you_mean(key, params.keys())}; "
-        f"its differentiable parameters are: {', '.join(differentiable)}",
+        f"the scene has no parameter '{key}'{did_you_mean(key, [*own, *params.keys()])}; "
+        f"its differentiable parameters are: {', '.join(differentiable)}{besides}",
         file=file,
         field=field,
     )

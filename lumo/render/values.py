@@ -23,6 +23,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SceneError
+from lumo.render.analysis import moved_light
 from lumo.render.scene import check_key
 
 DIRECTION = ("theta", "phi")
@@ -40,6 +41,20 @@ def transform_of(params: mi.SceneParameters, key: str) -> str | None:
     owner = params.properties[transform][2]
     return transform if (isinstance(owner, mi.Emitter) and
                          name in TRANSFORMED.get(owner.class_name(), ())) else None
+
+
+def own_keys(scene: mi.Scene, params: mi.SceneParameters) -> list[str]:
+    """The keys lumo fits in `scene` that Mitsuba does not list as differentiable: an
+    emitter's angles and place written as its `to_world` (`TRANSFORMED`), and a light
+    position that the integrator lights anew (`lumo.render.analysis.moved_light`; Mitsuba
+    flags a point light's `position` non-differentiable)."""
+    keys = []
+    for emitter in scene.emitters():
+        names = TRANSFORMED.get(emitter.class_name(), ()) + ("position",)
+        keys += [key for key in dict.fromkeys(f"{emitter.id()}.{name}" for name in names)
+                 if transform_of(params, key) is not None
+                 or moved_light(scene, key) is not None]
+    return keys
 
 
 def _matrix(transform) -> np.ndarray:
@@ -130,7 +145,8 @@ class SceneValues:
             within = range(len(self.params)) if scope is None else [scope]
             for i in within:
                 if transform_of(self.params[i], key) is None:
-                    check_key(self.params[i], key, file=source)
+                    check_key(self.params[i], key, file=source,
+                              own=own_keys(scenes[i], self.params[i]))
                 if sum(k == key and s in (None, i)
                        for k, s in zip(self.keys, self.scopes, strict=True)) > 1:
                     raise SceneError(f"parameter '{key}' is fitted twice in target {i}'s "

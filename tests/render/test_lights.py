@@ -143,6 +143,19 @@ def test_one_key_fitted_twice_in_a_scene_is_refused(root):
         Renderer([s() for s in scenes], ["light.position", "light.position"], scopes=[None, 0])
 
 
+def test_a_mistyped_light_key_names_lumos_own_keys(root):
+    """Keys Mitsuba does not list as differentiable but lumo fits (a point light's
+    position, a directional light's angles) are offered for a key that is not there."""
+    point = _scenes(root, "phong_shadow", SETS[:1], resolution=8)[0]()
+    with pytest.raises(SceneError, match=r"'light.positon' \(did you mean 'light.position'"
+                                         r"\?\).*, and lumo's own: light.position$"):
+        Renderer([point], ["light.positon"])
+    sun = lumo.load_scene(root / "scenes" / "photometric_phong.xml")
+    with pytest.raises(SceneError, match=r"\(did you mean 'light.theta'\?\).*lumo's own: "
+                                         r"light.theta, light.phi$"):
+        Renderer([sun], ["light.thet"])
+
+
 def test_exposure_white_balance_and_ambient_shade_the_cached_hits(root):
     """The integrator's exposure (each target's own), white balance and ambient term
     act at shading: traced once, the images and Jacobians of rendering in full."""
