@@ -98,7 +98,8 @@ class Analysis:
 def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
     """The BSDF that the fitted `key` belongs to: its owner, or, for a texture's value
     (`mat.reflectance.value`, Mitsuba's BSDFs' texture-valued properties), the scene's
-    BSDF named by the key's first part; None for anything else (a light, a shape, a
+    BSDF named by the key's first part, or the BSDF inline in the shape it names
+    (`ball.bsdf.reflectance.value`); None for anything else (a light, a shape, a
     light's direction: `lumo.render.values.TRANSFORMED`)."""
     if key not in params:
         return None
@@ -106,8 +107,11 @@ def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
     if isinstance(owner, mi.BSDF):
         return owner
     if isinstance(owner, mi.Texture):
-        name = key.split(".", 1)[0]
-        return next((b for b in scene_bsdfs(scene) if b.id() == name), None)
+        name, _, rest = key.partition(".")
+        named = next((b for b in scene_bsdfs(scene) if b.id() == name), None)
+        if named is None and rest.startswith("bsdf."):
+            return next((shape.bsdf() for shape in scene.shapes() if shape.id() == name), None)
+        return named
     return None
 
 

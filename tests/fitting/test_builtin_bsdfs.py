@@ -43,8 +43,7 @@ SCENE = """<scene version="3.0.0">
             <rfilter type="box"/>
         </film>
     </sensor>
-    {bsdf}
-    <shape type="sphere"><ref id="mat"/></shape>
+    {material}
     <emitter type="point">
         <transform name="to_world">
             <translate z="5"/>
@@ -56,7 +55,9 @@ SCENE = """<scene version="3.0.0">
 </scene>
 """
 
-# name: (the BSDF element, {key: (truth, bounds)}); a Color3f truth is three values.
+SPHERE = '<shape type="sphere"><ref id="mat"/></shape>'
+# name: (the BSDF element, which `SPHERE` refers to, or a shape with its BSDF inline,
+# {key: (truth, bounds)}); a Color3f truth is three values.
 CASES = {
     "diffuse": ('<bsdf type="diffuse" id="mat"><rgb name="reflectance" value="0.2, 0.3, 0.6"/>'
                 '</bsdf>', {"mat.reflectance.value": ((0.2, 0.3, 0.6), (0.0, 1.0))}),
@@ -77,6 +78,10 @@ CASES = {
     "twosided": ('<bsdf type="twosided" id="mat"><bsdf type="roughconductor">'
                  '<float name="alpha" value="0.2"/></bsdf></bsdf>',
                  {"mat.brdf_0.alpha.value": (0.2, (0.01, 1.0))}),
+    # Inline in its shape: the key names the shape (`ball.bsdf.reflectance.value`).
+    "diffuse inline": ('<shape type="sphere" id="ball"><bsdf type="diffuse">'
+                       '<rgb name="reflectance" value="0.2, 0.3, 0.6"/></bsdf></shape>',
+                       {"ball.bsdf.reflectance.value": ((0.2, 0.3, 0.6), (0.0, 1.0))}),
     "blendbsdf": ('<bsdf type="blendbsdf" id="mat"><float name="weight" value="0.3"/>'
                   '<bsdf type="diffuse"/><bsdf type="roughconductor">'
                   '<float name="alpha" value="0.2"/></bsdf></bsdf>',
@@ -88,7 +93,8 @@ CASES = {
 def _spec(tmp_path, name: str) -> lumo.FitSpec:
     bsdf, keys = CASES[name]
     path = tmp_path / f"{name}.xml"
-    path.write_text(SCENE.replace("{bsdf}", bsdf))
+    material = bsdf if bsdf.startswith("<shape") else bsdf + SPHERE
+    path.write_text(SCENE.replace("{material}", material))
     parameters = []
     for key, (truth, bounds) in keys.items():
         init = tuple(0.7 * t for t in truth) if isinstance(truth, tuple) else 1.3 * truth
@@ -121,7 +127,7 @@ def test_a_builtin_bsdfs_jacobian_matches_central_differences(tmp_path, name):
 
 def test_a_property_mitsuba_does_not_differentiate_is_refused(tmp_path):
     path = tmp_path / "dielectric.xml"
-    path.write_text(SCENE.replace("{bsdf}", '<bsdf type="dielectric" id="mat"/>'))
+    path.write_text(SCENE.replace("{material}", '<bsdf type="dielectric" id="mat"/>' + SPHERE))
     spec = lumo.FitSpec(scene=path, targets=(lumo.TargetSpec(synthetic=True),),
                         parameters=(lumo.ParameterSpec("eta", "mat.eta", 1.3, (1.01, 3.0)),))
     with pytest.raises(lumo.SceneError, match=r"'mat.eta' is a plain float in Mitsuba .* "
@@ -157,8 +163,9 @@ def test_a_bsdf_that_reads_a_fitted_value_on_the_host_is_fitted_unfrozen(tmp_pat
     a frozen pass cannot record: the fit's sums run in Dr.Jit unfrozen instead (before,
     the recording's error ended the fit)."""
     path = tmp_path / "roughplastic_alpha.xml"
-    path.write_text(SCENE.replace("{bsdf}", '<bsdf type="roughplastic" id="mat">'
-                                            '<float name="alpha" value="0.2"/></bsdf>'))
+    path.write_text(SCENE.replace("{material}", '<bsdf type="roughplastic" id="mat">'
+                                                '<float name="alpha" value="0.2"/></bsdf>'
+                                                + SPHERE))
     spec = lumo.FitSpec(
         scene=path, parameters=(lumo.ParameterSpec("alpha", "mat.alpha", 0.26, (0.01, 1.0),
                                                    0.2),),
@@ -183,8 +190,9 @@ def test_a_bsdf_isolated_from_its_fitted_value_is_fitted_through_the_host(tmp_pa
     # A backdrop too: two materials, so that shading calls the BSDFs through pointers.
     backdrop = ('<shape type="rectangle"><transform name="to_world"><scale value="3"/>'
                 '<translate z="-2"/></transform><bsdf type="diffuse"/></shape></scene>')
-    path.write_text(SCENE.replace("{bsdf}", '<bsdf type="roughplastic" id="mat">'
-                                            '<float name="alpha" value="0.2"/></bsdf>')
+    path.write_text(SCENE.replace("{material}", '<bsdf type="roughplastic" id="mat">'
+                                                '<float name="alpha" value="0.2"/></bsdf>'
+                                                + SPHERE)
                     .replace("</scene>", backdrop))
     spec = lumo.FitSpec(
         scene=path,
