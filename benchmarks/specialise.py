@@ -301,6 +301,7 @@ def part3(args):
         (`ResidualSums`): the host reduces nothing."""
 
         def residual_sums(self, targets, scale):
+            scale = np.stack([scale[t] for t in range(len(targets))])  # per target given
             J = (scale[..., None] * jacobian).reshape(-1, jacobian.shape[-1])
             r0 = (scale * (image - targets)).reshape(-1)
             gram, g0 = J.T @ J, J.T @ r0

@@ -95,24 +95,35 @@ class Analysis:
         return out
 
 
-def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
-    """The BSDF that the fitted `key` belongs to: its owner, or, for a texture's value
-    (`mat.reflectance.value`, Mitsuba's BSDFs' texture-valued properties), the scene's
-    BSDF named by the key's first part, or the BSDF inline in the shape it names
-    (`ball.bsdf.reflectance.value`); None for anything else (a light, a shape, a
-    light's direction: `lumo.render.values.TRANSFORMED`)."""
+def fitted_property(scene: mi.Scene, params: mi.SceneParameters,
+                    key: str) -> tuple[mi.BSDF, str] | None:
+    """The BSDF that the fitted `key` belongs to, and the key as that BSDF's own
+    `mi.traverse` names it: for its property, the key's last part (`ks`); for a texture's
+    value (`mat.reflectance.value`, Mitsuba's BSDFs' texture-valued properties), the rest
+    of the key after the scene's BSDF named by its first part (`reflectance.value`), or
+    after the shape it names where the BSDF is inline in the shape
+    (`ball.bsdf.reflectance.value`). None for anything else (a light, a shape, a light's
+    direction: `lumo.render.values.TRANSFORMED`)."""
     if key not in params:
         return None
     owner = params.properties[key][2]
     if isinstance(owner, mi.BSDF):
-        return owner
+        return owner, key.rsplit(".", 1)[-1]
     if isinstance(owner, mi.Texture):
         name, _, rest = key.partition(".")
         named = next((b for b in scene_bsdfs(scene) if b.id() == name), None)
-        if named is None and rest.startswith("bsdf."):
-            return next((shape.bsdf() for shape in scene.shapes() if shape.id() == name), None)
-        return named
+        if named is not None:
+            return named, rest
+        shape = next((s for s in scene.shapes() if s.id() == name), None)
+        if shape is not None and rest.startswith("bsdf."):
+            return shape.bsdf(), rest.removeprefix("bsdf.")
     return None
+
+
+def fitted_bsdf(scene: mi.Scene, params: mi.SceneParameters, key: str):
+    """The BSDF that the fitted `key` belongs to (`fitted_property`), or None."""
+    found = fitted_property(scene, params, key)
+    return None if found is None else found[0]
 
 
 def scaled_light(scene: mi.Scene, key: str) -> tuple[int, str] | None:
@@ -174,15 +185,13 @@ def fixed_tree(scene: mi.Scene, fitted_keys, params) -> bool:
     (a light's position): a fit then traces their tree once. `params`: the scene's
     `mi.traverse`."""
     for key in fitted_keys:
-        bsdf = fitted_bsdf(scene, params, key)
-        if bsdf is None:
+        found = fitted_property(scene, params, key)
+        if found is None:
             if scaled_light(scene, key) is not None or image_scale(scene, params, key):
                 continue  # a light's intensity, the image's scale: they move no ray
             return False
-        # The property: the key's last part, or, for a texture's value, its second.
-        name = key.rsplit(".", 1)[-1] if params.properties[key][2] is bsdf else \
-            key.split(".")[1]
-        if bends(bsdf, name):
+        bsdf, relative = found
+        if bends(bsdf, relative.split(".")[0]):  # the property (`eta` of `eta.value`)
             return False
     return True
 

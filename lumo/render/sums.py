@@ -11,7 +11,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lumo.render.analysis import fitted_bsdf, pixel_means
+from lumo.render.analysis import fitted_property, pixel_means
 from lumo.render.arrays import aligned, frozen_call, new_scope, unrecordable
 from lumo.render.film import tangents
 
@@ -213,9 +213,8 @@ class ResidualSums:
         scene, values = self.renderer.scenes[i], self.renderer.params[i]
         # The fitted keys as the BSDF's own traverse names them: its property (`ks`),
         # or its texture's value (`reflectance.value`).
-        fitted = {key.rsplit(".", 1)[-1] if values.properties[key][2] is shader
-                  else key.split(".", 1)[1] for key in self.renderer.scene_keys(i)
-                  if fitted_bsdf(scene, values, key) is shader}
+        found = [fitted_property(scene, values, key) for key in self.renderer.scene_keys(i)]
+        fitted = {f[1] for f in found if f is not None and f[0] is shader}
         others = [key for key in params.keys() if key not in fitted]
 
         def values():

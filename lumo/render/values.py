@@ -50,6 +50,8 @@ def own_keys(scene: mi.Scene, params: mi.SceneParameters) -> list[str]:
     flags a point light's `position` non-differentiable)."""
     keys = []
     for emitter in scene.emitters():
+        if not emitter.id():  # unnamed: `mi.traverse` names it by its address
+            continue
         names = TRANSFORMED.get(emitter.class_name(), ()) + ("position",)
         keys += [key for key in dict.fromkeys(f"{emitter.id()}.{name}" for name in names)
                  if transform_of(params, key) is not None

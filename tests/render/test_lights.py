@@ -13,6 +13,7 @@ import lumo
 from lumo.errors import SceneError
 from lumo.plugins.scene import occluders
 from lumo.render.renderer import Renderer
+from lumo.render.values import own_keys
 
 # Two targets, each under its own light, whose position is that target's own parameter;
 # the lights' intensity is one parameter of both (which also scales the light).
@@ -154,6 +155,13 @@ def test_a_mistyped_light_key_names_lumos_own_keys(root):
     with pytest.raises(SceneError, match=r"\(did you mean 'light.theta'\?\).*lumo's own: "
                                          r"light.theta, light.phi$"):
         Renderer([sun], ["light.thet"])
+    # Unnamed lights have no key of lumo's own to offer (`mi.traverse` names them by
+    # address).
+    unnamed = mi.load_string(
+        '<scene version="3.0.0"><integrator type="lumo_whitted"/>'
+        '<emitter type="point"><point name="position" x="0" y="0" z="1"/></emitter>'
+        '<emitter type="constant"/></scene>')
+    assert own_keys(unnamed, mi.traverse(unnamed)) == []
 
 
 def test_exposure_white_balance_and_ambient_shade_the_cached_hits(root):

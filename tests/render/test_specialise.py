@@ -472,17 +472,46 @@ def test_residual_sums_of_weights_made_a_target_at_a_time(root):
     assert whole[0] > 0
 
 
+def test_an_inline_bsdfs_texture_that_bends_rays_traces_the_tree_anew(root, tmp_path):
+    """A BSDF inline in its shape names its keys by the shape (`sphere.bsdf.eta.value`,
+    the glass's `eta` a texture): the property is the key's part after the shape's
+    `bsdf`, so `eta` bends the rays and the tree is traced anew at every render, giving
+    the images and Jacobians of rendering in full."""
+    text = (root / "scenes" / "hall_sphere.xml").read_text()
+    eta = '<float name="eta" value="$eta"/>'
+    glass = text[text.index('    <bsdf type="lumo_hall" id="glass">'):
+                 text.index('    <bsdf type="diffuse" id="backdrop">')]
+    inline = glass.replace(' id="glass"', "").replace(
+        eta, '<texture type="uniform" name="eta"><float name="value" value="$eta"/></texture>')
+    assert eta in glass and '        <ref id="glass"/>\n' in text
+    path = tmp_path / "scenes" / "inline_glass.xml"
+    path.parent.mkdir()
+    (tmp_path / "scenes" / "textures").symlink_to(root / "scenes" / "textures")
+    path.write_text(text.replace(glass, "").replace('        <ref id="glass"/>\n', inline))
+    keys = ["sphere.bsdf.eta.value", "sphere.bsdf.ks_mirror"]
+    general, special = _pair([lambda: lumo.load_scene(path, {"resolution": 12,
+                                                             "max_depth": 4})], keys, spp=2)
+    assert special.traceable == [True] and special.traces.trees == [False]
+    x0 = general.current_values()
+    for x in (x0, x0 * np.array([1.1, 1.0])):
+        (ig, jg), (i, j) = general.render_with_jacobian(x), special.render_with_jacobian(x)
+        assert _close(ig, i) and _close(jg, j)
+        assert np.abs(jg[..., 0]).max() > 0
+
+
 def test_films_hold_no_image_after_a_render(root):
     """A scene's film lets its storage go once it has developed (`film.let_go`): a
     scene per target holds no image, nor a Jacobian's channels, between renders."""
     name, sets, keys, values = CASES["phong"]
-    for specialise in (True, False):
-        renderer = Renderer([s() for s in _scenes(root, name, sets, **values)], keys,
-                            spp=2, specialise=specialise)
+    # The pebble on its floor: two materials, so that its Jacobian pass is frozen.
+    pebble = _scenes(root, "phong_shadow", [{}], resolution=16)
+    for scenes, specialise in ((_scenes(root, name, sets, **values), True),
+                               (_scenes(root, name, sets, **values), False), (pebble, True)):
+        renderer = Renderer([s() for s in scenes], keys, spp=2, specialise=specialise)
         x = renderer.current_values()
         images, _ = renderer.render_with_jacobian(x)
         renderer.render_all()
-        assert images.max() > 0
+        assert images.max() > 0 and bool(renderer._frozen) == (scenes is pebble)
         for scene in renderer.scenes:
             assert not np.asarray(scene.sensors()[0].film().bitmap()).any()
 
