@@ -170,8 +170,9 @@ class RenderSpec:
     targets (None: the fit's own), whether to trace once where the scene allows
     (`specialise`), the sampler that draws the fit's samples, and the memory that
     bounds a fit's traces (`memory_limit`, bytes, of which the traces kept take half at
-    most, `lumo.render.renderer.Traces`; None: `default_memory_limit()`, on each of a
-    sharded fit's workers too).
+    most, `lumo.render.renderer.Traces`, and past a quarter of which the analysis renders
+    each target's Jacobian when it uses it, `lumo.fitting.problem.Problem.streamed`; None:
+    `default_memory_limit()`, on each of a sharded fit's workers too).
 
     `sampler` is a Mitsuba sampler plugin (`SAMPLERS`) that draws the fit's own camera
     and light samples in place of the scene's, which still renders targets with other
