@@ -136,15 +136,11 @@ def _consistent_with_zero(problem: Problem, x, uncertainty) -> dict[str, str]:
 MIN_PIXELS = 1.25
 
 
-def _unresolved(problem: Problem, x) -> dict[str, float]:
+def _unresolved(problem: Problem, sums) -> dict[str, float]:
     """The components of a highlight's parameters whose (nonzero) Jacobian column covers
-    fewer than `MIN_PIXELS` pixels, with the number it covers. Uses the Jacobian at `x`
-    (cached by the fit)."""
-    total = fourth = 0.0
-    for J, _ in problem.rows(x):  # target by target: no m x p copies
-        squares = np.square(J)
-        total = total + squares.sum(axis=0)
-        fourth = fourth + np.square(squares).sum(axis=0)
+    fewer than `MIN_PIXELS` pixels, with the number it covers, from the Jacobian's
+    `sums` (`Rows.sums`)."""
+    _, _, total, fourth = sums
     # Over all targets together: each view's pixels add to what the fit sees.
     ratio = np.divide(total * total, fourth, out=np.zeros_like(total), where=fourth > 0)
     pixels = ratio / problem.targets.shape[-1]
@@ -187,14 +183,15 @@ STALLED_AFTER = 100.0
 TRADE_ABOVE = 1.0 - 1e-6
 
 
-def _stalled(problem: Problem, x, uncertainty) -> str | None:
+def _stalled(problem: Problem, x, uncertainty, sums) -> str | None:
     """Where the solver says it converged but the Gauss-Newton step from `x` (the
     Jacobian at `x`, cached by the fit) moves a parameter by more than `STALLED_AFTER`
     of its tolerances and by more than its standard error (a step the noise allows
     changes no answer): a sentence giving the step and, where two parameters correlate
     beyond `TRADE_ABOVE`, the pair and what the targets determine (`ks F(eta)` where
-    one is the other's lobe's Fresnel index); else None."""
-    _, _, g, gram = problem.rows(x).normal()
+    one is the other's lobe's Fresnel index); else None. `sums`: the Jacobian's at `x`
+    (`Rows.sums`)."""
+    g, gram, _, _ = sums
     excess = problem.gauss_newton_excess(x, g, gram)
     if not excess.max() > STALLED_AFTER:
         return None
@@ -354,7 +351,11 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     how much, and what would improve it (`_noise_limit`).
     """
     through_zero = _through_zero(problem, x)
-    unresolved = _unresolved(problem, x)
+    # One pass over the Jacobian's rows at `x` (target by target: no m x p copies; each
+    # target's rendered again where the analysis is streamed) for every test that uses
+    # them.
+    sums = problem.rows(x).sums()
+    unresolved = _unresolved(problem, sums)
     # The covariance describes the estimate at a minimum only: a fit stopped short
     # has residuals, and standard errors, that say where it stopped.
     near_zero = _consistent_with_zero(problem, x, uncertainty) \
@@ -398,7 +399,7 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     misfit = _misfit(problem, x) if status == "successful" else None
     if misfit is not None:
         return "local_minimum", _join(misfit, bounds), names
-    stall = _stalled(problem, x, uncertainty) if status == "successful" else None
+    stall = _stalled(problem, x, uncertainty, sums) if status == "successful" else None
     if stall is not None:
         return "stalled", _join(stall, bounds), names
     if uncertainty.condition > ILL_CONDITIONED:

@@ -74,15 +74,18 @@ class Rows:
         for b in range(self.count):
             yield self.make(b)
 
-    def normal(self) -> tuple[int, float, np.ndarray, np.ndarray]:
-        """`(m, |r|^2, J^T r, J^T J)`."""
-        m, squares, g, gram = 0, 0.0, None, None
+    def sums(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`(J^T r, J^T J, sum J^2, sum J^4)`, the last two per column, in one pass over
+        the blocks."""
+        g = gram = total = fourth = None
         for J, r in self:
-            m += len(r)
-            squares += float(r @ r)
+            squares = np.square(J)
             g = J.T @ r if g is None else g + J.T @ r
             gram = J.T @ J if gram is None else gram + J.T @ J
-        return m, squares, g, gram
+            total = squares.sum(axis=0) if total is None else total + squares.sum(axis=0)
+            fourth = (np.square(squares).sum(axis=0) if fourth is None
+                      else fourth + np.square(squares).sum(axis=0))
+        return g, gram, total, fourth
 
 
 
