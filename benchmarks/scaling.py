@@ -21,7 +21,7 @@ error at the end is printed, not matched), its render equivalents over the same 
 render. `--coarse on off` runs lumo both with and without its coarse steps (`[solver]
 coarse`); `--memory-limit none 1.5GiB` with the default `[render] memory_limit` and
 with that one (and prints the fitted values, to compare); `--phases` the peak resident
-set of each phase of the second fit. `--first` measures the first fit instead, as a
+set and the seconds of each phase of the second fit. `--first` measures the first fit instead, as a
 `lumo fit` of one file runs: its seconds include compiling, and the peak is its own.
 """
 
@@ -58,20 +58,21 @@ def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps
         render=dataclasses.replace(spec.render, spp=spp, memory_limit=memory_limit))
 
 
-# The phases of a fit whose peak memory `--phases` reports, by the function they run in
-# (`lumo.fitting.run`'s, and `Problem.uncertainty`).
+# The phases of a fit whose peak memory and seconds `--phases` reports, by the function
+# they run in (`lumo.fitting.run`'s, and `Problem.uncertainty`).
 PHASES = {"load_problem": "load the problem (targets, traces)", "_optimistix": "solve",
           "uncertainty": "standard errors", "diagnose": "diagnosis"}
 
 
-def _phase_peaks(run_module, problem_class) -> dict:
+def _phase_peaks(run_module, problem_class) -> tuple[dict, dict]:
     """Wrap the phases' functions so that a thread sampling the resident set every 10 ms
-    charges each sample to the phase running: `{phase: peak MB}`, filled as it runs."""
+    charges each sample to the phase running: `({phase: peak MB}, {phase: seconds})`,
+    filled as it runs (a phase's seconds exclude those of a phase it calls)."""
     import os
     import threading
 
     page = os.sysconf("SC_PAGE_SIZE") / 2**20
-    peaks, current = {}, ["other"]
+    peaks, seconds, current = {}, {}, ["other"]
 
     def sample():
         with open("/proc/self/statm") as statm:
@@ -86,9 +87,15 @@ def _phase_peaks(run_module, problem_class) -> dict:
 
         def wrapped(*a, **k):
             outer, current[0] = current[0], PHASES[name]
+            seconds.setdefault(PHASES[name], 0.0)
+            start = time.perf_counter()
             try:
                 return function(*a, **k)
             finally:
+                spent = time.perf_counter() - start
+                seconds[PHASES[name]] += spent
+                if outer in seconds:
+                    seconds[outer] -= spent
                 current[0] = outer
 
         setattr(module, name, wrapped)
@@ -97,7 +104,7 @@ def _phase_peaks(run_module, problem_class) -> dict:
         wrap(run_module, name)
     wrap(problem_class, "uncertainty")
     threading.Thread(target=sample, daemon=True).start()
-    return peaks
+    return peaks, seconds
 
 
 def run_job(args) -> dict:
@@ -109,8 +116,9 @@ def run_job(args) -> dict:
     spec = job_spec(**job)
     if not args.first:
         lumo.fit(spec)  # kernels compiled, memory allocated: as for a batch's second fit
-    peaks = (_phase_peaks(lumo.fitting.run, lumo.fitting.problem.Problem) if args.phases
-             else {})
+    peaks, seconds = (_phase_peaks(lumo.fitting.run, lumo.fitting.problem.Problem)
+                      if args.phases else ({}, {}))
+    start = time.perf_counter()
     result = lumo.fit(spec)
     errors = result.relative_errors() or {}
     return {**job, "seconds": result.seconds, "render_seconds": result.render_seconds,
@@ -118,7 +126,9 @@ def run_job(args) -> dict:
             "status": result.status, "error": max(errors.values(), default=float("nan")),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "values": {name: p["value"] for name, p in result.parameters.items()},
-            "phases_mb": {phase: round(mb) for phase, mb in peaks.items()}}
+            "phases_mb": {phase: round(mb) for phase, mb in peaks.items()},
+            "wall_seconds": time.perf_counter() - start,
+            "phases_seconds": {phase: round(t, 2) for phase, t in seconds.items()}}
 
 
 def main():
@@ -132,7 +142,7 @@ def main():
     parser.add_argument("-o", "--output", type=pathlib.Path, default=None,
                         help="write scaling.json and scaling.png here")
     parser.add_argument("--phases", action="store_true",
-                        help="also the peak resident set of each phase of lumo's fit")
+                        help="also the peak resident set and seconds of each phase of lumo's fit")
     parser.add_argument("--memory-limit", nargs="+", default=["none"],
                         help="lumo's [render] memory_limit, such as 1.5GiB (none: the "
                              "default, half the machine's memory); several run each job "
@@ -184,6 +194,9 @@ def main():
         if row["phases_mb"]:
             print("    peak MB per phase: " + ", ".join(
                 f"{phase} {mb}" for phase, mb in row["phases_mb"].items()), flush=True)
+            print(f"    seconds per phase (lumo.fit's wall time {row['wall_seconds']:.2f}): "
+                  + ", ".join(f"{phase} {t}" for phase, t in row["phases_seconds"].items()),
+                  flush=True)
         if len(limits) > 1:
             print("    values: " + ", ".join(f"{name} {value!r}"
                                             for name, value in row["values"].items()))
