@@ -37,6 +37,7 @@ from lumo.errors import SceneError, SpecError
 from lumo.fitting.sparse import Groups, Linearised
 from lumo.fitting.spec import FitSpec, ParameterSpec
 from lumo.io import read_exr
+from lumo.render.renderer import isolated
 
 # The forward traversals of one pass keep the graph's edges for the next tangent.
 _KEEP = dr.ADFlag.ClearInterior | dr.ADFlag.ClearInput | dr.ADFlag.AllowNoGrad
@@ -190,6 +191,7 @@ class TexelJacobian:
         self.rows = rows.reshape(masks.shape[0], -1, masks.shape[-1])
         self._footprints: dict[tuple[int, int], Footprint] = {}
         self._samples: dict[int, tuple] = {}
+        self._one_by_one: set[int] = set()  # scenes whose tangents take a pass each
 
     def _footprint(self, i: int, m: int) -> Footprint:
         if (i, m) not in self._footprints:
@@ -239,44 +241,98 @@ class TexelJacobian:
 
     def _sample_tangents(self, i, scene, traced, params, x_globals) -> list[np.ndarray]:
         """`dL/dp` per camera sample `(3, samples)` for each map channel, then each
-        global component, from one shading pass of scene `i`'s trace."""
+        global component, from one shading pass of scene `i`'s trace; where shading
+        calls its BSDFs through pointers and Dr.Jit isolates those calls from the edges
+        a traversal after the pass would cross, one pass per tangent, its seed set
+        before the pass."""
         renderer = self.renderer
-        tensors = []
-        for texel_map in self.maps:
-            tensor = mi.TensorXf(dr.detach(params[texel_map.key]))
-            dr.enable_grad(tensor)
-            params[texel_map.key] = tensor
-            tensors.append((tensor, texel_map.shape))
-        params.update()
-        try:
-            with dr.resume_grad():
-                leaves = renderer.values.attach(
-                    [dr.opaque(mi.Float, float(v)) for v in x_globals], i)
-                L = scene.integrator().shade(scene, traced)
-                grads = []
-                for tensor, shape in tensors:
-                    for k in range(shape[2]):
-                        seed = np.zeros(shape, dtype=np.float32)
-                        seed[..., k] = 1.0
-                        dr.set_grad(tensor, mi.TensorXf(seed))
-                        dr.forward_to(L, flags=_KEEP)
-                        grads.append(dr.grad(L))
-                        dr.clear_grad(L)
-                    dr.clear_grad(tensor)
-                for leaf in leaves:
-                    dr.set_grad(leaf, 1.0)
-                    dr.forward_to(L, flags=_KEEP)
-                    grads.append(dr.grad(L))
-                    dr.clear_grad(L)
-                    dr.clear_grad(leaf)
-                dr.eval(grads)
-            out = [np.asarray(g, dtype=np.float64).reshape(3, -1) for g in grads]
-        finally:
-            for (tensor, _), texel_map in zip(tensors, self.maps, strict=True):
-                params[texel_map.key] = dr.detach(tensor)
+        values = [dr.opaque(mi.Float, float(v)) for v in x_globals]
+        seeds = [(m, k) for m, texel_map in enumerate(self.maps)
+                 for k in range(texel_map.shape[2])]
+        def plain():  # the texels and the globals without gradients
+            for texel_map in self.maps:
+                params[texel_map.key] = dr.detach(params[texel_map.key])
             params.update()
-            renderer.values.assign([dr.opaque(mi.Float, float(v)) for v in x_globals], only=i)
-        return out
+            renderer.values.assign(values, only=i)
+
+        try:
+            if i not in self._one_by_one:
+                try:
+                    return self._tangents_in_one_pass(i, scene, traced, params, values, seeds)
+                except RuntimeError as exc:
+                    if not isolated(exc):
+                        raise
+                    self._one_by_one.add(i)
+                    plain()
+            return self._tangents_one_by_one(i, scene, traced, params, values, seeds)
+        finally:
+            plain()
+
+    def _seeded(self, params, m: int, k: int | None):
+        """Map `m`'s texels in `params` as a fresh leaf with gradients, its tangent that
+        of channel `k` (None: no tangent yet)."""
+        texel_map = self.maps[m]
+        tensor = mi.TensorXf(dr.detach(params[texel_map.key]))
+        dr.enable_grad(tensor)
+        if k is not None:
+            seed = np.zeros(texel_map.shape, dtype=np.float32)
+            seed[..., k] = 1.0
+            dr.set_grad(tensor, mi.TensorXf(seed))
+        params[texel_map.key] = tensor
+        return tensor
+
+    def _tangents_in_one_pass(self, i, scene, traced, params, values, seeds):
+        """`_sample_tangents` from one shading pass, forward mode once per tangent over
+        its kept graph."""
+        tensors = [self._seeded(params, m, None) for m in range(len(self.maps))]
+        params.update()
+        with dr.resume_grad():
+            leaves = self.renderer.values.attach(values, i)
+            L = scene.integrator().shade(scene, traced)
+            grads = []
+            for m, k in seeds:
+                seed = np.zeros(self.maps[m].shape, dtype=np.float32)
+                seed[..., k] = 1.0
+                dr.set_grad(tensors[m], mi.TensorXf(seed))
+                dr.forward_to(L, flags=_KEEP)
+                grads.append(dr.grad(L))
+                dr.clear_grad(L)
+                dr.clear_grad(tensors[m])
+            for leaf in leaves:
+                dr.set_grad(leaf, 1.0)
+                dr.forward_to(L, flags=_KEEP)
+                grads.append(dr.grad(L))
+                dr.clear_grad(L)
+                dr.clear_grad(leaf)
+            dr.eval(grads)
+        return [np.asarray(g, dtype=np.float64).reshape(3, -1) for g in grads]
+
+    def _tangents_one_by_one(self, i, scene, traced, params, values, seeds):
+        """`_sample_tangents` from one shading pass per tangent, each seeded before the
+        pass (a map channel's on its texels, a global component's through
+        `SceneValues.assign_tangent`)."""
+        renderer, grads = self.renderer, []
+        for m, k in seeds:
+            renderer.values.assign(values, only=i)
+            with dr.resume_grad():
+                tensor = self._seeded(params, m, k)
+                params.update()
+                # What the update derived from the texels inside the texture takes its
+                # tangent now: the pass's BSDF calls are isolated from the edges to it.
+                dr.enqueue(dr.ADMode.Forward, tensor)
+                dr.traverse(dr.ADMode.Forward, dr.ADFlag.ClearEdges)
+                L = scene.integrator().shade(scene, traced)
+                dr.forward_to(L)
+                grads.append(np.asarray(dr.grad(L), dtype=np.float64).reshape(3, -1))
+            params[self.maps[m].key] = dr.detach(params[self.maps[m].key])
+            params.update()
+        for k in renderer.values.local[i]:
+            renderer.values.assign_tangent(values, i, k)
+            with dr.resume_grad():
+                L = scene.integrator().shade(scene, traced)
+                dr.forward_to(L)
+                grads.append(np.asarray(dr.grad(L), dtype=np.float64).reshape(3, -1))
+        return grads
 
     def _entries(self, i, pixel, scale, weight, grad, fp: Footprint, texel_map: TexelMap,
                  k: int):

@@ -127,6 +127,33 @@ def test_jacobian_matches_central_differences(root, truth_files):
             assert np.abs(mine).max() > 0  # every texel of the plane is seen
 
 
+def test_jacobian_where_shading_calls_bsdfs_through_pointers(root, truth_files, tmp_path):
+    """A second material in view (a diffuse ball) and a second light: shading calls the
+    BSDFs through pointers, and Dr.Jit isolates those calls from a traversal after the
+    pass, so the tangents take a pass each, seeded before it (before, the fit ended in
+    Dr.Jit's error). The same Jacobian as central differences."""
+    text = (root / "scenes" / "phong_textured_plane.xml").read_text()
+    extra = ('<shape type="sphere"><transform name="to_world"><scale value="0.25"/>'
+             '<translate z="0.5"/></transform><bsdf type="diffuse"/></shape>'
+             '<emitter type="point" id="second"><point name="position" x="-1" y="-1" z="2"/>'
+             '<rgb name="intensity" value="$intensity"/></emitter></scene>')
+    path = tmp_path / "two_materials.xml"
+    path.write_text(text.replace("</scene>", extra))
+    spec = _spec(root, truth_files, lights=LIGHTS[:1], resolution=16)
+    problem = load_problem(dataclasses.replace(spec, scene=path))
+    x = problem.x_init.copy()
+    jacobian = TexelJacobian(problem.renderer, problem.maps, problem.masks, problem.sqrt_w)
+    J = problem.linearise(jacobian, x)
+    assert jacobian._one_by_one == {0}
+    t = problem.texel_count
+    for i in list(np.random.default_rng(3).choice(t, 6, replace=False)) + [t]:
+        fd = central_difference(problem, x, i, 1e-2 if i < t else 0.05,
+                                order=2 if i < t else 4)[problem.masks]
+        mine = J.texels[:, i].toarray().ravel() if i < t else J.globals[:, 0]
+        scale = max(np.abs(fd).max(), 1e-3)
+        assert np.abs(mine - fd).max() <= 2e-4 * scale, (i, np.abs(mine - fd).max(), scale)
+
+
 # ----------------------------------------------------------------- normal equations
 @pytest.mark.parametrize("direct", [True, False])
 def test_normal_solve_matches_dense(root, truth_files, direct):
