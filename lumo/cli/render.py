@@ -42,11 +42,26 @@ def run(args) -> int:
         if "." not in key:
             continue
         check_key(params, key, file=args.scene, field="--set")
+        current = params[key]
+        numbers = list(value) if isinstance(value, list | tuple) else [value]
+        if not numbers or not all(isinstance(v, int | float) and not isinstance(v, bool)
+                                  for v in numbers):
+            raise SpecError(f"{key}={value!r}: expected a number, or numbers separated by "
+                            f"commas (the parameter is a {type(current).__name__})",
+                            file=args.scene, field="--set")
         why = outside_domain(params, key, value)
         if why is not None:
             raise SpecError(f"{key}={value}: {why}", file=args.scene, field="--set")
-        current = params[key]
-        params[key] = type(current)(value) if not isinstance(value, list) else type(current)(*value)
+        # A number per entry of a Float (one, for a BSDF's property), one or a number
+        # per component of a Color3f or Point3f.
+        size = dr.size_v(type(current))
+        counts = {dr.width(current)} if size == dr.Dynamic else {1, size}
+        if len(numbers) not in counts:
+            raise SpecError(f"{key}={','.join(f'{v:g}' for v in numbers)}: its "
+                            f"{type(current).__name__} takes "
+                            f"{' or '.join(map(str, sorted(counts)))} number(s), not "
+                            f"{len(numbers)}", file=args.scene, field="--set")
+        params[key] = type(current)(*numbers)
     params.update()
     image = mi.render(scene, spp=args.spp or 0, seed=args.seed)
     dr.eval(image)

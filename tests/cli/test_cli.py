@@ -82,6 +82,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
      "field '--set': mat.kd=[0.5, -0.1, 0.2]: kd must be >= 0"),
     (["render", "{scene}", "-o", "out.png"],
      "field '--output': lumo render writes OpenEXR: name the file .exr, got 'out.png'"),
+    (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=abc"],
+     "field '--set': mat.ks='abc': expected a number, or numbers separated by commas"),
+    (["render", "{scene}", "-o", "x.exr", "--set", "mat.kd=0.1,0.2"],
+     "field '--set': mat.kd=0.1,0.2: its Color3f takes 1 or 3 number(s), not 2"),
+    (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=1,2"],
+     "field '--set': mat.ks=1,2: its Float takes 1 number(s), not 2"),
 ])
 def test_numbers_and_formats_the_cli_cannot_use_are_refused(tmp_path, root, args, message):
     args = [a.format(scene=root / "scenes" / "phong_sphere.xml") for a in args]
