@@ -265,14 +265,19 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
     bsdfs = scene_bsdfs(scene)
     shares, resolution = _coverage(scene, bsdfs)
     materials = []
+    found = [fitted_property(scene, params, key) for key in fitted_keys]
     for bsdf, share in zip(bsdfs, shares, strict=True):
         shape = next(s for s in scene.shapes() if s.bsdf() is bsdf)
         name = bsdf.id() or shape.id()
         plugin = type(bsdf).__name__ if hasattr(bsdf, "LOBES") else bsdf.class_name()
-        prefix = f"{name}."
+        # Its keys' prefix: its id, or, inline in its shape (with an id or not), the
+        # shape's (`ball.bsdf.`).
+        prefix = next((p for p in (f"{bsdf.id()}.", f"{shape.id()}.bsdf.")
+                       if p != "." and any(k.startswith(p) for k in params.keys())),
+                      f"{name}.")
         # The properties fitted, a texture's value (`reflectance.value`) by its property.
-        fitted = tuple(k[len(prefix):].removesuffix(".value").removesuffix(".data")
-                       for k in fitted_keys if k.startswith(prefix))
+        fitted = tuple(f[1].removesuffix(".value").removesuffix(".data")
+                       for f in found if f is not None and f[0] is bsdf)
         used, unused = [], []
         for lobe in lobes(bsdf):
             weights = lobe.weights

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import mitsuba as mi
 import pytest
 
 import lumo
@@ -130,3 +131,27 @@ def test_mitsubas_builtin_bsdfs_have_their_lobes_and_texture_keys_trace_once(tmp
     assert materials["mat"].fitted == ("diffuse_reflectance",)
     assert materials["metal"].lobes == ("specular",) and materials["metal"].fitted == ("alpha",)
     assert analysis.trace_once is None  # a texture's value is its BSDF's parameter
+
+
+@pytest.mark.parametrize("bsdf_id", ["", ' id="plastic"'])
+def test_a_bsdf_inline_in_its_shape_is_named_and_its_fitted_keys_found(tmp_path, bsdf_id):
+    """Mitsuba names the keys of a BSDF inline in its shape after the shape
+    (`ball.bsdf.alpha`), with an id of its own or not: the material is the BSDF's id or
+    the shape's, and lists what is fitted, its lobes read from the same keys."""
+    scene = tmp_path / "inline.xml"
+    scene.write_text(
+        '<scene version="3.0.0"><integrator type="lumo_whitted"/>'
+        '<sensor type="orthographic"><film type="hdrfilm"><integer name="width" value="16"/>'
+        '<integer name="height" value="16"/></film></sensor>'
+        f'<shape type="sphere" id="ball"><bsdf type="roughplastic"{bsdf_id}>'
+        '<rgb name="diffuse_reflectance" value="0.2"/></bsdf></shape>'
+        '<emitter type="point"><point name="position" x="0" y="0" z="5"/></emitter></scene>')
+    keys = ["ball.bsdf.diffuse_reflectance.value", "ball.bsdf.alpha"]
+    loaded = lumo.load_scene(scene)
+    assert all(key in mi.traverse(loaded) for key in keys)
+    analysis = analyse(loaded, keys)
+    (material,) = analysis.materials
+    assert material.id == ("plastic" if bsdf_id else "ball")
+    assert material.fitted == ("diffuse_reflectance", "alpha")
+    assert material.lobes == ("diffuse", "specular")
+    assert analysis.trace_once is None
