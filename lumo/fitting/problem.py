@@ -124,11 +124,14 @@ class Problem:
             if t.mask is not None:
                 if t.mask.suffix.lower() == ".png":
                     mask = read_mask(t.mask)
-                else:
-                    mask = read_exr(t.mask, field=f"targets[{i}].mask")[..., 0] > 0
+                else:  # as a PNG's: the pixels where any channel is above 0
+                    mask = np.any(read_exr(t.mask, field=f"targets[{i}].mask") > 0, axis=-1)
                 if mask.shape != shape[:2]:
                     raise SpecError(f"mask is {mask.shape[1]}x{mask.shape[0]}, the sensor "
                                     f"{shape[1]}x{shape[0]}", file=t.mask,
+                                    field=f"targets[{i}].mask")
+                if not mask.any():
+                    raise SpecError("mask keeps no pixel (none is above 0)", file=t.mask,
                                     field=f"targets[{i}].mask")
                 masks.append(np.broadcast_to(mask[..., None], shape))
             else:

@@ -1,6 +1,7 @@
 """Bad input gets a typed error naming the file, the field and the value; the readers
 of user files (TOML fit files, EXR images) raise nothing else, whatever the bytes."""
 
+import dataclasses
 import pathlib
 
 import numpy as np
@@ -9,6 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import lumo
+from lumo.fitting.problem import Problem
 from lumo.fitting.spec import load_spec
 from lumo.io import read_exr, write_exr
 
@@ -93,6 +95,26 @@ def test_a_target_that_does_not_match_the_sensor(tmp_path, root):
                         scene_set={"resolution": 16})
     with pytest.raises(lumo.ImageError, match=r"t\.exr, field 'targets\[0\]\.image'.*12x10"):
         lumo.fit(spec)
+
+
+def test_a_mask_keeps_the_pixels_where_any_channel_is_above_0(tmp_path, root):
+    """An EXR mask reads as a PNG one does (any channel above 0); one that keeps no
+    pixel is bad input, named."""
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    spec = spec.replace(scene_set={"resolution": 16})
+    green = np.zeros((16, 16, 3), dtype=np.float32)
+    green[:, :8, 1] = 1.0  # the left half, in the green channel alone
+    write_exr(tmp_path / "green.exr", green)
+    masked = spec.replace(targets=tuple(dataclasses.replace(t, mask=tmp_path / "green.exr")
+                                        for t in spec.targets))
+    problem = Problem(masked)
+    assert problem.masks[:, :, :8].any() and not problem.masks[:, :, 8:].any()
+    write_exr(tmp_path / "none.exr", np.zeros((16, 16, 3), dtype=np.float32))
+    empty = spec.replace(targets=tuple(dataclasses.replace(t, mask=tmp_path / "none.exr")
+                                       for t in spec.targets))
+    with pytest.raises(lumo.SpecError, match=r"none\.exr, field 'targets\[0\]\.mask': mask "
+                                             r"keeps no pixel"):
+        lumo.fit(empty)
 
 
 def test_fit_overrides_are_checked_as_a_fit_files_values_are(root):
