@@ -24,6 +24,7 @@ def add_parser(commands) -> None:
 
 def run(args) -> int:
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
@@ -38,9 +39,11 @@ def run(args) -> int:
     spec = load_spec(path)
     if args.output:  # refused before the fit, not after it
         check_output(args.output, spec.inputs)
-    console = Console(stderr=False)
+    # No markup in what it prints: reasons and labels hold brackets ("[render] spp",
+    # "kd[r]"), which rich would take for tags and drop.
+    console = Console(stderr=False, markup=False)
     method = args.method or spec.solver.method
-    console.print(f"[bold]lumo fit[/bold] {path} ({method})")
+    console.print(f"[bold]lumo fit[/bold] {escape(str(path))} ({method})", markup=True)
     max_steps = args.max_steps or spec.solver.max_steps
     columns = (TextColumn("{task.description}"), BarColumn(),
                TextColumn("step {task.completed}/{task.total}"),

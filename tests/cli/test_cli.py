@@ -42,6 +42,21 @@ def test_a_fit_stopped_short_shows_no_standard_errors_as_meaningful(tmp_path):
     assert uncertainty["meaningful"] is False and "not at a minimum" in uncertainty["caveat"]
 
 
+def test_labels_and_reasons_print_their_brackets(tmp_path, root):
+    """What `lumo fit` prints is not read as rich's markup: a colour's channel keeps
+    its `[r]` (a light with no red leaves kd's red unidentifiable)."""
+    (tmp_path / "unlit.toml").write_text(
+        f'[scene]\nfile = "{root / "scenes" / "phong_sphere.xml"}"\n'
+        '[scene.set]\nresolution = 16\nintensity = "0, 25, 25"\n'
+        "[[targets]]\nsynthetic = true\n"
+        '[parameters.kd]\nkey = "mat.kd"\ninit = [0.3, 0.3, 0.3]\nbounds = [0.0, 1.0]\n'
+        "truth = [0.2, 0.3, 0.6]\n")
+    proc = run(["fit", "--quiet", "unlit.toml"], cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "unidentifiable: kd[r] unidentifiable: the targets do not depend on it" in proc.stdout
+    assert "the targets carry no information about: kd[r]" in proc.stdout
+
+
 def test_render_writes_an_exr_and_applies_sets(tmp_path, phong_scene_path):
     out = tmp_path / "a.exr"
     proc = run(["render", str(phong_scene_path), "-o", str(out), "--set", "resolution=20",
