@@ -39,8 +39,11 @@ def splat(film, L, valid, aovs, weight, pos, wavelengths, spp):
 def let_go(film) -> None:
     """Clear `film`'s storage to zeros, a literal that holds no memory (what it developed
     keeps the values it read). A scene per target would otherwise hold its last splat's
-    channels: 36 MB a target at 1024x1024 with three tangents, measured."""
-    film.clear()
+    channels: 36 MB a target at 1024x1024 with three tangents, measured. Not while a
+    frozen function records (`dr.freeze`): the film is part of its input, and keeps
+    the state it recorded; the caller lets go after the call."""
+    if not dr.flag(dr.JitFlag.FreezingScope):
+        film.clear()
 
 
 def tangents(L, leaves):

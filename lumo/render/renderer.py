@@ -579,8 +579,10 @@ class Renderer:
                 # called through a pointer): a pass per component instead.
                 self._one_by_one.add(i)
                 developed = self._tangents_one_by_one(i, x, seed, traced)
-        # The scene keeps plain values (a frozen pass left those of its recording).
+        # The scene keeps plain values (a frozen pass left those of its recording), and
+        # its film no image (a frozen pass keeps it, `let_go`).
         self.values.assign(values, only=i)
+        let_go(scene.sensors()[0].film())
         image, own = split_channels(developed, len(self.values.local[i]))
         del developed
         jacobian = np.zeros(image.shape + (self.size,), np.float32)
