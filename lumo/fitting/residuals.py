@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from lumo.render.renderer import isolated
+from lumo.render.arrays import isolated
 
 # The fewest pixels a coarse fit's subset keeps (`coarse_stride`): a few parameters'
 # worth of equations many times over, and far below the pixels of a large target.

@@ -37,7 +37,7 @@ from lumo.errors import SceneError, SpecError
 from lumo.fitting.sparse import Groups, Linearised
 from lumo.fitting.spec import FitSpec, ParameterSpec
 from lumo.io import read_exr
-from lumo.render.renderer import isolated
+from lumo.render.arrays import isolated
 
 # The forward traversals of one pass keep the graph's edges for the next tangent.
 _KEEP = dr.ADFlag.ClearInterior | dr.ADFlag.ClearInput | dr.ADFlag.AllowNoGrad
@@ -270,16 +270,19 @@ class TexelJacobian:
 
     def _seeded(self, params, m: int, k: int | None):
         """Map `m`'s texels in `params` as a fresh leaf with gradients, its tangent that
-        of channel `k` (None: no tangent yet)."""
-        texel_map = self.maps[m]
-        tensor = mi.TensorXf(dr.detach(params[texel_map.key]))
+        of channel `k` (`_channel`; None: no tangent yet)."""
+        tensor = mi.TensorXf(dr.detach(params[self.maps[m].key]))
         dr.enable_grad(tensor)
         if k is not None:
-            seed = np.zeros(texel_map.shape, dtype=np.float32)
-            seed[..., k] = 1.0
-            dr.set_grad(tensor, mi.TensorXf(seed))
-        params[texel_map.key] = tensor
+            dr.set_grad(tensor, self._channel(m, k))
+        params[self.maps[m].key] = tensor
         return tensor
+
+    def _channel(self, m: int, k: int) -> mi.TensorXf:
+        """The tangent of map `m`'s channel `k`: 1 at every texel's channel `k`."""
+        seed = np.zeros(self.maps[m].shape, dtype=np.float32)
+        seed[..., k] = 1.0
+        return mi.TensorXf(seed)
 
     def _tangents_in_one_pass(self, i, scene, traced, params, values, seeds):
         """`_sample_tangents` from one shading pass, forward mode once per tangent over
@@ -291,9 +294,7 @@ class TexelJacobian:
             L = scene.integrator().shade(scene, traced)
             grads = []
             for m, k in seeds:
-                seed = np.zeros(self.maps[m].shape, dtype=np.float32)
-                seed[..., k] = 1.0
-                dr.set_grad(tensors[m], mi.TensorXf(seed))
+                dr.set_grad(tensors[m], self._channel(m, k))
                 dr.forward_to(L, flags=_KEEP)
                 grads.append(dr.grad(L))
                 dr.clear_grad(L)

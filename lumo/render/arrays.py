@@ -45,11 +45,22 @@ def frozen_call(function, *args, keep=()):
         del keep
 
 
-def unrecordable(exc: BaseException) -> bool:
-    """Whether `exc` (or what caused it) is a frozen function's refusal to record a
-    read of an evaluated variable on the host."""
+def _says(exc: BaseException | None, text: str) -> bool:
+    """Whether `exc`, or an exception that caused it, says `text`."""
     while exc is not None:
-        if "while recording a frozen function is not supported" in str(exc):
+        if text in str(exc):
             return True
         exc = exc.__cause__ or exc.__context__
     return False
+
+
+def unrecordable(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) is a frozen function's refusal to record a
+    read of an evaluated variable on the host."""
+    return _says(exc, "while recording a frozen function is not supported")
+
+
+def isolated(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it: a frozen function's recording) is Dr.Jit's
+    refusal to propagate derivatives into an isolated scope (`dr.isolate_grad`)."""
+    return _says(exc, "isolate_grad")

@@ -52,7 +52,7 @@ from lumo.render.analysis import (
     scaled_light,
     trace_once,
 )
-from lumo.render.arrays import frozen_call, new_scope, unrecordable
+from lumo.render.arrays import frozen_call, isolated, new_scope, unrecordable
 from lumo.render.film import (
     develop,
     develop_tangents,
@@ -450,9 +450,8 @@ class Renderer:
         elif spp is None and self.sampler is not None:
             image = render_drawn_by(scene, seed, self.spp, self.sampler)
         else:
-            image = np.asarray(mi.render(scene, spp=self.spp if spp is None else spp,
-                                         seed=seed), dtype=np.float32)
-            let_go(scene.sensors()[0].film())
+            image = mi.render(scene, spp=self.spp if spp is None else spp, seed=seed)
+            let_go(scene.sensors()[0].film())  # the image keeps what it read
         return np.asarray(image, dtype=np.float32)
 
     def render(self, x) -> np.ndarray:
@@ -649,7 +648,6 @@ class Renderer:
                 scene, params=self.params[i], seed=seed, spp=self.spp)))
         self.values.assign(values, only=i)
         self.renders += len(self.values.local[i])
-        let_go(scene.sensors()[0].film())
         return np.concatenate(channels, axis=-1)
 
     def _frozen_pass(self, i: int, capacities):
@@ -697,16 +695,6 @@ def _shade_forward(scene: mi.Scene, traced, leaves, capacities=None):
 def _room(widths) -> tuple[int, ...]:
     """Capacities for a tree's levels of `widths` rays (`Renderer.capacities`)."""
     return tuple(int(w) + int(w) // 4 + 64 for w in widths)
-
-
-def isolated(exc: BaseException) -> bool:
-    """Whether `exc` (or what caused it: a frozen function's recording) is Dr.Jit's
-    refusal to propagate derivatives into an isolated scope (`dr.isolate_grad`)."""
-    while exc is not None:
-        if "isolate_grad" in str(exc):
-            return True
-        exc = exc.__cause__ or exc.__context__
-    return False
 
 
 def _differentiable(scene: mi.Scene, *, any_integrator: bool = False, file=None):

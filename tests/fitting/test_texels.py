@@ -108,23 +108,28 @@ def _jacobian(problem, x):
     return problem.linearise(jacobian, x)
 
 
-def test_jacobian_matches_central_differences(root, truth_files):
-    problem = load_problem(_spec(root, truth_files, lights=LIGHTS[:1], resolution=16))
-    x = problem.x_init.copy()
-    J = _jacobian(problem, x)
+def _check_against_differences(problem, x, J, texels: int, seed: int) -> list[np.ndarray]:
+    """`texels` random texel columns of `J` and its column in n against central
+    differences, within 2e-4 of each column's scale; the texel columns checked."""
     t = problem.texel_count
-    masks = problem.masks
-    rng = np.random.default_rng(2)
-    columns = list(rng.choice(t, 8, replace=False)) + [t]
-    for i in columns:
+    checked = []
+    for i in list(np.random.default_rng(seed).choice(t, texels, replace=False)) + [t]:
         # Linear in every texel (a step of 1e-2 is exact up to rounding); n by 4th order.
         fd = central_difference(problem, x, i, 1e-2 if i < t else 0.05,
-                                order=2 if i < t else 4)[masks]
+                                order=2 if i < t else 4)[problem.masks]
         mine = J.texels[:, i].toarray().ravel() if i < t else J.globals[:, 0]
         scale = max(np.abs(fd).max(), 1e-3)
         assert np.abs(mine - fd).max() <= 2e-4 * scale, (i, np.abs(mine - fd).max(), scale)
         if i < t:
-            assert np.abs(mine).max() > 0  # every texel of the plane is seen
+            checked.append(mine)
+    return checked
+
+
+def test_jacobian_matches_central_differences(root, truth_files):
+    problem = load_problem(_spec(root, truth_files, lights=LIGHTS[:1], resolution=16))
+    x = problem.x_init.copy()
+    for column in _check_against_differences(problem, x, _jacobian(problem, x), 8, seed=2):
+        assert np.abs(column).max() > 0  # every texel of the plane is seen
 
 
 def test_jacobian_where_shading_calls_bsdfs_through_pointers(root, truth_files, tmp_path):
@@ -145,13 +150,7 @@ def test_jacobian_where_shading_calls_bsdfs_through_pointers(root, truth_files, 
     jacobian = TexelJacobian(problem.renderer, problem.maps, problem.masks, problem.sqrt_w)
     J = problem.linearise(jacobian, x)
     assert jacobian._one_by_one == {0}
-    t = problem.texel_count
-    for i in list(np.random.default_rng(3).choice(t, 6, replace=False)) + [t]:
-        fd = central_difference(problem, x, i, 1e-2 if i < t else 0.05,
-                                order=2 if i < t else 4)[problem.masks]
-        mine = J.texels[:, i].toarray().ravel() if i < t else J.globals[:, 0]
-        scale = max(np.abs(fd).max(), 1e-3)
-        assert np.abs(mine - fd).max() <= 2e-4 * scale, (i, np.abs(mine - fd).max(), scale)
+    _check_against_differences(problem, x, J, 6, seed=3)
 
 
 # ----------------------------------------------------------------- normal equations
