@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 import lumo
-from lumo.fitting.problem import load_problem
+from lumo.fitting.run import load_problem
 from lumo.fitting.suite import load_cases
 from lumo.io import write_exr
 from lumo.studies.real.evaluate import heldout_spec

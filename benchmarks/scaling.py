@@ -59,12 +59,12 @@ def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps
 
 
 # The phases of a fit whose peak memory and seconds `--phases` reports, by the function
-# they run in (`lumo.fitting.run`'s, and `Problem.uncertainty`).
+# they run in (`lumo.fitting.run`'s, `lumo.fitting.diagnosis`'s and `Problem.uncertainty`).
 PHASES = {"load_problem": "load the problem (targets, traces)", "_optimistix": "solve",
           "uncertainty": "standard errors", "diagnose": "diagnosis"}
 
 
-def _phase_peaks(run_module, problem_class) -> tuple[dict, dict]:
+def _phase_peaks(run_module, diagnosis_module, problem_class) -> tuple[dict, dict]:
     """Wrap the phases' functions so that a thread sampling the resident set every 10 ms
     charges each sample to the phase running: `({phase: peak MB}, {phase: seconds})`,
     filled as it runs (a phase's seconds exclude those of a phase it calls)."""
@@ -100,8 +100,9 @@ def _phase_peaks(run_module, problem_class) -> tuple[dict, dict]:
 
         setattr(module, name, wrapped)
 
-    for name in ("load_problem", "_optimistix", "diagnose"):
+    for name in ("load_problem", "_optimistix"):
         wrap(run_module, name)
+    wrap(diagnosis_module, "diagnose")
     wrap(problem_class, "uncertainty")
     threading.Thread(target=sample, daemon=True).start()
     return peaks, seconds
@@ -109,6 +110,7 @@ def _phase_peaks(run_module, problem_class) -> tuple[dict, dict]:
 
 def run_job(args) -> dict:
     import lumo
+    import lumo.fitting.diagnosis
     import lumo.fitting.problem
     import lumo.fitting.run
 
@@ -116,7 +118,8 @@ def run_job(args) -> dict:
     spec = job_spec(**job)
     if not args.first:
         lumo.fit(spec)  # kernels compiled, memory allocated: as for a batch's second fit
-    peaks, seconds = (_phase_peaks(lumo.fitting.run, lumo.fitting.problem.Problem)
+    peaks, seconds = (_phase_peaks(lumo.fitting.run, lumo.fitting.diagnosis,
+                                         lumo.fitting.problem.Problem)
                       if args.phases else ({}, {}))
     start = time.perf_counter()
     result = lumo.fit(spec)

@@ -124,12 +124,12 @@ def sums_step(renderer, x, repeats):
     targets = renderer.render(x * 1.05).astype(np.float64)
     sums = renderer.residual_sums(targets, np.ones_like(targets))
     t = time.perf_counter()
-    sums(x)
+    sums.sums(x)
     first = time.perf_counter() - t
     times = []
     for k in range(repeats + 1):
         t = time.perf_counter()
-        sums(x * (1 + 0.01 * (k + 1)))
+        sums.sums(x * (1 + 0.01 * (k + 1)))
         times.append(time.perf_counter() - t)
     return first, statistics.median(times[1:])
 
@@ -204,7 +204,7 @@ class Clock:
         self._timed(Residuals, "reduced", "callbacks", always=True)
         self._timed(Renderer, "coverage", "renderer", always=True)
         self._timed(Renderer, "render_with_jacobian", "renderer", always=False)
-        self._timed(ResidualSums, "__call__", "renderer", always=False)
+        self._timed(ResidualSums, "sums", "renderer", always=False)
 
     def reset(self):
         self.callbacks = self.renderer = 0.0
@@ -306,11 +306,12 @@ def part3(args):
             r0 = (scale * (image - targets)).reshape(-1)
             gram, g0 = J.T @ J, J.T @ r0
 
-            def sums(x):
-                d = np.asarray(x) - x0
-                return float(r0 @ r0 + 2 * g0 @ d + d @ gram @ d), g0 + gram @ d, gram
+            class Quadratic:
+                def sums(self, x):
+                    d = np.asarray(x) - x0
+                    return float(r0 @ r0 + 2 * g0 @ d + d @ gram @ d), g0 + gram @ d, gram
 
-            return sums
+            return Quadratic()
 
     codes, lo, hi = problem.packing.arrays()
     u0 = problem.packing.to_unconstrained(x0)
@@ -363,7 +364,7 @@ def part4(args):
     labels = ("Residuals (setup)", "the sums' first call (recording)", "the sums' other calls",
               "solve_optimistix")
     originals = [timed(Residuals, "__init__", labels[0]),
-                 timed(ResidualSums, "__call__", labels[2], first=labels[1]),
+                 timed(ResidualSums, "sums", labels[2], first=labels[1]),
                  timed(run, "solve_optimistix", labels[3])]
     print(f"\n## Where a fit's seconds go, medians of {args.repeats}, resolution "
           f"{args.resolution}, spp {args.spp} (ms)\n")
@@ -403,7 +404,7 @@ def part4(args):
             print(f"| {name} | {result.steps} | " + " | ".join(f"{v:.1f}" for v in medians)
                   + " |")
     finally:
-        Residuals.__init__, ResidualSums.__call__, run.solve_optimistix = originals
+        Residuals.__init__, ResidualSums.sums, run.solve_optimistix = originals
 
 
 def part5(args):

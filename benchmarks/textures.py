@@ -101,7 +101,7 @@ def _reached(history) -> tuple[float | None, int | None, dict]:
 
 def run_job(args) -> dict:
     import lumo
-    from lumo.fitting.problem import load_problem
+    from lumo.fitting.run import load_problem
 
     with tempfile.TemporaryDirectory() as tmp:
         directory = pathlib.Path(tmp)

@@ -15,6 +15,8 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.fitting.problem import Problem
+from lumo.fitting.result import Analysis, Solution
+from lumo.fitting.uncertainty import not_at_minimum
 from lumo.plugins import protocol
 from lumo.render.analysis import fitted_bsdf, sample_reach
 
@@ -467,3 +469,24 @@ def _at_bounds(problem: Problem, x, status: str) -> str | None:
     advice = "" if status == "successful" else (
         ", where the fit cannot move it: start nearer, or widen the bounds")
     return " and ".join(out) + advice
+
+
+def analyse(problem: Problem, x, solution: Solution) -> Analysis:
+    """A fit of scalar parameters at its solution `x`: its standard errors, and the
+    status the diagnosis gives (`diagnose`), whose unidentifiable parameters get no
+    standard error. Standard errors where the fit did not end at a minimum carry a
+    caveat. A failure here keeps the solve's result, and its reason names it."""
+    try:
+        uncertainty = problem.uncertainty(x)
+        status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
+        uncertainty = disclaim(uncertainty, unidentifiable)
+        ended = solution.status if solution.status != "successful" else \
+            "stalled" if status == "stalled" else None
+        if ended is not None:
+            uncertainty = dataclasses.replace(uncertainty, caveat=not_at_minimum(ended))
+    except Exception as exc:  # the steps ran: their result is kept, and the failure named
+        said = str(exc).strip().splitlines()
+        return Analysis(solution.status, (
+            f"the fit ran ({solution.status}), but its standard errors and diagnosis "
+            f"failed: {type(exc).__name__}" + (f": {said[0]}" if said else "")))
+    return Analysis(status, reason, uncertainty)

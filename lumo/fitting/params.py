@@ -94,6 +94,20 @@ def coded_to_physical(u, codes, lo, hi, xp):
     return x
 
 
+def to_unconstrained(x: np.ndarray, transform: str, lo: float, hi: float) -> np.ndarray:
+    """`u` from physical values `x` (NumPy, float64, elementwise) of one transform and
+    bounds: the inverse of `TRANSFORMS[transform].to_physical`. Values on a bound are
+    nudged inside by a relative 1e-9 so that `u` stays finite; `fold`'s `u` is `x`
+    clipped to the bounds."""
+    if transform == "identity":
+        return np.array(x, dtype=np.float64)
+    if transform == "fold":
+        return np.clip(x, lo, hi)
+    v, a, b = (np.log(x), np.log(lo), np.log(hi)) if transform == "log" else (x, lo, hi)
+    s = np.clip((v - a) / (b - a), 1e-9, 1 - 1e-9)
+    return np.log(s / (1 - s))
+
+
 @dataclasses.dataclass(frozen=True)
 class Packing:
     """The order, sizes and transforms of the fitted parameters.
@@ -138,25 +152,10 @@ class Packing:
         return np.array(codes), np.array(lo, dtype=np.float64), np.array(hi, dtype=np.float64)
 
     def to_unconstrained(self, x) -> np.ndarray:
-        """`u` from physical values `x` (NumPy, float64); values on a bound are nudged
-        inside by a relative 1e-9 so that `u` stays finite (`fold`: `u = x`, clipped to
-        the bounds)."""
-        u = []
-        for i, p in enumerate(self._entries()):
-            lo, hi = p.bounds
-            value = float(x[i])
-            if p.transform == "identity":
-                u.append(value)
-                continue
-            if p.transform == "fold":
-                u.append(min(max(value, lo), hi))
-                continue
-            if p.transform == "log":
-                value, lo, hi = math.log(value), math.log(lo), math.log(hi)
-            t = (value - lo) / (hi - lo)
-            t = min(max(t, 1e-9), 1 - 1e-9)
-            u.append(math.log(t / (1 - t)))
-        return np.array(u)
+        """`u` from physical values `x` (NumPy, float64), per component
+        (`to_unconstrained`)."""
+        return np.array([float(to_unconstrained(np.float64(x[i]), p.transform, *p.bounds))
+                         for i, p in enumerate(self._entries())])
 
     def flatten(self, values) -> np.ndarray:
         """One vector from per-parameter values (floats or RGB tuples)."""

@@ -31,7 +31,17 @@ FLOAT32_STEPS = 4
 
 
 class Problem:
-    """The scenes, the renderer, the targets and the packing of one fit."""
+    """The scenes, the renderer, the targets and the packing of one fit of scalar
+    parameters: its vector `x` is the packing's, and it linearises into the sums of a
+    few parameters (`lumo.fitting.residuals.Residuals`).
+
+    A problem kind that fits more (`lumo.fitting.texture_fit.TexelProblem`) puts its
+    own entries before the packing's, `texel_count` of them, and says how it
+    linearises (`structure`, which chooses the solve: `lumo.fitting.run.KINDS`)."""
+
+    # How the residuals linearise: `dense`, the sums of a few parameters.
+    structure = "dense"
+    texel_count = 0  # the entries of `x` before the packing's
 
     def __init__(self, spec: FitSpec, scenes=None):
         self.spec = spec
@@ -84,9 +94,56 @@ class Problem:
     def _prepare(self) -> None:
         """What a subclass readies before the targets are rendered."""
 
+    def ready(self, method: str) -> None:
+        """What the solve by `method` needs before its clock starts."""
+
     def render(self, x) -> np.ndarray:
         """The images at the fit's vector `x`."""
         return self.renderer.render(x)
+
+    # ------------------------------------------------- the vector and its coordinates
+    def values(self, x) -> dict[str, float | list[float]]:
+        """The packing's parameters' values in `x`, by name."""
+        return self.packing.unflatten(x[self.texel_count:])
+
+    def physical(self, u) -> np.ndarray:
+        """The fit's vector `x` of the unconstrained `u` (NumPy, float64)."""
+        return np.array([float(v) for v in
+                         self.packing.to_physical(list(u[self.texel_count:]), np)])
+
+    def unconstrained(self, x) -> np.ndarray:
+        """`u` of the fit's vector `x`: the inverse of `physical`."""
+        return self.packing.to_unconstrained(x)
+
+    def adam_pass(self, targets: list, weights: list, integrator):
+        """`u -> loss` for `lumo.fitting.solvers.solve_adam`: the scenes rendered by
+        `mi.render` (with `integrator`, else each scene's own) at the physical values
+        of `u` (a `mi.Float` with its gradient enabled), the loss `0.5 sum w (image -
+        target)^2` and its reverse pass. `targets` and `weights`: per target, a
+        `mi.TensorXf` of the image's shape."""
+        import drjit as dr
+        import mitsuba as mi
+
+        renderer, packing = self.renderer, self.packing
+
+        def loss_and_backward(u):
+            components = [dr.gather(mi.Float, u, i) for i in range(renderer.size)]
+            renderer.assign(packing.to_physical(components, dr))
+            loss = mi.Float(0.0)
+            seed = renderer.next_seed()
+            for scene, params, target, weight in zip(renderer.scenes, renderer.params,
+                                                     targets, weights, strict=True):
+                image = mi.render(scene, params, spp=renderer.spp, seed=seed,
+                                  integrator=integrator)
+                loss += 0.5 * dr.sum(weight * dr.square(image - target), axis=None)
+            dr.backward(loss)
+            renderer.renders += 2 * len(renderer.scenes)  # a primal and a reverse pass each
+            return float(np.asarray(loss).reshape(-1)[0])
+
+        return loss_and_backward
+
+    def after_adam(self) -> None:
+        """The scenes' values plain again, off Adam's graph, where a kind needs it."""
 
     def assign(self, x) -> None:
         """Write the fit's vector `x` into every scene."""
@@ -342,7 +399,10 @@ class Problem:
         return own_noise(result, Rows(rows.count, difference,
                                       {"pixels": rows.clusters["pixels"]}), scales)
 
-    def parameters_json(self, x, uncertainty=None) -> dict:
+    def parameters_json(self, x, analysis=None) -> dict:
+        """`result.json`'s parameters at `x`: per name its value, init, truth, standard
+        error (from `analysis`, where it has them) and key."""
+        uncertainty = None if analysis is None else analysis.uncertainty
         values = self.packing.unflatten(x)
         inits = self.packing.unflatten(self.x_init)
         out = {}
@@ -362,7 +422,6 @@ class Problem:
             if self.axes[len(out) - 1] == "xyz":
                 out[p.name]["axes"] = "xyz"
         return out
-
 
 
 def check_scalars(spec: FitSpec, parameters) -> tuple:
@@ -388,22 +447,6 @@ def check_scalars(spec: FitSpec, parameters) -> tuple:
 def load_scenes(spec: FitSpec) -> list:
     """One scene per target, its `set` values applied."""
     return [load_scene(spec.scene, {**spec.scene_set, **t.set}) for t in spec.targets]
-
-
-def load_problem(spec: FitSpec) -> Problem:
-    """The fit's problem: a `TexelProblem` where a parameter is a bitmap's texels
-    (`lumo.fitting.texels`), else a `Problem`."""
-    import mitsuba as mi
-
-    from lumo.fitting.texels import texel_shape
-
-    scenes = load_scenes(spec)
-    params = mi.traverse(scenes[0])
-    if any(texel_shape(params, p.key) is not None for p in spec.parameters):
-        from lumo.fitting.texture_fit import TexelProblem
-
-        return TexelProblem(spec, scenes)
-    return Problem(spec, scenes)
 
 
 def _other_seed(seed: int) -> int:

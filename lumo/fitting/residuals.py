@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from lumo.render.arrays import isolated
+from lumo.render.evaluator import Evaluator, Sums
 
 # The fewest pixels a coarse fit's subset keeps (`coarse_stride`): a few parameters'
 # worth of equations many times over, and far below the pixels of a large target.
@@ -67,7 +68,8 @@ class Residuals:
     of one bright pixel alone can exceed `atol`.
 
     Arguments:
-        renderer: gives `render_with_jacobian(x)`.
+        renderer: gives `residual_sums` (its `Evaluator` in Dr.Jit) where it can, and
+            `render_with_jacobian(x)` (the host's sums, `HostSums`).
         targets: `(targets, height, width, channels)`; weights: `sqrt(w)` per target;
         mask: the residual's pixels, the targets' shape.
         hook: `hook(x, loss)` after each evaluation (the fit's history).
@@ -80,38 +82,16 @@ class Residuals:
         targets = np.asarray(targets)  # as given (no copy): float64 where it is used
         scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
                                 targets.shape)
-        # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then
-        # neither the images nor the Jacobian reach the host. Else the masked pixels'
-        # weights and targets, for the host's sums.
-        sums = getattr(renderer, "residual_sums", None)
-        self.sums = None if sums is None else sums(targets, MaskedScale(weights, mask))
         self._data = (targets, scale, mask)
-        if self.sums is None:
-            self._for_host()
+        # The sums in Dr.Jit where the renderer can (`lumo.render.sums.ResidualSums`): then
+        # neither the images nor the Jacobian reach the host. Else the host's.
+        sums = getattr(renderer, "residual_sums", None)
+        source = None if sums is None else sums(targets, MaskedScale(weights, mask))
+        self.source: Evaluator = HostSums(renderer, *self._data) if source is None else source
+        # Whether the sums of a subset of the pixels cost less than all of them.
+        self.selective = bool(getattr(source, "selective", False))
 
-    def _for_host(self) -> None:
-        """The masked pixels' weights and targets, for the host's sums."""
-        targets, scale, mask = self._data
-        self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
-        self.scale = scale.reshape(-1)[self.index]
-        self.targets = self.scale * targets.reshape(-1)[self.index].astype(np.float64)
-
-    def _host_sums(self, x) -> tuple[float, np.ndarray, np.ndarray]:
-        """`(|r|^2, J^T r, J^T J)` at `x`, from the images and Jacobian."""
-        images, jac = self.renderer.render_with_jacobian(x)
-        p = jac.shape[-1]
-        r = self.scale * images.reshape(-1).take(self.index) - self.targets
-        # One row per parameter: the sums below run along rows.
-        J = jac.reshape(-1, p).take(self.index, axis=0).T.astype(np.float64, order="C")
-        J *= self.scale
-        # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
-        # and a fit must land on the same bits wherever it runs; and in the solver's
-        # callback thread its worker spins after each call (see
-        # `lumo.fitting.run._one_blas_thread`).
-        return (float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
-                np.einsum("ji,ki->jk", J, J))
-
-    def normal(self, x, keep: bool = False) -> tuple[float, np.ndarray, np.ndarray]:
+    def sums(self, x, keep: bool = False) -> Sums:
         """`(|r|^2, g, J^T J)` at `x`, and the hook told. `keep`: the next call, if at
         the same `x`, returns these again without evaluating or telling the hook (the
         solver's first evaluation where it goes on from a point already evaluated)."""
@@ -119,21 +99,17 @@ class Residuals:
         kept, self._kept = self._kept, None
         if kept is not None and np.array_equal(kept[0], x):
             return kept[1]
-        sums = None
-        if self.sums is not None:
-            try:
-                sums = self.sums(x)
-            except RuntimeError as exc:
-                if not isolated(exc):
-                    raise
-                # A BSDF whose calls are isolated from what the scene derives from a
-                # fitted value when it is updated (roughplastic's sampling weight from
-                # its diffuse reflectance): the renderer's Jacobian, a pass per
-                # component, and the sums on the host from then on.
-                self.sums = None
-                self._for_host()
-        if sums is None:
-            sums = self._host_sums(x)
+        try:
+            sums = self.source.sums(x)
+        except RuntimeError as exc:
+            if isinstance(self.source, HostSums) or not isolated(exc):
+                raise
+            # A BSDF whose calls are isolated from what the scene derives from a fitted
+            # value when it is updated (roughplastic's sampling weight from its diffuse
+            # reflectance): the renderer's Jacobian, a pass per component, and the sums
+            # on the host from then on.
+            self.source = HostSums(self.renderer, *self._data)
+            sums = self.source.sums(x)
         if self.hook is not None:
             self.hook(x, 0.5 * sums[0])
         if keep:
@@ -142,7 +118,7 @@ class Residuals:
 
     def reduced(self, x) -> tuple[np.ndarray, np.ndarray]:
         """The reduced residual `(P + 1,)` and Jacobian `(P + 1, P)` at `x`."""
-        squares, g, gram = self.normal(x)
+        squares, g, gram = self.sums(x)
         p = g.shape[0]
         reduced = np.zeros(p + 1)
         reduced_jac = np.zeros((p + 1, p))
@@ -155,3 +131,29 @@ class Residuals:
         # Rounding can leave the smallest eigenvalues of a semi-definite matrix below 0.
         reduced_jac[:p] = np.einsum("ik,k,jk->ij", V, np.sqrt(np.maximum(lam, 0.0)), V)
         return reduced, reduced_jac
+
+
+class HostSums:
+    """The sums on the host (an `Evaluator`): `(|r|^2, J^T r, J^T J)` from the renderer's
+    images and Jacobian at the masked pixels (`mask`), weighted by `scale` (the targets'
+    shape)."""
+
+    def __init__(self, renderer, targets: np.ndarray, scale: np.ndarray, mask):
+        self.renderer = renderer
+        self.index = np.flatnonzero(np.asarray(mask).reshape(-1))
+        self.scale = scale.reshape(-1)[self.index]
+        self.targets = self.scale * targets.reshape(-1)[self.index].astype(np.float64)
+
+    def sums(self, x) -> Sums:
+        images, jac = self.renderer.render_with_jacobian(x)
+        p = jac.shape[-1]
+        r = self.scale * images.reshape(-1).take(self.index) - self.targets
+        # One row per parameter: the sums below run along rows.
+        J = jac.reshape(-1, p).take(self.index, axis=0).T.astype(np.float64, order="C")
+        J *= self.scale
+        # No BLAS: its sums depend on its threads (a batch's workers run with fewer),
+        # and a fit must land on the same bits wherever it runs; and in the solver's
+        # callback thread its worker spins after each call (see
+        # `lumo.fitting.run._one_blas_thread`).
+        return Sums(float(np.sum(r * r)), np.einsum("ji,i->j", J, r),
+                    np.einsum("ji,ki->jk", J, J))

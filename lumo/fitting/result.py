@@ -42,6 +42,30 @@ def relative_error(value, truth, axes: str | None = None) -> float:
 
 
 @dataclasses.dataclass(frozen=True)
+class Solution:
+    """Where a solve ended (`x`, physical), how (`status`), after how many steps, and
+    its linear solves' conjugate-gradient `iterations` (None where it has none)."""
+
+    x: np.ndarray
+    status: str
+    steps: int
+    iterations: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    """What a problem kind says at a fit's solution: the fit's `status` and `reason`
+    (which may claim less than the solver's, `lumo.fitting.diagnosis`), its
+    `uncertainty` (None where it could not be taken) and, for texel maps, per map its
+    texels and their standard errors (`FitResult.maps`)."""
+
+    status: str
+    reason: str
+    uncertainty: Any = None  # lumo.fitting.uncertainty.Uncertainty
+    maps: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
 class FitResult:
     """The outcome of one fit.
 

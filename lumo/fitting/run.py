@@ -1,12 +1,18 @@
-"""`fit()`: a fit definition in, a `FitResult` out.
+"""`fit()`: a fit definition in, a `FitResult` out; the one driver of every kind of
+problem.
 
 The data flow: `FitSpec` -> one scene per target (the target's `set` values applied)
--> a `Renderer` over the fitted keys -> the targets (rendered at the truth, or read
-from EXR) -> the parameters packed into an unconstrained `u` -> the solver -> the
-physical values, status, history and final renders.
+-> the problem's kind (`KINDS`: scalar parameters, or texel maps too), and what it
+cannot combine with refused (`refuse`) -> the problem: a `Renderer` over the fitted
+keys, the targets (rendered at the truth, or read) -> the solve, chosen by the method
+and the way the problem linearises (`SOLVES`: Mitsuba's Adam for any; optimistix's
+solvers on the dense sums of a few parameters; the sparse Levenberg-Marquardt on a
+texel Jacobian) -> the kind's analysis at the solution (standard errors, status) ->
+one `FitResult` with the history of the steps.
 
-The problem and its residuals are `lumo.fitting.problem`'s; the checks of the status
-`lumo.fitting.diagnosis`'s.
+A new kind of problem is a `Problem` subclass (what it is, its `structure`, how it
+linearises) with an analysis, in a module of its own, and a row of `KINDS`; a new
+structure adds a row of `SOLVES`.
 """
 
 from __future__ import annotations
@@ -23,14 +29,15 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from lumo.errors import SpecError
-from lumo.fitting.diagnosis import diagnose, disclaim
-from lumo.fitting.problem import Problem, load_problem
+from lumo.fitting import diagnosis, texture_fit
+from lumo.fitting.problem import Problem, load_scenes
 from lumo.fitting.residuals import Residuals, coarse_stride, strided
-from lumo.fitting.result import FitResult
+from lumo.fitting.result import Analysis, FitResult, Solution
 from lumo.fitting.shards import ClusterSums, Shards, connect
-from lumo.fitting.solvers import Solution, prepare, solve_adam, solve_optimistix
+from lumo.fitting.solvers import METHODS, prepare, solve_adam, solve_optimistix
+from lumo.fitting.sparse import levenberg_marquardt
 from lumo.fitting.spec import FitSpec, load_spec, validate_spec
-from lumo.fitting.texture_fit import TexelProblem, fit_texels
+from lumo.fitting.texels import groups
 from lumo.render import backend
 from lumo.render.analysis import analyse
 from lumo.render.arrays import aligned
@@ -61,11 +68,6 @@ def fit(spec: FitSpec | str | pathlib.Path, *, method: str | None = None,
             return _fit(spec, on_step, client)
 
 
-def _physical(packing, u) -> np.ndarray:
-    """The physical values of the unconstrained `u`."""
-    return np.array([float(v) for v in packing.to_physical(list(u), np)])
-
-
 def _one_blas_thread():
     """The BLAS libraries (NumPy's, and SciPy's under JAX's LAPACK calls) on one thread
     while a fit runs: its matrices have a few rows or columns, and an OpenBLAS worker
@@ -76,55 +78,140 @@ def _one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
-    if client is not None and spec.solver.method == "adam":
+# ------------------------------------------------------------------ the kinds
+@dataclasses.dataclass(frozen=True)
+class Kind:
+    """A kind of problem: its class; the parameters of a fit file that are of it
+    (`claims(spec, params)`, their names, `params` the first scene's `mi.traverse`);
+    the methods it fits with; whether its targets may be sharded over a Dask cluster;
+    whether it takes a target's own parameters; and its analysis at the solution."""
+
+    name: str  # what its fits are called in a refusal: "a fit of texels"
+    noun: str  # what its parameters are called there
+    problem: type[Problem]
+    claims: Callable[[FitSpec, mi.SceneParameters], list[str]]
+    methods: tuple[str, ...]
+    sharded: bool
+    own_parameters: bool
+    analyse: Callable[[Problem, np.ndarray, Solution], Analysis]
+
+
+# A fit is of the first kind that claims any of its parameters.
+KINDS = (
+    Kind("texels", "texel maps", texture_fit.TexelProblem, texture_fit.TexelProblem.claims,
+         ("lm", "adam"), sharded=False, own_parameters=False, analyse=texture_fit.analyse),
+    Kind("scalars", "scalar parameters", Problem,
+         lambda spec, params: [p.name for p in spec.parameters], METHODS, sharded=True,
+         own_parameters=True, analyse=diagnosis.analyse),
+)
+
+
+def kind_of(spec: FitSpec, scenes) -> tuple[Kind, list[str]]:
+    """The kind of the fit `spec` on its `scenes`, and the parameters it claims."""
+    params = mi.traverse(scenes[0])
+    return next((k, names) for k in KINDS if (names := k.claims(spec, params)))
+
+
+def refuse(spec: FitSpec, kind: Kind, names: list[str], client=None) -> None:
+    """Refuse what `spec` combines that cannot run: a method its kind (claiming the
+    parameters `names`) does not fit with, a target's own parameters where its kind
+    takes none, and, across a Dask cluster (`client`), Adam, a target's own
+    parameters, or a kind whose targets cannot be sharded.
+
+    Raises:
+        SpecError: naming the field.
+    """
+    method = spec.solver.method
+    own = next((p for p in spec.parameters if p.target is not None), None)
+    if client is not None and method == "adam":
         raise SpecError("a fit across a Dask cluster takes the optimistix methods, not "
                         "adam", file=spec.source, field="solver.method")
-    own = next((p for p in spec.parameters if p.target is not None), None)
     if client is not None and own is not None:
         raise SpecError("a fit across a Dask cluster takes no target's own parameters",
                         file=spec.source, field=own.field)
-    problem = load_problem(spec)
-    if client is not None and isinstance(problem, TexelProblem):
-        raise SpecError("a fit across a Dask cluster takes no texel parameters",
+    if client is not None and not kind.sharded:
+        raise SpecError(f"a fit across a Dask cluster takes no {kind.noun}",
                         file=spec.source, field="parameters")
-    if own is not None and isinstance(problem, TexelProblem):
-        raise SpecError("a fit of texels takes no target's own parameters",
+    if own is not None and not kind.own_parameters:
+        raise SpecError(f"a fit of {kind.name} takes no target's own parameters",
                         file=spec.source, field=own.field)
-    if isinstance(problem, TexelProblem):
-        return fit_texels(problem, on_step)
-    renderer, packing = problem.renderer, problem.packing
-    u0 = packing.to_unconstrained(problem.x_init)
+    if method not in kind.methods:
+        raise SpecError(f"{kind.noun} ({', '.join(names)}) fit with method "
+                        + " or ".join(f'"{m}"' for m in kind.methods) + f", not {method!r}",
+                        file=spec.source, field="solver.method")
+
+
+def load_problem(spec: FitSpec, client=None) -> Problem:
+    """The fit's problem, of its kind (`KINDS`), once `refuse` finds nothing to refuse."""
+    scenes = load_scenes(spec)
+    kind, names = kind_of(spec, scenes)
+    refuse(spec, kind, names, client)
+    return kind.problem(spec, scenes)
+
+
+# ------------------------------------------------------------------ the history
+class History:
+    """A fit's per-step entries: at each point a step evaluates, its values, loss and
+    relative errors, with the seconds since `start` and the renders as of then. The
+    entries are made when `flush`ed (a step's own work is not slowed by them), or at
+    once where `on_step` watches the steps."""
+
+    def __init__(self, problem: Problem, render_seconds: float, on_step=None):
+        self.problem, self.render_seconds, self.on_step = problem, render_seconds, on_step
+        self.entries: list[dict] = []
+        self._pending: list[tuple] = []
+        self.start = time.perf_counter()
+
+    def begin(self) -> None:
+        """The fit's clock starts now, less the trace done once (which is the fit's,
+        made when the problem found the covered pixels)."""
+        self.start = time.perf_counter() - self.problem.renderer.trace_seconds
+
+    def add(self, x, loss: float | None = None, **extra) -> None:
+        """A step at the fit's vector `x` with its `loss` (None: evaluated when the
+        entry is made), and `extra` fields (a coarse step's `coarse` stride)."""
+        self._pending.append((np.array(x, dtype=np.float64), loss,
+                              (time.perf_counter(), self.problem.renderer.renders), extra))
+        if self.on_step:
+            self.flush()
+            self.on_step(self.entries[-1])
+
+    def flush(self) -> list[dict]:
+        problem = self.problem
+        for x, loss, (now, renders), extra in self._pending:
+            seconds = now - self.start
+            self.entries.append({
+                "step": len(self.entries), "seconds": seconds,
+                "render_equivalents": seconds / self.render_seconds, "renders": renders,
+                "loss": problem.loss(x) if loss is None else float(loss),
+                "values": problem.values(x), "errors": problem.relative_errors(x), **extra})
+        self._pending.clear()
+        return self.entries
+
+
+# ------------------------------------------------------------------ the driver
+def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
+    problem = load_problem(spec, client)
+    kind = next(k for k in KINDS if type(problem) is k.problem)
+    renderer, method = problem.renderer, spec.solver.method
     render_seconds = problem.plain_render_seconds()
     # Readying the solver is the process's start-up, not the fit's: it is once per
     # process and configuration, and reported apart.
     setup = time.perf_counter()
-    if spec.solver.method != "adam":
-        prepare(spec.solver.method, spec.solver.rtol, spec.solver.atol, len(u0))
+    problem.ready(method)
+    if method != "adam" and problem.structure == "dense":
+        prepare(method, spec.solver.rtol, spec.solver.atol, sum(problem.packing.sizes))
     setup_seconds = time.perf_counter() - setup
-    # The trace done once (when the problem found the covered pixels) is the fit's.
-    start = time.perf_counter() - renderer.trace_seconds
-
-    def record(u, loss=None, x=None, at=None) -> dict:
-        """The history entry at `u` (or `x`), as of now or of `at` (a time and the
-        renders then)."""
-        now, renders = (time.perf_counter(), renderer.renders) if at is None else at
-        seconds = now - start
-        x = _physical(packing, u) if x is None else np.asarray(x, dtype=np.float64)
-        return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
-                "renders": renders,
-                "loss": problem.loss(x) if loss is None else float(loss),
-                "values": packing.unflatten(x),
-                "errors": problem.relative_errors(x)}
-
+    renderer.renders = 0  # readying is not the fit's
+    history = History(problem, render_seconds, on_step)
+    history.begin()
     cluster: dict = {}  # a fit across a cluster: its shards, and a worker lost
-    if spec.solver.method == "adam":
-        solution = _adam(problem, u0, record, on_step)
-    else:
-        solution = _optimistix(problem, u0, record, on_step, client, cluster)
-    seconds = time.perf_counter() - start
+    solve = _adam if method == "adam" else SOLVES[problem.structure]
+    solution = solve(problem, history, client, cluster)
+    seconds = time.perf_counter() - history.start
+    entries = history.flush()
 
-    x = _physical(packing, solution.u)
+    x = solution.x
     if problem.streamed:
         # The last Jacobian of every target (a solve with the sums on the host left it),
         # what the solve left in reference cycles, and Dr.Jit's cache of freed memory
@@ -133,29 +220,14 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         renderer.forget()
         gc.collect()
         dr.flush_malloc_cache()
-    images = renderer.render(x)
+    images = problem.render(x)
     renders = renderer.renders
     # The analysis at the solution costs one Jacobian; it is not part of the solve's
     # seconds and renders.
-    try:
-        uncertainty = problem.uncertainty(x)
-        status, reason, unidentifiable = diagnose(solution.status, problem, x, uncertainty)
-        # What the diagnosis names unidentifiable gets no standard error either.
-        uncertainty = disclaim(uncertainty, unidentifiable)
-        ended = solution.status if solution.status != "successful" else \
-            "stalled" if status == "stalled" else None
-        if ended is not None:
-            uncertainty = dataclasses.replace(uncertainty, caveat=(
-                f"the fit ended {ended}, not at a minimum: these describe the "
-                f"Jacobian where it stopped, not the fitted values' uncertainty"))
-    except Exception as exc:  # the steps ran: their result is kept, and the failure named
-        uncertainty, status = None, solution.status
-        said = str(exc).strip().splitlines()
-        reason = (f"the fit ran ({solution.status}), but its standard errors and diagnosis "
-                  f"failed: {type(exc).__name__}" + (f": {said[0]}" if said else ""))
+    analysis = kind.analyse(problem, x, solution)
     return FitResult(
-        status=status,
-        reason=reason,
+        status=analysis.status,
+        reason=analysis.reason,
         steps=solution.steps,
         renders=renders,
         seconds=seconds,
@@ -166,50 +238,40 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
                   "targets": len(spec.targets), **cluster},
         residual_count=int(problem.masks.sum()),
-        parameters=problem.parameters_json(x, uncertainty),
-        uncertainty=None if uncertainty is None else uncertainty.to_json(),
-        history=solution.history,
-        method=spec.solver.method,
+        parameters=problem.parameters_json(x, analysis),
+        uncertainty=None if analysis.uncertainty is None else analysis.uncertainty.to_json(),
+        history=entries,
+        method=method,
         loss=problem.loss(x),
         images=images,
         targets=np.asarray(problem.targets, dtype=np.float32),
         source=None if spec.source is None else str(spec.source),
         inputs=spec.inputs,
-        analysis=tuple(analyse(renderer.scenes[0], packing.keys).lines()),
+        analysis=tuple(analyse(renderer.scenes[0], [p.key for p in spec.parameters]).lines()),
+        maps=analysis.maps,
     )
 
 
-def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None):
-    """The solve; where the targets have many pixels (`coarse_stride`) and the sums stay in
-    Dr.Jit, shading only the samples of the pixels kept, first on a regular subset of
-    them (every `stride`-th row and column), then from there on all of them, within
-    `max_steps` in all: the final values, status and
-    standard errors are the full problem's. A coarse step's history entry says its
-    `coarse` stride, and its loss is the subset's scaled by the pixels it stands for.
-    With a Dask `client`, the sums come from shards of the targets on its workers
-    (`lumo.fitting.shards`), and the dict `cluster` receives the entry `cluster` (the
-    result's `settings.cluster`): the shards' targets, the evaluations, and the one at
-    which a worker was lost and the fit went on here."""
-    history: list[dict] = []
-    steps: list[tuple] = []  # (x, loss, (time, renders), stride) of the steps not recorded yet
+# ------------------------------------------------------------------ the solves
+def _dense(problem: Problem, history: History, client=None, cluster=None) -> Solution:
+    """optimistix's method on the sums of a few parameters; where the targets have many
+    pixels (`coarse_stride`) and the sums stay in Dr.Jit, shading only the samples of
+    the pixels kept, first on a regular subset of them (every `stride`-th row and
+    column), then from there on all of them, within `max_steps` in all: the final
+    values, status and standard errors are the full problem's. A coarse step's history
+    entry says its `coarse` stride, and its loss is the subset's scaled by the pixels
+    it stands for. With a Dask `client`, the sums come from shards of the targets on
+    its workers (`lumo.fitting.shards`), and the dict `cluster` receives the entry
+    `cluster` (the result's `settings.cluster`): the shards' targets, the evaluations,
+    and the one at which a worker was lost and the fit went on here."""
     level = {"stride": None, "scale": 1.0}
 
     def hook(x, loss):
-        # Once per Jacobian, i.e. once per solver step, at the point it evaluates. The
-        # entries are made after the solve, unless a caller watches the steps.
-        steps.append((np.array(x, dtype=np.float64), loss * level["scale"],
-                      (time.perf_counter(), problem.renderer.renders), level["stride"]))
-        if on_step:
-            entries()
-            on_step(history[-1])
-
-    def entries():
-        for x, loss, at, stride in steps:
-            history.append(record(None, loss, x=x, at=at))
-            history[-1]["step"] = len(history) - 1
-            if stride is not None:
-                history[-1]["coarse"] = stride
-        steps.clear()
+        # Once per Jacobian, i.e. once per solver step, at the point it evaluates.
+        if level["stride"] is None:
+            history.add(x, loss)
+        else:
+            history.add(x, loss * level["scale"], coarse=level["stride"])
 
     spec = problem.spec.solver
     shards, state = None, {"evaluations": 0, "lost": None, "error": None}
@@ -217,8 +279,7 @@ def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None
     def sharded(made: Residuals, stride=None) -> Residuals:
         # Its sums from the shards; its own where a worker is lost.
         if shards is not None:
-            local = made._host_sums if made.sums is None else made.sums
-            made.sums = ClusterSums(shards, stride, local, state, problem.renderer)
+            made.source = ClusterSums(shards, stride, made.source, state, problem.renderer)
         return made
 
     def residuals(mask, stride=None):
@@ -228,27 +289,25 @@ def _optimistix(problem: Problem, u0, record, on_step, client=None, cluster=None
     full = residuals(problem.masks)
     # Coarse steps where a subset of the pixels costs less than all of them.
     stride = (coarse_stride(problem.masks)
-              if spec.coarse and full.sums is not None and full.sums.selective else None)
+              if spec.coarse and full.selective else None)
     if client is not None:
         shards = Shards(client, problem.spec, stride)
         sharded(full)
         cluster["cluster"] = state
         state["shards"] = shards.parts
-    u, count = u0, 0
+    u, count = problem.unconstrained(problem.x_init), 0
     if stride is not None:
         mask = strided(problem.masks, stride)
         level.update(stride=stride, scale=problem.masks.sum() / mask.sum())
-        u, status, count = _solve(problem, u, residuals(mask, stride), spec.max_steps)
+        u, status, count = _optimistix(problem, u, residuals(mask, stride), spec.max_steps)
         level.update(stride=None, scale=1.0)
         if status == "successful" and _converged(problem, u, full):
-            entries()
-            return Solution(u, status, count + 1, history)
-    u, status, more = _solve(problem, u, full, max(spec.max_steps - count, 1))
-    entries()
-    return Solution(u, status, count + more, history)
+            return Solution(problem.physical(u), status, count + 1)
+    u, status, more = _optimistix(problem, u, full, max(spec.max_steps - count, 1))
+    return Solution(problem.physical(u), status, count + more)
 
 
-def _solve(problem: Problem, u0, residuals: Residuals, max_steps: int):
+def _optimistix(problem: Problem, u0, residuals: Residuals, max_steps: int):
     spec = problem.spec.solver
     return solve_optimistix(u0, residuals.reduced, *problem.packing.arrays(),
                             method=spec.method, max_steps=max_steps, rtol=spec.rtol,
@@ -262,39 +321,51 @@ def _converged(problem: Problem, u, residuals: Residuals) -> bool:
     `|r|` too: near a noise-free minimum the linearised decrease of `|r|` is below what
     float32 renders resolve, and no step can realise it.) Where it is not, the solver
     goes on from `u`."""
-    x = _physical(problem.packing, u)
-    _, g, gram = residuals.normal(x, keep=True)
+    x = problem.physical(u)
+    _, g, gram = residuals.sums(x, keep=True)
     return bool(np.all(problem.gauss_newton_excess(x, g, gram) <= 1.0))
 
 
-def _adam(problem: Problem, u0, record, on_step):
-    renderer, packing = problem.renderer, problem.packing
+def _sparse(problem, history: History, client=None, cluster=None) -> Solution:
+    """Levenberg-Marquardt on the sparse Jacobian of a texel problem
+    (`lumo.fitting.sparse`), from its linearisation at the start."""
+    first = problem.linearise(problem.x_init)
+    problem.observed_texels = problem.observed(first)
+    solver = problem.spec.solver
+    # The loss of the targets' float32 rounding: a step predicted to gain less is lost
+    # in the renders' own.
+    scaled = problem.sqrt_w[:, None, None, None] * problem.targets
+    floor = 0.5 * float(np.sum((np.finfo(np.float32).eps * scaled[problem.masks]) ** 2))
+    outcome = levenberg_marquardt(
+        problem.x_init, problem.lo, problem.hi, problem.linearise, problem.residual_numpy,
+        groups(problem.maps), max_steps=solver.max_steps, rtol=solver.rtol,
+        atol=solver.atol, on_step=history.add, floor=floor, first=first)
+    return Solution(outcome.x, outcome.status, outcome.steps, outcome.iterations)
+
+
+def _adam(problem: Problem, history: History, client=None, cluster=None) -> Solution:
+    """Mitsuba's Adam on the unconstrained `u` of any problem: its scenes rendered by
+    `mi.render` (with `[solver] adam_integrator` where given, else the scene's own) and
+    differentiated in reverse mode (`Problem.adam_pass`), the usual Mitsuba workflow."""
+    spec = problem.spec
     targets = [aligned(t.astype(np.float32), mi.TensorXf) for t in problem.targets]
     weights = [aligned((w * w * m).astype(np.float32), mi.TensorXf)
                for w, m in zip(problem.sqrt_w, problem.masks, strict=True)]
-
-    name = problem.spec.solver.adam_integrator
+    name = spec.solver.adam_integrator
     try:
         # Mitsuba's usual workflow renders with its own integrator (`prb`).
         integrator = None if name is None else mi.load_dict({"type": name})
     except RuntimeError as exc:
-        raise SpecError(f"Mitsuba has no integrator {name!r}", file=problem.spec.source,
+        raise SpecError(f"Mitsuba has no integrator {name!r}", file=spec.source,
                         field="solver.adam_integrator") from exc
+    solver = spec.solver
+    u, status, steps = solve_adam(
+        problem.adam_pass(targets, weights, integrator), problem.unconstrained(problem.x_init),
+        max_steps=solver.max_steps, learning_rate=solver.learning_rate, rtol=solver.rtol,
+        atol=solver.atol, on_step=lambda u, loss: history.add(problem.physical(u), loss))
+    problem.after_adam()
+    return Solution(problem.physical(u), status, steps)
 
-    def loss_and_backward(u):
-        components = [dr.gather(mi.Float, u, i) for i in range(renderer.size)]
-        renderer.assign(packing.to_physical(components, dr))
-        loss = mi.Float(0.0)
-        seed = renderer.next_seed()
-        for scene, params, target, weight in zip(renderer.scenes, renderer.params, targets,
-                                                 weights, strict=True):
-            image = mi.render(scene, params, spp=renderer.spp, seed=seed, integrator=integrator)
-            loss += 0.5 * dr.sum(weight * dr.square(image - target), axis=None)
-        dr.backward(loss)
-        renderer.renders += 2 * len(renderer.scenes)  # a primal and a reverse pass each
-        return float(np.asarray(loss).reshape(-1)[0])
 
-    spec = problem.spec.solver
-    return solve_adam(loss_and_backward, u0, max_steps=spec.max_steps,
-                      learning_rate=spec.learning_rate, rtol=spec.rtol, atol=spec.atol,
-                      record=record, on_step=on_step)
+# The solve of a least-squares method, by the way the problem linearises.
+SOLVES = {"dense": _dense, "sparse": _sparse}

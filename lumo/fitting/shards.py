@@ -2,7 +2,7 @@
 
 Each Dask worker holds a `Shard`: the problem of its share of the targets (their
 scenes, traces and target images, loaded there) and the sums of its residuals (`|r|^2`,
-`J^T r`, `J^T J`, `lumo.fitting.residuals.Residuals.normal`) at the point the solver
+`J^T r`, `J^T J`, `lumo.fitting.residuals.Residuals.sums`) at the point the solver
 asks. The client adds the shards' sums, in the order of the targets, and steps the
 solver: the same steps as one process takes, to float64 rounding (the sums are added
 in another order). The client holds the whole problem too, for the analysis at the
@@ -19,6 +19,7 @@ import dataclasses
 import numpy as np
 
 from lumo.errors import LumoError
+from lumo.render.evaluator import Sums
 
 
 class ClusterError(LumoError, ValueError):
@@ -72,8 +73,8 @@ class Shard:
             self.residuals[stride] = Residuals(p.renderer, p.targets, p.sqrt_w,
                                                strided(p.masks, stride))
 
-    def sums(self, x, stride: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
-        return self.residuals[stride].normal(x)
+    def sums(self, x, stride: int | None = None) -> Sums:
+        return self.residuals[stride].sums(x)
 
 
 def _worker_memory() -> int | None:
@@ -115,7 +116,7 @@ class Shards:
                        for part, address in zip(self.parts, addresses, strict=False)]
             self.actors = [future.result() for future in futures]
 
-    def sums(self, x, stride: int | None = None) -> tuple[float, np.ndarray, np.ndarray]:
+    def sums(self, x, stride: int | None = None) -> Sums:
         """The sums of every shard at `x`, added.
 
         Raises:
@@ -132,13 +133,13 @@ class Shards:
                     raise WorkerLost(f"the Dask worker holding targets {part} was lost: "
                                      f"{type(exc).__name__}: {exc}") from exc
         squares = sum(p[0] for p in parts)
-        return (float(squares), np.sum([p[1] for p in parts], axis=0),
-                np.sum([p[2] for p in parts], axis=0))
+        return Sums(float(squares), np.sum([p[1] for p in parts], axis=0),
+                    np.sum([p[2] for p in parts], axis=0))
 
 
 class ClusterSums:
-    """`x -> (|r|^2, g, J^T J)` from `shards` (with `stride`), or from `local(x)` (the
-    client's own sums) once a worker is lost; `lost` is the evaluation it was lost at
+    """The sums (an `Evaluator`) from `shards` (with `stride`), or from `local` (the
+    client's own `Evaluator`) once a worker is lost; `lost` is the evaluation it was lost at
     (None while none is), `evaluations` those made. The shards' passes count in
     `renderer.renders`, as the client's own would."""
 
@@ -146,7 +147,7 @@ class ClusterSums:
         self.shards, self.stride, self.local, self.state = shards, stride, local, state
         self.renderer = renderer  # counts the shards' passes as its own
 
-    def __call__(self, x):
+    def sums(self, x) -> Sums:
         self.state["evaluations"] += 1
         if self.state["lost"] is None:
             try:
@@ -156,4 +157,4 @@ class ClusterSums:
             except WorkerLost as exc:
                 self.state["lost"] = self.state["evaluations"]
                 self.state["error"] = str(exc)
-        return self.local(x)
+        return self.local.sums(x)

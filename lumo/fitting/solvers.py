@@ -41,8 +41,6 @@ import numpy as np
 from lumo.fitting.params import coded_to_physical
 from lumo.render.arrays import aligned
 
-OnStep = Callable[[dict], None]
-
 LEAST_SQUARES_METHODS = ("lm", "gn", "dogleg")
 MINIMISER_METHODS = ("bfgs",)
 METHODS = LEAST_SQUARES_METHODS + MINIMISER_METHODS + ("adam",)
@@ -65,17 +63,6 @@ def _optimistix_solver(method: str, rtol: float, atol: float):
         # image, and only a taken step can end the fit.
         solver = eqx.tree_at(lambda s: s.search.low_cutoff, solver, 0.0)
     return solver
-
-
-@dataclasses.dataclass(frozen=True)
-class Solution:
-    """Where a method ended (`u`, unconstrained), how (`status`), after how many steps,
-    and the history of its steps."""
-
-    u: np.ndarray
-    status: str
-    steps: int
-    history: list[dict]
 
 
 def _results() -> dict[int, str]:
@@ -330,29 +317,29 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
 
 
 def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_rate: float,
-               rtol: float, atol: float, record: Callable[[np.ndarray, float | None], dict],
-               on_step: OnStep | None = None) -> Solution:
+               rtol: float, atol: float,
+               on_step: Callable[[np.ndarray, float | None], None]) -> tuple[np.ndarray, str, int]:
     """Minimise with `mi.ad.Adam`.
 
     Arguments:
         loss_and_backward: `u (mi.Float, gradient enabled) -> loss (float)`; it must
             run `dr.backward` on the loss so that `dr.grad(u)` holds the gradient.
-        record: `(u, loss or None) -> history entry`.
+        on_step: `(u, loss)` at each step's `u`, with the loss there; and at the end,
+            with None (a loss not evaluated).
+
+    Returns:
+        The last `u`, the status name, and the number of steps.
     """
     opt = mi.ad.Adam(lr=learning_rate)
     opt["u"] = aligned(np.asarray(u0, dtype=np.float32), mi.Float)
     decay = 0.01 ** (1.0 / max(max_steps, 1))
-    history: list[dict] = []
     still, steps, status = 0, 0, "max_steps_reached"
     previous = np.asarray(u0, dtype=np.float64)
     while steps < max_steps:
         # The pass that gives the gradient at u_k also gives the loss at u_k: the
         # history entry of step k costs no extra render.
         loss = loss_and_backward(opt["u"])
-        history.append(record(previous, loss))
-        history[-1]["step"] = steps
-        if on_step:
-            on_step(history[-1])
+        on_step(previous, loss)
         opt.step()
         opt.set_learning_rate(learning_rate * decay ** (steps + 1))
         steps += 1
@@ -363,6 +350,5 @@ def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_ra
             status = "successful"
             break
     dr.eval()
-    history.append(record(previous, None))
-    history[-1]["step"] = steps
-    return Solution(previous, status, steps, history)
+    on_step(previous, None)
+    return previous, status, steps

@@ -34,6 +34,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from lumo.render.evaluator import Sums
+
 
 @dataclasses.dataclass(frozen=True)
 class Linearised:
@@ -54,6 +56,11 @@ class Linearised:
 
     def rmatvec(self, w: np.ndarray) -> np.ndarray:
         return np.concatenate([self.texels.T @ w, self.globals.T @ w])
+
+    def sums(self) -> Sums:
+        """Its sums (`lumo.render.evaluator.Sums`), the normal matrix in its arrow's
+        parts (`Normal`)."""
+        return Sums(float(self.r @ self.r), self.rmatvec(self.r), Normal.of(self))
 
     def diagonal(self) -> np.ndarray:
         """The normal matrix's diagonal: each column's sum of squares."""
@@ -272,17 +279,17 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     """
     x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
     J = linearise(x) if first is None else first
-    cost = 0.5 * float(J.r @ J.r)
+    sums = J.sums()
+    cost = 0.5 * sums.squares
     if on_step:
         on_step(x, cost)
     lam, nu = LAMBDA0, 2.0
     steps = iterations = 0
     status = "max_steps_reached"
-    normal = Normal.of(J)
     while steps < max_steps:
+        _, gradient, normal = sums
         diag = normal.diagonal()
         free = diag > 0
-        gradient = J.rmatvec(J.r)
         step, solve = solve_normal(normal, -gradient, lam * _scaling(diag), free,
                                    groups, rtol=linear_rtol)
         iterations += solve.iterations
@@ -304,8 +311,8 @@ def levenberg_marquardt(x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
                 status = "successful"
                 break
             J = linearise(x)
-            normal = Normal.of(J)
-            cost = 0.5 * float(J.r @ J.r)
+            sums = J.sums()
+            cost = 0.5 * sums.squares
             if on_step:
                 on_step(x, cost)
         else:

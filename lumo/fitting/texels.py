@@ -35,7 +35,7 @@ import scipy.sparse as sp
 
 from lumo.errors import SceneError, SpecError
 from lumo.fitting.sparse import Groups, Linearised
-from lumo.fitting.spec import FitSpec, ParameterSpec
+from lumo.fitting.spec import ParameterSpec
 from lumo.io import read_exr
 from lumo.render.arrays import isolated
 
@@ -407,15 +407,3 @@ def observed_rms_error(values: np.ndarray, truth: np.ndarray, observed: np.ndarr
         return float("nan")
     d, t = values[observed] - truth[observed], truth[observed]
     return float(np.sqrt(np.mean(d * d)) / max(np.sqrt(np.mean(t * t)), 1e-30))
-
-
-def map_spec_errors(spec: FitSpec, texel_params) -> None:
-    """Refuse what a map parameter cannot take: a method other than `lm` or `adam`.
-
-    Raises:
-        SpecError: naming the field.
-    """
-    if spec.solver.method not in ("lm", "adam"):
-        names = ", ".join(p.name for p in texel_params)
-        raise SpecError(f"texel maps ({names}) fit with method \"lm\" or \"adam\", not "
-                        f"{spec.solver.method!r}", file=spec.source, field="solver.method")

@@ -1,10 +1,11 @@
 """A fit whose parameters include texture maps: a bitmap's texels (`mat.kd.data`).
 
 The fit's vector is every map's texels (row-major, channels last), then the scalar
-parameters in physical units. `lm` steps with `lumo.fitting.sparse`'s Levenberg-
-Marquardt on the sparse Jacobian of `lumo.fitting.texels`; `adam` is Mitsuba's Adam on
-the same vector (the texels through their transform, `fold` for a range from 0), the
-usual Mitsuba workflow.
+parameters in physical units. Its residuals linearise into
+a sparse Jacobian (`lumo.fitting.texels`), which `lm` steps on with
+`lumo.fitting.sparse`'s Levenberg-Marquardt; `adam` is Mitsuba's Adam on the same
+vector (the texels through their transform, `fold` for a range from 0), the usual
+Mitsuba workflow (`lumo.fitting.run` drives both).
 
 A texel that no residual depends on (no camera sample reads it, or only where the
 material it textures does not reach the image) is unobserved: it keeps its init, has
@@ -17,9 +18,7 @@ marginalised (`lumo.fitting.sparse.covariance`).
 
 from __future__ import annotations
 
-import dataclasses
 import math
-import time
 
 import drjit as dr
 import mitsuba as mi
@@ -27,23 +26,20 @@ import numpy as np
 import scipy.sparse as sp
 
 from lumo.errors import SpecError
-from lumo.fitting.params import TRANSFORMS
+from lumo.fitting.params import TRANSFORMS, to_unconstrained
 from lumo.fitting.problem import Problem, check_scalars
-from lumo.fitting.result import FitResult
-from lumo.fitting.solvers import Solution, solve_adam
-from lumo.fitting.sparse import Linearised, covariance, levenberg_marquardt
+from lumo.fitting.result import Analysis, Solution
+from lumo.fitting.sparse import Linearised, covariance
 from lumo.fitting.texels import (
     TexelJacobian,
     TexelMap,
     check_traceable,
     groups,
-    map_spec_errors,
     observed_rms_error,
     read_texels,
     texel_shape,
 )
-from lumo.render.analysis import analyse
-from lumo.render.arrays import aligned
+from lumo.fitting.uncertainty import Uncertainty, not_at_minimum
 
 # A texel's variance inflation factor above which it is named not determined, and its
 # standard error's ratio to its map's median.
@@ -52,7 +48,16 @@ RELATIVE_LIMIT = 1000.0
 
 
 class TexelProblem(Problem):
-    """A `Problem` whose vector starts with the texels of its maps (`maps`)."""
+    """A `Problem` whose vector starts with the texels of its maps (`maps`), then the
+    scalar parameters in physical units; its Jacobian is sparse in the texels."""
+
+    structure = "sparse"
+
+    @staticmethod
+    def claims(spec, params: mi.SceneParameters) -> list[str]:
+        """The parameters of `spec` that are a bitmap's texels in the scene of
+        `params`."""
+        return [p.name for p in spec.parameters if texel_shape(params, p.key) is not None]
 
     def _scalar_parameters(self, scenes) -> tuple:
         spec = self.spec
@@ -75,7 +80,6 @@ class TexelProblem(Problem):
             self.maps.append(TexelMap(p, shape, offset))
             offset += self.maps[-1].size
         self.texel_count = offset
-        map_spec_errors(spec, [m.parameter for m in self.maps])
         self.observed_texels: np.ndarray | None = None  # known after the first Jacobian
         self.determined_texels: np.ndarray | None = None  # known after the analysis
         return check_scalars(spec, scalars)
@@ -101,6 +105,16 @@ class TexelProblem(Problem):
         self.hi = np.concatenate([np.full(m.size, m.parameter.bounds[1]) for m in self.maps]
                                  + [np.array([p.bounds[1] for p in self._scalar_entries()])])
 
+    def ready(self, method: str) -> None:
+        """The texel Jacobian where the scenes trace once (else None: no standard
+        errors); for `adam`, what the targets observe, from the Jacobian at the start
+        (not Adam's own work)."""
+        renderer = self.renderer
+        self.jacobian = (TexelJacobian(renderer, self.maps, self.masks, self.sqrt_w)
+                         if all(renderer.traceable) else None)
+        if self.jacobian is not None and method == "adam":
+            self.observed_texels = self.observed(self.linearise(self.x_init))
+
     def _scalar_entries(self):
         for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
             yield from [p] * size
@@ -118,11 +132,111 @@ class TexelProblem(Problem):
         self.write_texels(x)
         self.renderer.values.assign_vector(x[self.texel_count:])
 
+    def physical(self, u) -> np.ndarray:
+        return np.concatenate([np.asarray(x, dtype=np.float64) for x in self._texels(u, np)]
+                              + [Problem.physical(self, u)])
+
+    def unconstrained(self, x) -> np.ndarray:
+        return np.concatenate([to_unconstrained(x[m.span], m.parameter.transform,
+                                                *m.parameter.bounds) for m in self.maps]
+                              + [self.packing.to_unconstrained(x[self.texel_count:])])
+
+    def _texels(self, u, xp) -> list:
+        """Each map's physical texels of the unconstrained `u` (NumPy, or a `mi.Float`
+        in Dr.Jit)."""
+        return [TRANSFORMS[m.parameter.transform].to_physical(
+            u[m.span] if xp is np else dr.gather(mi.Float, u, dr.arange(mi.UInt32, m.offset,
+                                                                      m.offset + m.size)),
+            *m.parameter.bounds, xp) for m in self.maps]
+
+    def adam_pass(self, targets: list, weights: list, integrator):
+        """`Problem.adam_pass` with the texels of `u` (through their transforms) written
+        into every scene, and the smoothness terms `0.5 |S x|^2` on the physical
+        texels."""
+        renderer, packing, maps = self.renderer, self.packing, self.maps
+        t = self.texel_count
+        # Per map with a smoothness, its side-by-side texel entries (`neighbours`) and weight.
+        pairs = {k: (*(mi.UInt32(i) for i in neighbours(m.shape)), m.parameter.smoothness)
+                 for k, m in enumerate(maps) if m.parameter.smoothness}
+
+        def loss_and_backward(u):
+            # A render and a reverse pass per scene, each from its own graph from `u`: one
+            # `dr.backward` over several scenes whose textures hold the same texels gives
+            # the gradient of the last scene's render alone (measured: Mitsuba 3.9, Dr.Jit
+            # 1.5), and one over graphs sharing a node consumes that node's edges.
+            total = 0.0
+            seed = renderer.next_seed()
+            for i, (scene, params) in enumerate(zip(renderer.scenes, renderer.params,
+                                                    strict=True)):
+                for x, m in zip(self._texels(u, dr), maps, strict=True):
+                    params[m.key] = mi.TensorXf(x, m.shape)
+                params.update()
+                if renderer.size:
+                    components = [dr.gather(mi.Float, u, t + k) for k in range(renderer.size)]
+                    renderer.assign(packing.to_physical(components, dr), only=i)
+                image = mi.render(scene, params, spp=renderer.spp, seed=seed,
+                                  integrator=integrator)
+                loss = 0.5 * dr.sum(weights[i] * dr.square(image - targets[i]), axis=None)
+                dr.backward(loss)
+                total += float(np.asarray(loss).reshape(-1)[0])
+            renderer.renders += 2 * len(renderer.scenes)
+            if pairs:  # the smoothness terms, `0.5 |S x|^2`, on the physical texels
+                loss = mi.Float(0.0)
+                for k, (a, b, w) in pairs.items():
+                    x = self._texels(u, dr)[k]
+                    loss += 0.5 * w * dr.sum(dr.square(dr.gather(mi.Float, x, a)
+                                                       - dr.gather(mi.Float, x, b)))
+                dr.backward(loss)
+                total += float(np.asarray(loss).reshape(-1)[0])
+            return total
+
+        return loss_and_backward
+
+    def after_adam(self) -> None:
+        for params in self.renderer.params:  # the scenes' texels plain again
+            for m in self.maps:
+                params[m.key] = dr.detach(params[m.key])
+            params.update()
+
     def render(self, x) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
         self.write_texels(x)
         self.renderer.forget()  # its cache knows the scalars only
         return self.renderer.render(x[self.texel_count:])
+
+    def parameters_json(self, x, analysis: Analysis | None = None) -> dict:
+        """`result.json`'s parameters: a map's value is its texels' file (`<name>.exr`),
+        its standard errors' `<name>_std.exr`; a scalar's as a `Problem` gives them."""
+        t = self.texel_count
+        maps = {} if analysis is None else analysis.maps
+        uncertainty = None if analysis is None else analysis.uncertainty
+        out = {}
+        errors = self.relative_errors(x)
+        for m in self.maps:
+            p, entry = m.parameter, maps[m.name]
+            out[p.name] = {
+                "value": f"{p.name}.exr", "init": _plain(p.init), "truth": _plain(p.truth),
+                "standard_error": None if entry["std"] is None else f"{p.name}_std.exr",
+                "key": p.key, "map": True, "shape": list(m.shape),
+                "observed": None if entry["observed"] is None else int(entry["observed"].sum()),
+                "determined": None if entry["determined"] is None
+                else int(entry["determined"].sum()),
+                "relative_error": None if errors is None else errors.get(p.name),
+                "relative_error_determined": (
+                    None if entry["determined"] is None or p.truth is None else
+                    observed_rms_error(x[m.span], self.x_truth[m.span],
+                                       entry["determined"].reshape(-1))),
+            }
+        values = self.packing.unflatten(x[t:])
+        inits = self.packing.unflatten(self.x_init[t:])
+        ses = None if uncertainty is None else list(uncertainty.standard_errors)
+        i = 0
+        for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
+            se = None if ses is None else (ses[i] if size == 1 else ses[i:i + size])
+            i += size
+            out[p.name] = {"value": values[p.name], "init": inits[p.name],
+                           "truth": _plain(p.truth), "standard_error": se, "key": p.key}
+        return out
 
     # ------------------------------------------------------------- what it reports
     def observed(self, J: Linearised) -> np.ndarray:
@@ -178,168 +292,17 @@ class TexelProblem(Problem):
     def relative_errors(self, x) -> dict[str, float] | None:
         return self.errors(x, self.observed_texels)
 
-    def linearise(self, jacobian: TexelJacobian, x) -> Linearised:
+    def linearise(self, x) -> Linearised:
+        """The residuals at `x` and their sparse Jacobian (`ready`'s texel Jacobian),
+        the smoothness terms' rows last."""
         r = self.residual_numpy(x)  # writes the texels
         m = int(self.masks.sum())
-        J = jacobian.linearise(r[:m], np.asarray(x[self.texel_count:], dtype=np.float64))
+        J = self.jacobian.linearise(r[:m], np.asarray(x[self.texel_count:], dtype=np.float64))
         if not self.smoothing.shape[0]:
             return J
         return Linearised(r, sp.vstack([J.texels, self.smoothing]).tocsr(),
                           np.vstack([J.globals, np.zeros((self.smoothing.shape[0],
                                                           J.globals.shape[1]))]))
-
-
-def fit_texels(problem: TexelProblem, on_step) -> FitResult:
-    """Fit a `TexelProblem` with `lm` or `adam` (`lumo.fit` calls this)."""
-    spec, renderer = problem.spec, problem.renderer
-    t = problem.texel_count
-    render_seconds = problem.plain_render_seconds()
-    jacobian = (TexelJacobian(renderer, problem.maps, problem.masks, problem.sqrt_w)
-                if all(renderer.traceable) else None)
-    # What the targets observe, from the Jacobian at the start: lm's first step, and
-    # for adam not its own work (before its clock starts).
-    first = None
-    if jacobian is not None and spec.solver.method == "adam":
-        problem.observed_texels = problem.observed(problem.linearise(jacobian, problem.x_init))
-    renderer.renders = 0
-    start = time.perf_counter() - renderer.trace_seconds
-    if jacobian is not None and spec.solver.method != "adam":
-        first = problem.linearise(jacobian, problem.x_init)
-        problem.observed_texels = problem.observed(first)
-
-    def record(x, loss, at=None) -> dict:
-        now, renders = (time.perf_counter(), renderer.renders) if at is None else at
-        seconds = now - start
-        return {"step": 0, "seconds": seconds, "render_equivalents": seconds / render_seconds,
-                "renders": renders, "loss": float(loss),
-                "values": problem.packing.unflatten(x[t:]),
-                "errors": problem.relative_errors(x)}
-
-    if spec.solver.method == "adam":
-        solution, iterations = _adam(problem, record, on_step), None
-    else:
-        solution, iterations = _lm(problem, jacobian, first, record, on_step)
-    seconds = time.perf_counter() - start
-    x = solution.u
-    images = problem.render(x)
-    renders = renderer.renders
-    loss = problem.loss(x)
-    maps, uncertainty, reason = _analysis(problem, jacobian, x, loss, solution, iterations)
-    parameters = _parameters_json(problem, x, maps, uncertainty)
-    return FitResult(
-        status=solution.status, reason=reason, steps=solution.steps, renders=renders,
-        seconds=seconds, render_seconds=render_seconds,
-        settings={"spp": renderer.spp, "seed": spec.render.seed,
-                  "sampler": renderer.sampler_name or "scene",
-                  "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
-                  "targets": len(spec.targets)},
-        residual_count=int(problem.masks.sum()), parameters=parameters,
-        uncertainty=uncertainty, history=solution.history, method=spec.solver.method,
-        loss=loss, images=images, targets=problem.targets.astype(np.float32),
-        source=None if spec.source is None else str(spec.source),
-        inputs=spec.inputs,
-        analysis=tuple(analyse(renderer.scenes[0], [p.key for p in spec.parameters]).lines()),
-        maps=maps)
-
-
-def _lm(problem: TexelProblem, jacobian: TexelJacobian, first: Linearised, record,
-        on_step):
-    history = []
-
-    def hook(x, loss):
-        history.append(record(x, loss))
-        history[-1]["step"] = len(history) - 1
-        if on_step:
-            on_step(history[-1])
-
-    solver = problem.spec.solver
-    # The loss of the targets' float32 rounding: a step predicted to gain less is lost
-    # in the renders' own.
-    scaled = problem.sqrt_w[:, None, None, None] * problem.targets
-    floor = 0.5 * float(np.sum((np.finfo(np.float32).eps * scaled[problem.masks]) ** 2))
-    outcome = levenberg_marquardt(
-        problem.x_init, problem.lo, problem.hi, lambda x: problem.linearise(jacobian, x),
-        problem.residual_numpy, groups(problem.maps), max_steps=solver.max_steps,
-        rtol=solver.rtol, atol=solver.atol, on_step=hook, floor=floor, first=first)
-    return Solution(outcome.x, outcome.status, outcome.steps, history), outcome.iterations
-
-
-def _adam(problem: TexelProblem, record, on_step):
-    """Mitsuba's Adam on the texels (through their transforms) and the scalars' `u`,
-    rendered by `mi.render` (with `[solver] adam_integrator` where given) and
-    differentiated in reverse mode."""
-    renderer, packing, spec = problem.renderer, problem.packing, problem.spec
-    t = problem.texel_count
-    maps = problem.maps
-    targets = [aligned(x.astype(np.float32), mi.TensorXf) for x in problem.targets]
-    weights = [aligned((w * w * m).astype(np.float32), mi.TensorXf)
-               for w, m in zip(problem.sqrt_w, problem.masks, strict=True)]
-    name = spec.solver.adam_integrator
-    try:
-        integrator = None if name is None else mi.load_dict({"type": name})
-    except RuntimeError as exc:
-        raise SpecError(f"Mitsuba has no integrator {name!r}", file=spec.source,
-                        field="solver.adam_integrator") from exc
-    u0 = np.concatenate([_unconstrained(m, problem.x_init[m.span]) for m in maps]
-                        + [packing.to_unconstrained(problem.x_init[t:])])
-
-    # Per map with a smoothness, its side-by-side texel entries (`neighbours`) and weight.
-    pairs = {k: (*(mi.UInt32(i) for i in neighbours(m.shape)), m.parameter.smoothness)
-             for k, m in enumerate(maps) if m.parameter.smoothness}
-
-    def texels_of(u, xp):
-        return [TRANSFORMS[m.parameter.transform].to_physical(
-            u[m.span] if xp is np else dr.gather(mi.Float, u, dr.arange(mi.UInt32, m.offset,
-                                                                      m.offset + m.size)),
-            *m.parameter.bounds, xp) for m in maps]
-
-    def loss_and_backward(u):
-        # A render and a reverse pass per scene, each from its own graph from `u`: one
-        # `dr.backward` over several scenes whose textures hold the same texels gives
-        # the gradient of the last scene's render alone (measured: Mitsuba 3.9, Dr.Jit
-        # 1.5), and one over graphs sharing a node consumes that node's edges.
-        total = 0.0
-        seed = renderer.next_seed()
-        for i, (scene, params) in enumerate(zip(renderer.scenes, renderer.params, strict=True)):
-            for x, m in zip(texels_of(u, dr), maps, strict=True):
-                params[m.key] = mi.TensorXf(x, m.shape)
-            params.update()
-            if renderer.size:
-                components = [dr.gather(mi.Float, u, t + k) for k in range(renderer.size)]
-                renderer.assign(packing.to_physical(components, dr), only=i)
-            image = mi.render(scene, params, spp=renderer.spp, seed=seed, integrator=integrator)
-            loss = 0.5 * dr.sum(weights[i] * dr.square(image - targets[i]), axis=None)
-            dr.backward(loss)
-            total += float(np.asarray(loss).reshape(-1)[0])
-        renderer.renders += 2 * len(renderer.scenes)
-        if pairs:  # the smoothness terms, `0.5 |S x|^2`, on the physical texels
-            loss = mi.Float(0.0)
-            for k, (a, b, w) in pairs.items():
-                x = texels_of(u, dr)[k]
-                loss += 0.5 * w * dr.sum(dr.square(dr.gather(mi.Float, x, a)
-                                                   - dr.gather(mi.Float, x, b)))
-            dr.backward(loss)
-            total += float(np.asarray(loss).reshape(-1)[0])
-        return total
-
-    def physical(u) -> np.ndarray:
-        scalars = np.array([float(v) for v in packing.to_physical(list(u[t:]), np)])
-        return np.concatenate([np.asarray(x, dtype=np.float64) for x in texels_of(u, np)]
-                              + [scalars])
-
-    def entry(u, loss):
-        x = physical(np.asarray(u, dtype=np.float64))
-        return record(x, problem.loss(x) if loss is None else loss)
-
-    solver = spec.solver
-    solution = solve_adam(loss_and_backward, u0, max_steps=solver.max_steps,
-                          learning_rate=solver.learning_rate, rtol=solver.rtol,
-                          atol=solver.atol, record=entry, on_step=on_step)
-    for params in renderer.params:  # the scenes' texels plain again, off the AD graph
-        for m in maps:
-            params[m.key] = dr.detach(params[m.key])
-        params.update()
-    return dataclasses.replace(solution, u=physical(solution.u))
 
 
 def neighbours(shape) -> tuple[np.ndarray, np.ndarray]:
@@ -351,29 +314,19 @@ def neighbours(shape) -> tuple[np.ndarray, np.ndarray]:
             np.concatenate([p[1].reshape(-1) for p in pairs]))
 
 
-def _unconstrained(m: TexelMap, x: np.ndarray) -> np.ndarray:
-    """A map's texels in the unconstrained coordinates of its transform
-    (`lumo.fitting.params.Packing.to_unconstrained`, vectorised)."""
-    p = m.parameter
-    lo, hi = p.bounds
-    if p.transform in ("identity", "fold"):
-        return np.clip(x, lo, hi) if p.transform == "fold" else x.copy()
-    v, a, b = (np.log(x), np.log(lo), np.log(hi)) if p.transform == "log" else (x, lo, hi)
-    s = np.clip((v - a) / (b - a), 1e-9, 1 - 1e-9)
-    return np.log(s / (1 - s))
-
-
-def _analysis(problem: TexelProblem, jacobian, x, loss, solution, iterations):
+def analyse(problem: TexelProblem, x, solution: Solution) -> Analysis:
     """The maps' fitted texels and standard errors, the scalars' standard errors, and
-    the reason the fit gives."""
+    the reason the fit gives; its status is the solve's."""
     maps = {}
-    if jacobian is None:
+    if problem.jacobian is None:
         # No sparse Jacobian (a scene that does not trace once): values, no errors.
         for m in problem.maps:
             maps[m.name] = {"texels": x[m.span].reshape(m.shape),
                             "std": None, "observed": None, "determined": None}
-        return maps, None, f"the fit ended {solution.status} after {solution.steps} steps"
-    J = problem.linearise(jacobian, x)
+        return Analysis(solution.status,
+                        f"the fit ended {solution.status} after {solution.steps} steps",
+                        None, maps)
+    J = problem.linearise(x)
     observed = problem.observed(J)
     free = int(np.count_nonzero(J.diagonal() > 0))
     pixels = J.r[:int(problem.masks.sum())]
@@ -412,24 +365,19 @@ def _analysis(problem: TexelProblem, jacobian, x, loss, solution, iterations):
     for m in problem.maps:
         texels[m.name] = {"texels": int(m.size), "observed": int(observed[m.span].sum()),
                           "determined": int(determined[m.span].sum())}
-    uncertainty = {
-        "labels": problem.labels,
-        "standard_errors": [float(s) for s in scalar_se],
-        "residual_sigma": float(np.sqrt(sigma2)),
-        "covariance": "gauss-newton; texels " + (
+    uncertainty = Uncertainty(
+        labels=tuple(problem.labels), standard_errors=tuple(float(s) for s in scalar_se),
+        correlations=(), unidentifiable=(), sigma=float(np.sqrt(sigma2)),
+        condition=float("nan"),
+        method="gauss-newton; texels " + (
             "marginal (every other texel and the scalars marginalised)" if cov.marginal
             else "conditional: each with its neighbours held (its block of the normal "
                  "matrix), a lower bound") + "; the scalars with every texel marginalised",
-        "texels": texels,
-        "unidentifiable": [],
-        "meaningful": solution.status == "successful",
-        "caveat": None if solution.status == "successful" else (
-            f"the fit ended {solution.status}, not at a minimum: these describe the "
-            f"Jacobian where it stopped"),
-    }
+        caveat="" if solution.status == "successful" else not_at_minimum(solution.status),
+        texels=texels)
     parts = [f"the fit ended {solution.status} after {solution.steps} steps"]
-    if iterations:
-        parts[0] += f" ({iterations} conjugate-gradient iterations)"
+    if solution.iterations:
+        parts[0] += f" ({solution.iterations} conjugate-gradient iterations)"
     unseen = [f"{m.name}: {m.size - texels[m.name]['observed']} of {m.size}"
               for m in problem.maps if texels[m.name]["observed"] < m.size]
     if unseen:
@@ -443,7 +391,7 @@ def _analysis(problem: TexelProblem, jacobian, x, loss, solution, iterations):
                      f"half the bounds' width or {RELATIVE_LIMIT:g} times the map's median"
                      + ("" if inflation is None else ", or a variance its neighbours "
                         f"inflate over {INFLATION_LIMIT:g} times") + "): " + ", ".join(mixed))
-    return maps, uncertainty, "; ".join(parts)
+    return Analysis(solution.status, "; ".join(parts), uncertainty, maps)
 
 
 def _plain(value):
@@ -451,36 +399,3 @@ def _plain(value):
     if value is None or isinstance(value, float | int):
         return value
     return list(value) if isinstance(value, tuple) else str(value)
-
-
-def _parameters_json(problem: TexelProblem, x, maps, uncertainty) -> dict:
-    """`result.json`'s parameters: a map's value is its texels' file (`<name>.exr`),
-    its standard errors' `<name>_std.exr`; a scalar's as a `Problem` gives them."""
-    t = problem.texel_count
-    out = {}
-    errors = problem.relative_errors(x)
-    for m in problem.maps:
-        p, entry = m.parameter, maps[m.name]
-        out[p.name] = {
-            "value": f"{p.name}.exr", "init": _plain(p.init), "truth": _plain(p.truth),
-            "standard_error": None if entry["std"] is None else f"{p.name}_std.exr",
-            "key": p.key, "map": True, "shape": list(m.shape),
-            "observed": None if entry["observed"] is None else int(entry["observed"].sum()),
-            "determined": None if entry["determined"] is None
-            else int(entry["determined"].sum()),
-            "relative_error": None if errors is None else errors.get(p.name),
-            "relative_error_determined": (
-                None if entry["determined"] is None or p.truth is None else
-                observed_rms_error(x[m.span], problem.x_truth[m.span],
-                                   entry["determined"].reshape(-1))),
-        }
-    values = problem.packing.unflatten(x[t:])
-    inits = problem.packing.unflatten(problem.x_init[t:])
-    ses = None if uncertainty is None else uncertainty["standard_errors"]
-    i = 0
-    for p, size in zip(problem.packing.parameters, problem.packing.sizes, strict=True):
-        se = None if ses is None else (ses[i] if size == 1 else ses[i:i + size])
-        i += size
-        out[p.name] = {"value": values[p.name], "init": inits[p.name],
-                       "truth": _plain(p.truth), "standard_error": se, "key": p.key}
-    return out

@@ -91,12 +91,17 @@ class Rows:
 
 @dataclasses.dataclass(frozen=True)
 class Uncertainty:
-    """Standard errors (None for unidentifiable components), correlations, and `s`.
+    """Standard errors (None for unidentifiable components), correlations, and `s`:
+    of a fit's scalar parameters, and of its texel maps where it has them.
 
     `method` is `iid` (`s^2 (J^T J)^-1`) or `clustered` (the sandwich over `clusters`
     clusters, of `clustered_by`: `pixels` or `targets`); `clusters` is 0 and
-    `clustered_by` empty for `iid`. `own_noise`: the part of each standard error that
-    the fit's own Monte Carlo samples give (`own_noise`), or None where not measured.
+    `clustered_by` empty for `iid`. A fit of texel maps (`lumo.fitting.texture_fit`)
+    has `texels`, per map its counts of texels, observed and determined ones (the
+    per-texel standard errors are images, in the result's `maps`), `method` says how its
+    texels' and scalars' covariances were taken, and it has no correlations.
+    `own_noise`: the part of each standard error that the fit's own Monte Carlo
+    samples give (`own_noise`), or None where not measured.
     `caveat`: why the numbers do not describe the estimate's uncertainty (a fit that
     stopped short of a minimum); empty where they do."""
 
@@ -116,25 +121,37 @@ class Uncertainty:
     # determine of them (`product`, `ratio` or `combination`; `_trade`) and the sign of
     # each one's change along it (+1 or -1; () for a combination).
     trades: tuple[tuple[tuple[str, ...], str, tuple[int, ...]], ...] = ()
+    texels: dict[str, dict[str, int]] | None = None
 
     def to_json(self) -> dict:
-        return {
+        out = {
             "labels": list(self.labels),
             "standard_errors": list(self.standard_errors),
-            "correlations": [list(row) for row in self.correlations],
             "unidentifiable": list(self.unidentifiable),
             "residual_sigma": self.sigma,
-            "condition": self.condition,
             "covariance": self.method,
+            "meaningful": not self.caveat,
+            "caveat": self.caveat,
+        }
+        if self.texels is not None:
+            return {**out, "texels": self.texels}
+        return {
+            **out,
+            "correlations": [list(row) for row in self.correlations],
+            "condition": self.condition,
             "clusters": self.clusters,
             "clustered_by": self.clustered_by,
             "own_noise_standard_errors": (None if self.own_noise is None
                                           else list(self.own_noise)),
-            "meaningful": not self.caveat,
-            "caveat": self.caveat,
             "trades": [{"parameters": list(names), "determined": kind, "signs": list(signs)}
                        for names, kind, signs in self.trades],
         }
+
+
+def not_at_minimum(status: str) -> str:
+    """The caveat of standard errors taken where a fit that ended `status` stopped."""
+    return (f"the fit ended {status}, not at a minimum: these describe the Jacobian "
+            f"where it stopped, not the fitted values' uncertainty")
 
 
 def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,

@@ -6,6 +6,8 @@
   declarations.
 - `film`: camera samples developed into images, with their tangents as channels.
 - `renderer`: `Renderer`, images and Jacobians at a parameter vector.
+- `evaluator`: `Sums` and `Evaluator`, what every evaluator of a fit's residuals gives
+  the solvers.
 - `sums`: `ResidualSums`, a fit's `|r|^2`, `J^T r` and `J^T J` computed in Dr.Jit.
 
 It imports `lumo.models`, `lumo.plugins` and the foundation (`lumo.errors`, `lumo.io`),

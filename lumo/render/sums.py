@@ -1,5 +1,6 @@
 """A fit's sums in Dr.Jit: `|r|^2`, `J^T r` and `J^T J` of the weighted residual,
-from the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit."""
+from the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit
+(`ResidualSums`, a `lumo.render.evaluator.Evaluator`)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import numpy as np
 
 from lumo.render.analysis import fitted_property, pixel_means
 from lumo.render.arrays import aligned, frozen_call, new_scope, unrecordable
+from lumo.render.evaluator import Sums
 from lumo.render.film import tangents
 
 if TYPE_CHECKING:
@@ -224,7 +226,7 @@ class ResidualSums:
 
         return values
 
-    def __call__(self, x) -> tuple[float, np.ndarray, np.ndarray]:
+    def sums(self, x) -> Sums:
         """`(|r|^2, g, J^T J)` at the parameter values `x`."""
         new_scope()
         r = self.renderer
@@ -278,7 +280,7 @@ class ResidualSums:
             else:
                 r.values.assign(values, only=first)
         r.renders += len(r.scenes)
-        return float(loss), g, gram
+        return Sums(float(loss), g, gram)
 
 
 # The most camera samples whose traces `ResidualSums` joins for one pass: past it, a

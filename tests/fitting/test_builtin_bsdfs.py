@@ -174,7 +174,7 @@ def test_a_bsdf_that_reads_a_fitted_value_on_the_host_is_fitted_unfrozen(tmp_pat
     problem = Problem(spec)
     sums = problem.renderer.residual_sums(problem.targets, np.ones(problem.targets.shape))
     assert sums is not None
-    sums(problem.x_init)
+    sums.sums(problem.x_init)
     assert not hasattr(sums.passes[0], "n_recordings")  # the pass itself, not frozen
     result = lumo.fit(spec)
     assert result.status == "successful", result.reason

@@ -27,10 +27,10 @@ import numpy as np
 import pytest
 
 import lumo
-from lumo.fitting.problem import load_problem
+from lumo.fitting.run import load_problem
 from lumo.fitting.sparse import Linearised, Normal, covariance, solve_normal
 from lumo.fitting.spec import RenderSpec, SolverSpec
-from lumo.fitting.texels import TexelJacobian, footprint, groups
+from lumo.fitting.texels import footprint, groups
 from lumo.io import write_exr
 from tests.references import central_difference
 
@@ -104,8 +104,8 @@ def test_footprint_is_the_lookup(wrap, filter_type, shape):
 
 # ---------------------------------------------------------------------------- Jacobian
 def _jacobian(problem, x):
-    jacobian = TexelJacobian(problem.renderer, problem.maps, problem.masks, problem.sqrt_w)
-    return problem.linearise(jacobian, x)
+    problem.ready("lm")
+    return problem.linearise(x)
 
 
 def _check_against_differences(problem, x, J, texels: int, seed: int) -> list[np.ndarray]:
@@ -147,9 +147,8 @@ def test_jacobian_where_shading_calls_bsdfs_through_pointers(root, truth_files, 
     spec = _spec(root, truth_files, lights=LIGHTS[:1], resolution=16)
     problem = load_problem(dataclasses.replace(spec, scene=path))
     x = problem.x_init.copy()
-    jacobian = TexelJacobian(problem.renderer, problem.maps, problem.masks, problem.sqrt_w)
-    J = problem.linearise(jacobian, x)
-    assert jacobian._one_by_one == {0}
+    J = _jacobian(problem, x)
+    assert problem.jacobian._one_by_one == {0}
     _check_against_differences(problem, x, J, 6, seed=3)
 
 

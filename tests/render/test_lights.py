@@ -116,7 +116,7 @@ def test_residual_sums_of_moved_lights_are_the_images_and_jacobians(root):
     sums = special.residual_sums(targets, scale)
     assert sums is not None and sums.groups == [[0], [1]]  # a light of its own each
     ys = [x * (1 - 0.03 * k) for k in range(3)]
-    got = [sums(y) for y in ys]  # one call after another, as in a fit
+    got = [sums.sums(y) for y in ys]  # one call after another, as in a fit
     assert [f.n_recordings for f in sums.passes] == [1, 1]
     for y, sums_y in zip(ys, got, strict=True):
         for a, b in zip(sums_y, _host_sums(traced, y, targets, scale), strict=True):
@@ -216,7 +216,7 @@ def test_sums_that_call_one_bsdf_directly_read_the_scene_where_they_light_it(key
     scale = _weights(targets)
     sums = special.residual_sums(targets, scale)
     ys = [x * (1 - 0.01 * k) for k in range(3)]
-    got = [sums(y) for y in ys]
+    got = [sums.sums(y) for y in ys]
     assert [f.n_recordings for f in sums.passes] == [1]
     for y, sums_y in zip(ys, got, strict=True):
         for a, b in zip(sums_y, _host_sums(reference, y, targets, scale), strict=True):

@@ -261,7 +261,7 @@ def _check_sums(renderer, x, images, jacobian):
     targets = images * 1.1
     sums = renderer.residual_sums(targets, np.ones_like(targets))
     assert sums is not None
-    squares, g, gram = sums(x)
+    squares, g, gram = sums.sums(x)
     r = (images - targets).reshape(-1).astype(np.float64)
     J = jacobian.reshape(-1, len(x)).astype(np.float64)
     assert np.isclose(squares, r @ r, rtol=1e-5)
@@ -438,7 +438,7 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     assert sums is not None and sums.groups == [list(range(len(sets)))]
     for k in range(4):  # one call after another, as in a fit
         x = x0 * (1 - 0.05 * k)
-        got, expected = sums(x), _host_sums(reference, x, targets, scale)
+        got, expected = sums.sums(x), _host_sums(reference, x, targets, scale)
         for a, b in zip(got, expected, strict=True):
             assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
         assert expected[0] > 0 and np.abs(expected[1]).max() > 0
@@ -463,8 +463,8 @@ def test_residual_sums_of_weights_made_a_target_at_a_time(root):
     targets = renderer.render(x0 * 1.1).astype(np.float64)
     mask = _weights(targets) > 0
     weights = np.array([0.5, 2.0])
-    whole = renderer.residual_sums(targets, weights[:, None, None, None] * mask)(x0)
-    made = renderer.residual_sums(targets, MaskedScale(weights, mask))(x0)
+    whole = renderer.residual_sums(targets, weights[:, None, None, None] * mask).sums(x0)
+    made = renderer.residual_sums(targets, MaskedScale(weights, mask)).sums(x0)
     # To float64 rounding: the same sums' passes differ by 1e-16 of |r|^2 from one
     # recording to another.
     for a, b in zip(made, whole, strict=True):
@@ -528,7 +528,7 @@ def test_residual_sums_of_targets_that_shade_differently(root):
     scale = _weights(targets, seed=1)
     sums = renderer.residual_sums(targets, scale)
     assert sums.groups == [[0], [1]]
-    got, expected = sums(x * 0.95), _host_sums(reference, x * 0.95, targets, scale)
+    got, expected = sums.sums(x * 0.95), _host_sums(reference, x * 0.95, targets, scale)
     for a, b in zip(got, expected, strict=True):
         assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
 
@@ -546,12 +546,12 @@ def test_residual_sums_read_the_parameters_not_fitted(phong_scene_path):
     scale = np.ones_like(targets)
     sums = renderer.residual_sums(targets, scale)
     for k in range(3):
-        sums(x * (1 + 0.1 * k))
+        sums.sums(x * (1 + 0.1 * k))
     params = mi.traverse(renderer.scenes[0])
     params["mat.kd"] = mi.Color3f(dr.opaque(mi.Float, 0.6), 0.2, 0.1)
     params.update()
     reference = Renderer([scene(0.6)], keys, spp=1, freeze=False)
-    got, expected = sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
+    got, expected = sums.sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
     for a, b in zip(got, expected, strict=True):
         assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
 
@@ -651,7 +651,7 @@ def test_residual_sums_join_targets_with_different_lights(root, tmp_path):
     scale = _weights(targets, seed=2)
     sums = renderer.residual_sums(targets, scale)
     assert sums.groups == [[0, 1]]
-    got, expected = sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
+    got, expected = sums.sums(x * 0.9), _host_sums(reference, x * 0.9, targets, scale)
     for a, b in zip(got, expected, strict=True):
         assert _close(np.asarray(b), np.asarray(a), rtol=1e-5)
 
@@ -669,7 +669,7 @@ def test_residual_sums_do_not_depend_on_the_thread_count(root):
         results = []
         for count in (1, 3):
             dr.set_thread_count(count)
-            results.append(sums(x * 0.9))
+            results.append(sums.sums(x * 0.9))
     finally:
         dr.set_thread_count(threads)
     for a, b in zip(*results, strict=True):
@@ -694,7 +694,7 @@ def test_residual_sums_where_shading_calls_bsdfs_through_pointers(root, tmp_path
     sums = renderer.residual_sums(targets, scale)
     assert sums.groups == [[0], [1]]
     xs = [x * (1 - 0.05 * k) for k in range(3)]
-    got = [sums(xk) for xk in xs]  # one call after another, as in a fit
+    got = [sums.sums(xk) for xk in xs]  # one call after another, as in a fit
     # The scene is the pass's input: left holding the recording's leaves, the next
     # call would record again. (The reference's work between two calls records them
     # again too, so it comes after.)
@@ -719,7 +719,7 @@ def test_a_second_fits_sums_compile_nothing(root):
         dr.set_flag(dr.JitFlag.KernelHistory, True)
         dr.kernel_history()
         try:
-            sums(x)
+            sums.sums(x)
             history = dr.kernel_history()
         finally:
             dr.set_flag(dr.JitFlag.KernelHistory, False)
