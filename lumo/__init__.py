@@ -9,6 +9,17 @@ one is already active, after checking that its backend works, and registers lumo
 plugins (`lumo_phong`, `lumo_cooktorrance`, `lumo_hall`, `lumo_blend`,
 `lumo_whitted`) with it and with any variant set later. JAX is imported only by what
 needs it (`fit`, `jax_renderer`).
+
+Modules:
+    fitting: fit files, parameters, targets, problems, solvers and results.
+    render: scenes, images and Jacobians in Mitsuba and Dr.Jit.
+    models: the reflectance models' maths, pure Dr.Jit functions.
+    plugins: the Mitsuba plugins (installed from `plugins/`).
+    batch: many fits in worker processes, resumable (`lumo batch`).
+    studies: the stress matrix, the real-data report, error against time.
+    cli: the `lumo` command.
+    errors: the typed errors lumo raises for bad input.
+    io: EXR images, JSON results and text files, written atomically.
 """
 
 from lumo.errors import BackendError, ImageError, LumoError, SceneError, SpecError

@@ -4,6 +4,17 @@ Each module defines its classes against the *current* Mitsuba variant (`mi.BSDF`
 different class in each variant) and registers them at its bottom. So `register()`
 executes every module afresh for the variant that is active; lumo calls it whenever
 the variant changes (`lumo.render.backend`).
+
+Modules:
+    phong: `lumo_phong`, the Phong/Blinn BSDF.
+    cooktorrance: `lumo_cooktorrance`, the Cook-Torrance BSDF.
+    hall: `lumo_hall`, Hall's reflection-transmission BSDF.
+    blend: `lumo_blend`, the two early transparency models.
+    whitted: `lumo_whitted`, Whitted's and Hall's deterministic ray tracing.
+    protocol: the contracts (lobes, the interaction a BSDF reads, trace-once).
+    scene: what a scene's shapes and BSDFs ask of an integrator.
+    _mixture: the plumbing the two reflection BSDFs share (a Lambertian lobe mixed in).
+    _properties: reading and checking plugin properties, shared by the BSDFs.
 """
 
 from __future__ import annotations

@@ -8,6 +8,17 @@ Each subcommand's module adds its parser (`add_parser`) and runs it (`run`). Bad
 prints one line, `lumo: error: <file>, field '<field>': <what>`, and exits with code 2
 (`--debug` shows the traceback). A fit that ran exits 0, whatever its status: the
 status is in the closing table and in `result.json`.
+
+Modules:
+    fit: `lumo fit [FIT.toml]`, one fit with progress and a closing table.
+    render: `lumo render SCENE.xml -o out.exr`, a scene rendered to an EXR file.
+    inspect: `lumo inspect SCENE.xml [FIT.toml]`, what the scene and the fit need.
+    report: `lumo report RESULT... -o DIR`, error against time, figures and tables.
+    batch: `lumo batch FIT_OR_DIR... -o RESULTS`, many fits, resumable.
+    stress: `lumo stress`, the stress matrix and a verdict on every outcome.
+    real: `lumo real`, the real-data fits and their report.
+    options: what the commands share, the common options and `--set` values.
+    __main__: `python -m lumo.cli`, the `lumo` command.
 """
 
 from __future__ import annotations

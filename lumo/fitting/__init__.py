@@ -1,14 +1,24 @@
-"""The fitting room: fit definitions, parameters, targets, solvers, results.
+"""The fitting room: fit definitions, parameters, targets, problems, solvers, results.
 
-- `spec`, `suite`: a fit file (TOML) as one validated, frozen `FitSpec`; suites of them.
-- `params`: the transforms between physical values and the solver's unconstrained `u`.
-- `targets`, `photometric`, `reference`: the target images (synthetic, EXR,
-  photographs, other scenes' renders) and their masks.
-- `problem`: one fit's scenes, renderer, targets and residuals.
-- `bridge`, `solvers`: the renderer as a JAX function and the named methods; the only
-  modules that import JAX.
-- `uncertainty`, `diagnosis`, `result`: standard errors, the status's checks, the result.
-- `run`: `fit()`, a fit definition in, a `FitResult` out.
+Modules:
+    spec: a fit file (TOML) as one validated, frozen `FitSpec`, and its writer.
+    suite: suites, one TOML file of many fits as cases over a base fit.
+    params: the transforms between physical values and the solver's unconstrained `u`.
+    photometric: photometric-stereo photographs as targets, and their lights.
+    reference: targets rendered from another scene (a measured material).
+    problem: one fit's scenes, renderer, targets, masks and packing.
+    residuals: the residuals reduced to `P + 1` numbers, the host's sums, coarse steps.
+    shards: one fit's targets across a Dask cluster (`Shard`, `Shards`, `ClusterSums`).
+    texels: a bitmap's texels as fitted parameters, their sparse Jacobian.
+    sparse: least squares with a sparse Jacobian (texels and a few globals).
+    texture_fit: the problem of a fit with texture maps.
+    bridge: the renderer as a JAX function (`jax_renderer`).
+    solvers: the named methods, optimistix's least-squares solvers and Mitsuba's Adam.
+    uncertainty: standard errors and correlations from the Jacobian at the solution.
+    diagnosis: what a fit's status claims, checked against what its targets support.
+    result: `FitResult`, what a fit found, how it ended and what it cost.
+    run: `fit()`, a fit definition in, a `FitResult` out, the one driver.
 
-It imports `lumo.render` and below, never `lumo.batch`, `lumo.cli` or `lumo.studies`.
+`bridge` and `solvers` are the only modules that import JAX. The room imports
+`lumo.render` and below, never `lumo.batch`, `lumo.cli` or `lumo.studies`.
 """

@@ -44,9 +44,13 @@ Errors are RMSEs over the fitted pixels (valid, in the mask), in the normalised 
 units, and relative RMSEs (over the targets' RMS value): `fit` over the fit lights,
 `held out` over the others.
 
-The modules: `data` (the datasets and the fit files), `evaluate` (image errors, the
-held-out lights, the gray sphere's profile), `text` (the report's text and tables),
-`figures` (`write_figures`); `run` here runs the fits and writes the report.
+Modules:
+    data: the datasets, `check_data`, and the fit files made from them (`write_fits`).
+    evaluate: image errors, the ball's held-out lights, the gray sphere's profile.
+    text: the report's text and tables (`report_text`, `write_table`).
+    figures: the report's figures (`write_figures`).
+
+`run`, here, runs the fits and writes the report.
 """
 
 from __future__ import annotations
