@@ -129,3 +129,16 @@ def test_a_forbidden_arrow_is_caught(tmp_path):
     assert any("lumo.fitting.params" in v and "above" in v for v in found)
     assert any("private name _fold" in v for v in found)
     assert any("private module lumo.plugins._mixture" in v for v in found)
+
+
+def test_import_lumo_loads_neither_the_solvers_nor_jax():
+    """`import lumo` reads and checks fit files without the solvers (the fit file's
+    names are the schema's) and without JAX."""
+    import subprocess
+    import sys
+
+    code = ("import sys, lumo; loaded = [m for m in ('lumo.fitting.solvers', 'jax') "
+            "if m in sys.modules]; assert not loaded, loaded")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pathlib
 
 from lumo.cli.options import at_least, common
-from lumo.fitting.solvers import METHODS
+from lumo.fitting.spec import METHODS
 
 
 def add_parser(commands) -> None:

@@ -34,9 +34,9 @@ from lumo.fitting.problem import Problem, load_scenes
 from lumo.fitting.residuals import Residuals, coarse_stride, strided
 from lumo.fitting.result import Analysis, FitResult, Solution
 from lumo.fitting.shards import ClusterSums, Shards, connect
-from lumo.fitting.solvers import METHODS, prepare, solve_adam, solve_optimistix
+from lumo.fitting.solvers import prepare, solve_adam, solve_optimistix
 from lumo.fitting.sparse import levenberg_marquardt
-from lumo.fitting.spec import FitSpec, load_spec, validate_spec
+from lumo.fitting.spec import METHODS, FitSpec, load_spec, validate_spec
 from lumo.fitting.texels import groups
 from lumo.render import backend
 from lumo.render.analysis import analyse

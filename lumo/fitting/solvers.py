@@ -39,11 +39,8 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.fitting.params import coded_to_physical
+from lumo.fitting.spec.schema import LEAST_SQUARES_METHODS, MINIMISER_METHODS
 from lumo.render.arrays import aligned
-
-LEAST_SQUARES_METHODS = ("lm", "gn", "dogleg")
-MINIMISER_METHODS = ("bfgs",)
-METHODS = LEAST_SQUARES_METHODS + MINIMISER_METHODS + ("adam",)
 
 
 def _optimistix_solver(method: str, rtol: float, atol: float):

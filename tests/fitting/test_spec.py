@@ -1,4 +1,10 @@
-"""Fit files: the format of README's contract, and bad input named by file and field."""
+"""Fit files: the format (its template, README's "Fit files"), the reader's defaults
+and names, and bad input named by file and field."""
+
+import copy
+import dataclasses
+import re
+import tomllib
 
 import pytest
 
@@ -157,3 +163,120 @@ def test_a_key_fitted_for_all_targets_and_as_a_targets_own_is_refused(root):
     with pytest.raises(lumo.SpecError, match=r"field 'targets\[0\]\.parameters\.light_a\.key': "
                        r"'light.position' is fitted for every target by parameters\.light"):
         lumo.fit(spec.replace(parameters=(shared,) + spec.parameters))
+
+
+def test_a_key_left_out_takes_the_schemas_default():
+    """The reader's defaults are the dataclasses': a fit file's keys have one default."""
+    from lumo.fitting.spec import RenderSpec, SolverSpec, TargetSpec
+
+    spec = parse_spec(BASE)
+    assert spec.solver == SolverSpec() and spec.render == RenderSpec()
+    assert spec.targets == (TargetSpec(synthetic=True),)
+    assert spec.parameters[0].smoothness == 0.0 and spec.parameters[0].truth is None
+
+
+def test_the_schemas_names_are_the_pipelines():
+    """The transforms' names in the schema are `params.TRANSFORMS`' keys, in its order
+    (a transform's code is its index); the solvers sort the schema's methods."""
+    from lumo.fitting import params, solvers
+    from lumo.fitting.spec import schema
+
+    assert schema.TRANSFORM_NAMES == tuple(params.TRANSFORMS)
+    assert solvers.LEAST_SQUARES_METHODS is schema.LEAST_SQUARES_METHODS
+    assert solvers.MINIMISER_METHODS is schema.MINIMISER_METHODS
+    assert set(schema.LEAST_SQUARES_METHODS + schema.MINIMISER_METHODS) < set(schema.METHODS)
+
+
+# --------------------------------------------------------------------------------------
+# The template: the format's one text, held to the schema and the reader
+# --------------------------------------------------------------------------------------
+
+
+def _uncommented(text: str) -> str:
+    """The template with every key and table it comments out written in."""
+    return re.sub(r"(?m)^# (?=\[|\w+ = )", "", text)
+
+
+def _defaults(cls) -> dict:
+    """A dataclass's defaults by field (None where a field has none)."""
+    return {f.name: (f.default if f.default is not dataclasses.MISSING
+                     else f.default_factory() if f.default_factory is not dataclasses.MISSING
+                     else None) for f in dataclasses.fields(cls)}
+
+
+def test_the_template_reads_as_a_fit_of_the_readers_keys():
+    """As it stands the template is a fit; with what it comments out written in, it
+    names every key the reader takes and no other, and each example is one the reader
+    takes (a target being one of synthetic, an image or a reference)."""
+    from lumo.fitting.spec import KEYS, TEMPLATE
+
+    parse_spec(tomllib.loads(TEMPLATE))
+    every = tomllib.loads(_uncommented(TEMPLATE))
+    target = every["targets"][0]
+    for table, keys in (("", every), ("scene", every["scene"]), ("targets", target),
+                        ("solver", every["solver"]), ("render", every["render"])):
+        assert set(keys) == set(KEYS[table]), table
+    parameters = [*every["parameters"].values(), *target["parameters"].values()]
+    assert set().union(*parameters) == set(KEYS["parameters"])
+    alternatives = {"synthetic": ("synthetic",), "image": ("image",),
+                    "reference": ("reference", "reference_set")}
+    for kind in alternatives:
+        data = copy.deepcopy(every)
+        for other, keys in alternatives.items():
+            for key in keys if other != kind else ():
+                del data["targets"][0][key]
+        parse_spec(data)
+
+
+def test_a_key_the_template_comments_out_shows_the_schemas_default():
+    """Where a key the template comments out has a default, it is the dataclass's (a
+    parameter's transform: `default_transform` of its bounds); where it has none
+    (None, or an empty table) the template shows an example."""
+    from lumo.fitting.spec import (
+        TEMPLATE,
+        ParameterSpec,
+        RenderSpec,
+        SolverSpec,
+        TargetSpec,
+        default_transform,
+    )
+
+    written = tomllib.loads(TEMPLATE)
+    every = tomllib.loads(_uncommented(TEMPLATE))
+    tables = [(TargetSpec, written["targets"][0], every["targets"][0]),
+              (SolverSpec, written.get("solver", {}), every["solver"]),
+              (RenderSpec, written.get("render", {}), every["render"])]
+    for shown_in, table_in in ((written, every), (written["targets"][0], every["targets"][0])):
+        for name, table in table_in["parameters"].items():  # the fit's and a target's own
+            tables.append((ParameterSpec, shown_in.get("parameters", {}).get(name, {}), table))
+    compared = 0
+    for cls, shown, table in tables:
+        defaults = _defaults(cls)
+        for key, value in table.items():
+            default = (default_transform(tuple(table["bounds"])) if key == "transform"
+                       else defaults.get(key))
+            if key in shown or default in (None, {}):
+                continue  # written out, or without a default: an example
+            assert value == default, f"{cls.__name__}.{key}: {value!r} against {default!r}"
+            compared += 1
+    assert compared >= 15  # the solver's and the render's keys among them
+
+
+def test_the_templates_lists_of_names_are_the_schemas():
+    """The methods, transforms and samplers the template's comments list are the
+    schema's, in its order."""
+    from lumo.fitting.spec import METHODS, SAMPLERS, TEMPLATE, TRANSFORM_NAMES
+
+    prose = " ".join(" ".join(line.split("#")[-1] for line in TEMPLATE.splitlines()).split())
+    for names in (METHODS, TRANSFORM_NAMES, SAMPLERS):
+        assert " | ".join(names) in prose
+
+
+def test_the_readmes_fit_file_is_the_template(root):
+    """README's "Fit files" block is `TEMPLATE`, character for character: the format is
+    written once."""
+    from lumo.fitting.spec import TEMPLATE
+
+    readme = (root / "README.md").read_text()
+    block = readme.split("### Fit files\n", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
+    assert block == TEMPLATE
