@@ -440,3 +440,16 @@ def test_the_faces_and_circles_rules_catch_what_they_forbid(tmp_path):
     assert sum("lumo.render.backend's private _cache" in f for f in found) == 2
     assert any("lumo.render.film's private _splat" in f for f in found)
     assert any("getattr of the private _ambient_on of integrator" in f for f in found)
+
+
+def test_import_lumo_loads_neither_the_solvers_nor_jax():
+    """`import lumo` reads and checks fit files without the solvers (the fit file's
+    names are the schema's) and without JAX."""
+    import subprocess
+    import sys
+
+    code = ("import sys, lumo; loaded = [m for m in ('lumo.fitting.solvers', 'jax') "
+            "if m in sys.modules]; assert not loaded, loaded")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
