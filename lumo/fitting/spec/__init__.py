@@ -4,9 +4,9 @@ The format: `TEMPLATE`, an annotated fit file of every table and key with its de
 (README's "Fit files" is the same text, tested).
 
 Modules:
-    schema: the dataclasses `FitSpec`, `TargetSpec`, `ParameterSpec`, `SolverSpec`, `RenderSpec`, their defaults and `KEYS`, the names a key takes (`METHODS`, `TRANSFORM_NAMES`, `SAMPLERS`) and `TEMPLATE`; nothing of the fit pipeline
-    reader: `load_spec`, `parse_spec` (a fit file into a `FitSpec`, every error naming file and field) and `validate_spec` (a `FitSpec` built in Python)
-    writer: `spec_data`, a `FitSpec` back into its fit file's tables
+    schema: the tables' dataclasses, their defaults and `KEYS`, the names, `TEMPLATE`.
+    reader: `load_spec`, `parse_spec` and `validate_spec`, errors naming the field.
+    writer: `spec_data`, a `FitSpec` back into its fit file's tables.
 """
 
 from lumo.fitting.spec.reader import (
