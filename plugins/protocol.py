@@ -237,6 +237,12 @@ class TraceOnce(Protocol):
     and the shading of that trace at the BSDFs' current parameters; `shade` gives the
     image `mi.render` gives, from the same sampler draws."""
 
+    @property
+    def ambient_on(self) -> bool:
+        """Whether shading adds the ambient term `I_a K_a`: then it reads the
+        integrator's ambient intensity, a variable (not a literal), besides the
+        BSDFs' values, so that a frozen pass of it takes the scene as an input."""
+
     def schedule_trace(self, scene: mi.Scene, sensor: mi.Sensor, seed, spp: int,
                        sampler: mi.Sampler | None = None, tree: bool = False,
                        scaled: tuple = (), moved: tuple = ()) -> Traced:

@@ -123,6 +123,8 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         if isinstance(ambient, float | int):
             ambient = float(ambient)
         self.ambient = mi.Color3f(ambient)
+        # Literals (1 where not given, which multiplies nothing): a frozen pass that
+        # does not fit them reads no variable it was not given.
         self.exposure = mi.Float(float(props.get("exposure", 1.0)))
         balance = props.get("white_balance", 1.0)
         self.white_balance = mi.Color3f(float(balance) if isinstance(balance, float | int)
@@ -130,10 +132,9 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         dr.make_opaque(self.ambient)  # scenes that differ in it share their kernels
         if not self.id():  # `integrator.exposure`, ..., in a scene loaded from XML too
             self.set_id("integrator")
-        # Literals (1 where not given, which multiplies nothing): a frozen pass that
-        # does not fit them reads no variable it was not given.
-        # Decided at load, and on once the ambient is written (`parameters_changed`).
-        self._ambient_on = bool(dr.any(dr.max(self.ambient) > 0))
+        # `TraceOnce.ambient_on`: decided at load, and on once the ambient is written
+        # (`parameters_changed`).
+        self.ambient_on = bool(dr.any(dr.max(self.ambient) > 0))
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
         self.max_blockers = int(props.get("max_blockers", 4))
@@ -147,7 +148,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
 
     def parameters_changed(self, keys=()):
         # A written ambient (a fit's) is on: its derivative at 0 is not.
-        self._ambient_on |= "ambient" in keys or not keys
+        self.ambient_on |= "ambient" in keys or not keys
 
     def _image(self, L):
         """`L` with the image's exposure and white balance."""
@@ -238,7 +239,7 @@ class WhittedIntegrator(mi.ad.integrators.common.ADIntegrator):
         """`I_a K_a + sum_i S_i I_i f(V, L_i) |N.L_i|` from the lights of `_lights`, the
         radiance of the emitters in `scales` (index -> factor) times its factor."""
         L = mi.Spectrum(0.0)
-        if self._ambient_on:
+        if self.ambient_on:
             k_a = bsdf.eval_attribute_3("ka", si, active)
             L += dr.select(active, self.ambient * k_a, 0.0)
         ctx = mi.BSDFContext()

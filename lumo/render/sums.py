@@ -196,7 +196,7 @@ class ResidualSums:
         the lights' other values, the shapes a shadow ray meets) or adds the ambient
         term (the integrator's); else None."""
         if (isinstance(traced.shader, mi.BSDF) and not traced.moved
-                and not getattr(self.renderer.scenes[i].integrator(), "_ambient_on", False)):
+                and not self.renderer.scenes[i].integrator().ambient_on):
             return None
         renderer = weakref.ref(self.renderer)
         return lambda: renderer().scenes[i]
