@@ -54,7 +54,7 @@ import numpy as np
 
 import lumo
 from lumo.render.film import split_channels
-from lumo.render.renderer import _forward_pass, _shade_forward
+from lumo.render.passes import forward_pass, shade_forward
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 KEYS = ["mat.ks", "mat.n", "mat.kd"]
@@ -72,7 +72,7 @@ BACKDROP = ('    <shape type="rectangle" id="backdrop">\n'
 
 def mitsuba_api(renderer: lumo.Renderer, x: np.ndarray):
     """A primal render and one `render_forward` per parameter (Mitsuba's API)."""
-    scene, params = renderer.scenes[0], renderer.params[0]
+    scene, params = renderer.scenes[0], renderer.values.params[0]
     renderer.values.assign_vector(x)
     image = np.asarray(mi.render(scene, spp=renderer.spp, seed=renderer.seed))
     columns = []
@@ -90,24 +90,24 @@ def per_parameter(renderer: lumo.Renderer, x: np.ndarray):
     """`render_with_jacobian`'s pass once per parameter, with that parameter's leaf
     alone attached: the cached trace shaded where the renderer has one, else a full
     forward pass. Every pass gives the image; the last one's is returned. The passes
-    are the renderer's own (private) functions, so that this path and the fused one
+    are the renderer's own (`lumo.render.passes`), so that this path and the fused one
     run the same code and differ in the leaves attached per pass alone."""
     scene = renderer.scenes[0]
-    traced = renderer.traced(0) if renderer.traceable[0] else None
+    traced = renderer.traces.of(0) if renderer.traceable[0] else None
     columns = []
     for k in range(renderer.size):
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         leaf = mi.Float(values[k])
         dr.enable_grad(leaf)
         values[k] = leaf
-        renderer.assign(values, only=0)
+        renderer.values.assign(values, only=0)
         if traced is not None:
-            developed = _shade_forward(scene, traced, [leaf])
+            developed = shade_forward(scene, traced, [leaf])
         else:
-            developed = _forward_pass(scene, [leaf], renderer.seed, renderer.spp)
+            developed = forward_pass(scene, [leaf], renderer.seed, renderer.spp)
         image, column = split_channels(developed, 1)
         columns.append(column[..., 0])
-    renderer.assign([dr.opaque(mi.Float, float(v)) for v in x], only=0)
+    renderer.values.assign([dr.opaque(mi.Float, float(v)) for v in x], only=0)
     return image, np.stack(columns, axis=-1)
 
 
@@ -202,8 +202,8 @@ def main():
     for p in paths:
         if all(p.renderer.traceable) != ("cached" in p.label):
             raise RuntimeError(f"{p.label}: traceable {p.renderer.traceable}")
-        if bool(p.renderer._frozen) != ("frozen" in p.label):
-            raise RuntimeError(f"{p.label}: frozen passes {list(p.renderer._frozen)}")
+        if bool(p.renderer.jacobians.frozen) != ("frozen" in p.label):
+            raise RuntimeError(f"{p.label}: frozen passes {list(p.renderer.jacobians.frozen)}")
 
     print(f"Phong sphere (kd, ks, n: {paths[0].renderer.size} columns), "
           f"{args.resolution}x{args.resolution}, {args.spp} spp, {mi.variant()}; "

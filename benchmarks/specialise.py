@@ -108,7 +108,7 @@ def recordings(renderer, x):
     """Seconds of a frozen renderer's first two Jacobian steps (its recordings), traced
     once beforehand."""
     for i in range(len(renderer.scenes)):
-        renderer.traced(i)
+        renderer.traces.of(i)
     seconds = []
     for k in range(2):
         renderer.forget()
@@ -163,15 +163,15 @@ def part1(args):
         traced = Renderer(scenes(), keys, spp=spp, freeze=False)
         frozen = Renderer(scenes(), keys, spp=spp)
         assert all(traced.traceable), name
-        x = general.current_values()
+        x = general.values.current()
         t_g, k_g, o_g = step(general, x, args.repeats)
         t_t, k_t, o_t = step(traced, x, args.repeats)
         t_f, k_f, _ = step(frozen, x, args.repeats)
         traced.traces.clear()  # trace again, compiled: what a later fit's trace costs
-        traced.trace_seconds = 0.0
+        traced.traces.seconds = 0.0
         traced.render_with_jacobian(x * 0.9)
         render = plain_render(general, args.repeats)
-        trace_seconds = traced.trace_seconds
+        trace_seconds = traced.traces.seconds
         # A BSDF call traces every live BSDF: the recordings are timed with only their
         # own scenes alive, after a renderer before them compiled their kernels.
         del general, traced, frozen
@@ -394,7 +394,7 @@ def part4(args):
                     result = lumo.fit(spec)
                 finally:
                     Problem.__init__ = problem_init
-                trace = traces[0].trace_seconds
+                trace = traces[0].traces.seconds
                 setup, first, others, solve = (spent[label][0] for label in labels)
                 own = solve - first - others
                 rest = result.seconds - trace - setup - solve

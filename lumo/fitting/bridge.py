@@ -104,7 +104,7 @@ def jax_renderer(renderer: Renderer):
         shape `(targets, height, width, channels)` in `x`'s dtype. It works under
         `jax.jit`, `jax.grad`, `jax.jacfwd`, `jax.jacrev` and `jax.vmap`.
     """
-    shape = tuple(renderer.render(renderer.current_values()).shape)
+    shape = tuple(renderer.render(renderer.values.current()).shape)
     rid = register(renderer)
 
     def render(x):

@@ -28,7 +28,7 @@ def _property(problem: Problem, key: str) -> tuple[object, str, str]:
     declares its lobes, `lumo.plugins.protocol`), the key's prefix and the property's
     name; for a texture's value (`mat.alpha.value`), the BSDF and its property."""
     prefix, _, name = key.rpartition(".")
-    params = problem.renderer.params[0]
+    params = problem.renderer.values.params[0]
     owner = params.properties[key][2] if key in params else None  # None: a direction
     if isinstance(owner, mi.Texture):
         bsdf = fitted_bsdf(problem.renderer.scenes[0], params, key)
@@ -51,7 +51,7 @@ def _scene_value(problem: Problem, x, key: str) -> float | None:
                       problem.packing.unflatten(x).values(), strict=True))
     if key in fitted:
         return float(np.atleast_1d(fitted[key])[0])
-    scene = problem.renderer.params[0]
+    scene = problem.renderer.values.params[0]
     if key in scene.keys():
         return float(np.asarray(scene[key]).reshape(-1)[0])
     return None

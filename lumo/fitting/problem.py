@@ -58,14 +58,14 @@ class Problem:
         if self.renderer.size != sum(self.packing.sizes):
             for p in self.packing.parameters:
                 width = 3 if any(c.key == p.key and c.channel is not None
-                                 for c in self.renderer.components) else 1
+                                 for c in self.renderer.values.components) else 1
                 if width != len(np.atleast_1d(p.init)):
                     raise SpecError(
                         f"'{p.key}' has {width} components, init has "
                         f"{len(np.atleast_1d(p.init))}", file=spec.source,
                         field=f"{p.field}.init")
-        check_domains(spec, self.renderer.params[0])
-        scene_values = self.renderer.current_values()
+        check_domains(spec, self.renderer.values.params[0])
+        scene_values = self.renderer.values.current()
         truth = []
         i = 0
         for p, size in zip(self.packing.parameters, self.packing.sizes, strict=True):
@@ -128,10 +128,10 @@ class Problem:
 
         def loss_and_backward(u):
             components = [dr.gather(mi.Float, u, i) for i in range(renderer.size)]
-            renderer.assign(packing.to_physical(components, dr))
+            renderer.values.assign(packing.to_physical(components, dr))
             loss = mi.Float(0.0)
             seed = renderer.next_seed()
-            for scene, params, target, weight in zip(renderer.scenes, renderer.params,
+            for scene, params, target, weight in zip(renderer.scenes, renderer.values.params,
                                                      targets, weights, strict=True):
                 image = mi.render(scene, params, spp=renderer.spp, seed=seed,
                                   integrator=integrator)
@@ -249,7 +249,7 @@ class Problem:
         for a point), None for one value."""
         axes, i = [], 0
         for size in self.packing.sizes:
-            axes.append(None if size == 1 else self.renderer.components[i].axes)
+            axes.append(None if size == 1 else self.renderer.values.components[i].axes)
             i += size
         return axes
 

@@ -23,7 +23,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.errors import SpecError
-from lumo.render.renderer import own_sampler, render_drawn_by
+from lumo.render.passes import own_sampler, render_drawn_by
 from lumo.render.scene import load_scene, set_resolution
 
 _COMMENT = re.compile(r"<!--.*?-->", re.DOTALL)

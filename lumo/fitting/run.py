@@ -165,7 +165,7 @@ class History:
     def begin(self) -> None:
         """The fit's clock starts now, less the trace done once (which is the fit's,
         made when the problem found the covered pixels)."""
-        self.start = time.perf_counter() - self.problem.renderer.trace_seconds
+        self.start = time.perf_counter() - self.problem.renderer.traces.seconds
 
     def add(self, x, loss: float | None = None, **extra) -> None:
         """A step at the fit's vector `x` with its `loss` (None: evaluated when the

@@ -195,8 +195,8 @@ class TexelJacobian:
 
     def _footprint(self, i: int, m: int) -> Footprint:
         if (i, m) not in self._footprints:
-            traced = self.renderer.traced(i)
-            texture = texture_of(self.renderer.params[i], self.maps[m].key)
+            traced = self.renderer.traces.of(i)
+            texture = texture_of(self.renderer.values.params[i], self.maps[m].key)
             self._footprints[i, m] = footprint(texture, traced.si, self.maps[m].shape)
         return self._footprints[i, m]
 
@@ -205,7 +205,7 @@ class TexelJacobian:
         filter puts it in the pixel it lies in), `sqrt(w)` over its pixel's sample
         count, and the sensor's weight per channel `(3, samples)`."""
         if i not in self._samples:
-            traced = self.renderer.traced(i)
+            traced = self.renderer.traces.of(i)
             width = self.renderer.scenes[i].sensors()[0].film().crop_size()[0]
             pos = np.asarray(traced.pos).astype(np.int64)
             pixel = pos[1] * width + pos[0]
@@ -222,8 +222,8 @@ class TexelJacobian:
         texel_parts, global_columns = [], np.zeros((m_rows, renderer.size))
         for i, scene in enumerate(renderer.scenes):
             pixel, scale, weight = self._pixels(i)
-            grads = self._sample_tangents(i, scene, renderer.traced(i), renderer.params[i],
-                                          x_globals)
+            grads = self._sample_tangents(i, scene, renderer.traces.of(i),
+                                          renderer.values.params[i], x_globals)
             j = 0
             for m, texel_map in enumerate(self.maps):
                 fp = self._footprint(i, m)
@@ -389,7 +389,7 @@ def check_traceable(renderer, keys, *, file) -> None:
     from lumo.plugins.scene import local_only
     from lumo.render.analysis import pixel_means, trace_once
 
-    for scene, params in zip(renderer.scenes, renderer.params, strict=True):
+    for scene, params in zip(renderer.scenes, renderer.values.params, strict=True):
         why = trace_once(scene, keys, params) or pixel_means(scene)
         if why is None and not local_only(scene):
             why = "its pixels see mirror or refracted rays, whose texture reads move"

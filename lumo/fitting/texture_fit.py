@@ -89,7 +89,7 @@ class TexelProblem(Problem):
         if spec.solver.method == "lm":
             check_traceable(self.renderer, [p.key for p in spec.parameters], file=source)
         inits, truths = [], []
-        params = self.renderer.params[0]
+        params = self.renderer.values.params[0]
         for m in self.maps:
             p, field = m.parameter, f"parameters.{m.name}"
             inits.append(read_texels(p.init, m.shape, p.bounds, file=source,
@@ -122,7 +122,7 @@ class TexelProblem(Problem):
     # ------------------------------------------------------------ the scenes' values
     def write_texels(self, x) -> None:
         """Write the texels of `x` into every scene."""
-        for params in self.renderer.params:
+        for params in self.renderer.values.params:
             for m in self.maps:
                 params[m.key] = mi.TensorXf(np.asarray(x[m.span], dtype=np.float32)
                                             .reshape(m.shape))
@@ -166,14 +166,14 @@ class TexelProblem(Problem):
             # 1.5), and one over graphs sharing a node consumes that node's edges.
             total = 0.0
             seed = renderer.next_seed()
-            for i, (scene, params) in enumerate(zip(renderer.scenes, renderer.params,
+            for i, (scene, params) in enumerate(zip(renderer.scenes, renderer.values.params,
                                                     strict=True)):
                 for x, m in zip(self._texels(u, dr), maps, strict=True):
                     params[m.key] = mi.TensorXf(x, m.shape)
                 params.update()
                 if renderer.size:
                     components = [dr.gather(mi.Float, u, t + k) for k in range(renderer.size)]
-                    renderer.assign(packing.to_physical(components, dr), only=i)
+                    renderer.values.assign(packing.to_physical(components, dr), only=i)
                 image = mi.render(scene, params, spp=renderer.spp, seed=seed,
                                   integrator=integrator)
                 loss = 0.5 * dr.sum(weights[i] * dr.square(image - targets[i]), axis=None)
@@ -193,7 +193,7 @@ class TexelProblem(Problem):
         return loss_and_backward
 
     def after_adam(self) -> None:
-        for params in self.renderer.params:  # the scenes' texels plain again
+        for params in self.renderer.values.params:  # the scenes' texels plain again
             for m in self.maps:
                 params[m.key] = dr.detach(params[m.key])
             params.update()

@@ -1,12 +1,12 @@
 """A fit's sums in Dr.Jit: `|r|^2`, `J^T r` and `J^T J` of the weighted residual,
 from the scenes' cached traces, without the images or the Jacobian leaving Dr.Jit
-(`ResidualSums`, a `lumo.render.evaluator.Evaluator`)."""
+(`ResidualSums`, a `lumo.render.evaluator.Evaluator`), from what they need of a renderer
+(`SumsView`)."""
 
 from __future__ import annotations
 
 import dataclasses
 import weakref
-from typing import TYPE_CHECKING
 
 import drjit as dr
 import mitsuba as mi
@@ -16,9 +16,33 @@ from lumo.render.analysis import fitted_property, pixel_means
 from lumo.render.arrays import aligned, frozen_call, new_scope, unrecordable
 from lumo.render.evaluator import Sums
 from lumo.render.film import tangents
+from lumo.render.passes import Passes
+from lumo.render.traces import Traces
+from lumo.render.values import SceneValues
 
-if TYPE_CHECKING:
-    from lumo.render.renderer import Renderer
+__all__ = ["JOINED_SAMPLES", "ResidualSums", "SumsView"]
+
+
+@dataclasses.dataclass(frozen=True)
+class SumsView:
+    """What `ResidualSums` uses of a renderer, and nothing more.
+
+    Arguments:
+        traces: the targets' cached traces (`Traces`): what a pass shades, and the
+            capacities of a tree traced anew, grown when a pass overflows them.
+        values: the fitted values in the scenes (`SceneValues`): a pass attaches them,
+            and the scene gets them back after it (assigned, or deferred).
+        passes: the count of passes through the integrator, which each call adds to.
+    """
+
+    traces: Traces
+    values: SceneValues
+    passes: Passes
+
+    @property
+    def scenes(self) -> list[mi.Scene]:
+        """The targets' scenes."""
+        return self.traces.scenes
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,21 +80,22 @@ class ResidualSums:
     Pixels that no weight keeps (masked, or reached by no fitted material) are left out
     with their samples, which the pass gathers from the trace as it shades them.
 
-    `targets` `(targets, height, width, 3)`; `scale[i]` target `i`'s weights, its shape
-    (an array of every target's, or a `lumo.fitting.residuals.MaskedScale`).
+    `view`: what the sums use of the renderer (`SumsView`); `targets` `(targets,
+    height, width, 3)`; `scale[i]` target `i`'s weights, its shape (an array of every
+    target's, or a `lumo.fitting.residuals.MaskedScale`).
     """
 
-    def __init__(self, renderer: Renderer, targets: np.ndarray, scale):
-        self.renderer = renderer
+    def __init__(self, view: SumsView, targets: np.ndarray, scale):
+        self.view = view
         self.width = int(targets.shape[2])
         # Whether a pass shades only the samples of the pixels some weight keeps (see
         # below), so that a subset of the pixels costs less.
         self.selective = True
         self._direct: dict[int, object] = {}  # group's first scene -> its BSDF called directly
         data = []
-        for scenes in _shading_groups(renderer):
-            integrator = renderer.scenes[scenes[0]].integrator()
-            traces = [renderer.traced(i) for i in scenes]
+        for scenes in _shading_groups(view):
+            integrator = view.scenes[scenes[0]].integrator()
+            traces = [view.traces.of(i) for i in scenes]
             traced = integrator.join(traces) if len(traces) > 1 else traces[0]
             # (pixels, channels), the group's targets end to end, built channel by
             # channel (NumPy's operations along rows of three are slow).
@@ -103,7 +128,7 @@ class ResidualSums:
             else:
                 index = None
             fields = self._inputs(traced)
-            if not renderer.kept(scenes[0]):
+            if not view.traces.kept(scenes[0]):
                 # A trace the renderer does not keep (`memory_limit`): its pass asks for
                 # it again at each call; or, for a quarter of its pixels or fewer (a
                 # coarse step's), keeps theirs.
@@ -133,15 +158,15 @@ class ResidualSums:
         return [passed for group in self._groups for passed in group.passed.values()]
 
     @staticmethod
-    def allowed(renderer: Renderer, i: int) -> bool:
-        """Whether scene `i` is traced once, frozen, and developed by an RGB film with a
-        box filter whose pixels get their samples in order."""
-        if not (renderer.traceable[i] and renderer.freeze):
+    def allowed(view: SumsView, i: int) -> bool:
+        """Whether scene `i` is traced once and developed by an RGB film with a box
+        filter whose pixels get their samples in order."""
+        if not view.traces.traceable[i]:
             return False
-        film = renderer.scenes[i].sensors()[0].film()
-        if pixel_means(renderer.scenes[i]) is not None:
+        film = view.scenes[i].sensors()[0].film()
+        if pixel_means(view.scenes[i]) is not None:
             return False
-        traced = renderer.traced(i)
+        traced = view.traces.of(i)
         with dr.suspend_grad():
             width = film.crop_size()[0]
             pixel = dr.arange(mi.UInt32, dr.width(traced.pos)) // traced.spp
@@ -154,7 +179,7 @@ class ResidualSums:
         shaded with that scene's integrator and BSDF, `traced`'s): `(rows, counts)`,
         `counts` those of a tree traced anew in buffers of `capacities`
         (`lumo_whitted.shade_within`)."""
-        renderer, this = weakref.ref(self.renderer), weakref.ref(self)
+        view, this = weakref.ref(self.view), weakref.ref(self)
         kind, width = type(traced), self.width
         # Not a variable of the pass's closure, which a frozen function would traverse
         # as an input (and the BSDF's fitted values, which the pass replaces, with it).
@@ -162,8 +187,8 @@ class ResidualSums:
 
         def make(capacities):
             def sums(values, fields, owner, scale, target, index):
-                scene = renderer().scenes[i]
-                leaves = renderer().values.attach(values, i)
+                scene = view().scenes[i]
+                leaves = view().values.attach(values, i)
                 with dr.resume_grad():
                     cached = kind.unpacked(fields)
                     if cached.shader is None:  # the BSDF called directly (`_inputs`)
@@ -196,10 +221,10 @@ class ResidualSums:
         the lights' other values, the shapes a shadow ray meets) or adds the ambient
         term (the integrator's); else None."""
         if (isinstance(traced.shader, mi.BSDF) and not traced.moved
-                and not self.renderer.scenes[i].integrator().ambient_on):
+                and not self.view.scenes[i].integrator().ambient_on):
             return None
-        renderer = weakref.ref(self.renderer)
-        return lambda: renderer().scenes[i]
+        view = weakref.ref(self.view)
+        return lambda: view().scenes[i]
 
     def _owner(self, i: int, traced):
         """`() ->` what holds scene `i`'s parameters that are not fitted, an input of its
@@ -212,10 +237,10 @@ class ResidualSums:
             return whole
         shader = traced.shader
         params = mi.traverse(shader)  # assignments change its values in place
-        scene, values = self.renderer.scenes[i], self.renderer.params[i]
+        scene, values = self.view.scenes[i], self.view.values.params[i]
         # The fitted keys as the BSDF's own traverse names them: its property (`ks`),
         # or its texture's value (`reflectance.value`).
-        found = [fitted_property(scene, values, key) for key in self.renderer.scene_keys(i)]
+        found = [fitted_property(scene, values, key) for key in self.view.values.scene_keys(i)]
         fitted = {f[1] for f in found if f is not None and f[0] is shader}
         others = [key for key in params.keys() if key not in fitted]
 
@@ -229,23 +254,23 @@ class ResidualSums:
     def sums(self, x) -> Sums:
         """`(|r|^2, g, J^T J)` at the parameter values `x`."""
         new_scope()
-        r = self.renderer
+        traces, scene_values = self.view.traces, self.view.values
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         values = [dr.opaque(mi.Float, float(v)) for v in x]
-        p = r.size
+        p = scene_values.size
         loss, g, gram = 0.0, np.zeros(p), np.zeros((p, p))
         for group in self._groups:
             first = group.scenes[0]
             fields = group.fields if group.fields is not None else \
-                self._inputs(r.traced(first))
+                self._inputs(traces.of(first))
             inputs = (values, fields, group.owner(), group.scale, group.target, group.index)
             while True:
-                capacities = r.capacities(first)
+                capacities = traces.capacities(first)
                 if capacities not in group.passed:
                     group.passed[capacities] = group.make(capacities)
                 try:
                     rows, counts = frozen_call(group.passed[capacities], *inputs,
-                                               keep=r.values.replaced(first))
+                                               keep=scene_values.replaced(first))
                 except RuntimeError as exc:
                     if not unrecordable(exc):
                         raise
@@ -253,15 +278,15 @@ class ResidualSums:
                     # (roughplastic's `alpha`, for its transmittance table): this
                     # group's pass runs as it is, traced at every call.
                     passed = group.passed[capacities] = group.passed[capacities].__wrapped__
-                    r.values.assign(values, only=first)
+                    scene_values.assign(values, only=first)
                     rows, counts = passed(*inputs)
-                if counts is None or not r.overflows(first, counts):
+                if counts is None or not traces.overflows(first, counts):
                     break
-                r.values.assign(values, only=first)
-                r.grow(first)
+                scene_values.assign(values, only=first)
+                traces.grow(first)
             # The group's sums over its scenes' own components (`SceneValues.local`):
             # |r|^2, J^T r, the upper triangle of J^T J.
-            local = r.values.local[first]
+            local = scene_values.local[first]
             q = len(local)
             total = np.asarray(rows).reshape(1 + q + q * (q + 1) // 2, -1).sum(axis=1)
             loss += total[0]
@@ -276,10 +301,10 @@ class ResidualSums:
             # again; else when it is next read. The other scenes are not read before a
             # render assigns them anew.
             if group.direct:
-                r.values.defer(first, values)
+                scene_values.defer(first, values)
             else:
-                r.values.assign(values, only=first)
-        r.renders += len(r.scenes)
+                scene_values.assign(values, only=first)
+        self.view.passes.count += len(self.view.scenes)
         return Sums(float(loss), g, gram)
 
 
@@ -288,16 +313,16 @@ class ResidualSums:
 JOINED_SAMPLES = 1 << 20
 
 
-def _shading_groups(renderer: Renderer) -> list[list[int]]:
+def _shading_groups(view: SumsView) -> list[list[int]]:
     """The scenes that `ResidualSums` shades in one pass: all, where each calls one BSDF
     directly, with the same type and parameter values, under the same integrator,
     without filtered shadow rays, a tree of mirror and refracted rays or lights that a
-    fitted intensity scales, the renderer keeps their traces, and their samples are at
+    fitted intensity scales, their traces are kept, and their samples are at
     most `JOINED_SAMPLES`; else each alone."""
     def shading(i):
-        if len(renderer.values.local[i]) != renderer.size:  # a parameter of its own
+        if len(view.values.local[i]) != view.values.size:  # a parameter of its own
             return None
-        traced = renderer.traced(i)
+        traced = view.traces.of(i)
         # Joined traces pair their lights by place, not by emitter: none whose lights a
         # fitted intensity scales.
         if (not isinstance(traced.shader, mi.BSDF) or traced.filters[0]
@@ -307,11 +332,11 @@ def _shading_groups(renderer: Renderer) -> list[list[int]]:
         params = mi.traverse(traced.shader)
         values = tuple((key, np.asarray(params[key]).tobytes()) for key in params.keys())
         return (type(traced.shader), str(traced.shader),
-                str(renderer.scenes[i].integrator()), values)
+                str(view.scenes[i].integrator()), values)
 
-    count = len(renderer.scenes)
-    if not all(renderer.kept(i) for i in range(count)) or sum(
-            dr.width(renderer.traced(i).valid) for i in range(count)) > JOINED_SAMPLES:
+    count = len(view.scenes)
+    if not all(view.traces.kept(i) for i in range(count)) or sum(
+            dr.width(view.traces.of(i).valid) for i in range(count)) > JOINED_SAMPLES:
         return [[i] for i in range(count)]
     first = shading(0)
     if count > 1 and first is not None and all(shading(i) == first for i in range(1, count)):

@@ -118,7 +118,7 @@ def test_a_builtin_bsdfs_jacobian_matches_central_differences(tmp_path, name):
     problem = Problem(_spec(tmp_path, name))
     renderer, x = problem.renderer, problem.x_truth
     _, jacobian = renderer.render_with_jacobian(x)
-    for i, component in enumerate(renderer.components):
+    for i, component in enumerate(renderer.values.components):
         fd = central_difference(renderer, x, i, 1e-2 * max(abs(x[i]), 0.1))
         err = np.linalg.norm(jacobian[..., i] - fd) / np.linalg.norm(fd)
         # Measured 4e-6 to 1e-5 for each; a column 0.5% off fails.

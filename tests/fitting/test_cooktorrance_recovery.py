@@ -36,7 +36,7 @@ def test_every_target_has_its_jacobian(sphere_spec):
     problem = Problem(spec)
     renderer, x = problem.renderer, problem.x_truth
     _, jac = renderer.render_with_jacobian(x)
-    for i, component in enumerate(renderer.components):
+    for i, component in enumerate(renderer.values.components):
         # The image is linear in kd: a large step and a central difference are exact,
         # and lift the difference above the float32 rounding of the backlit targets'
         # highlights (100 times the diffuse level there). In ks, roughness and eta a
@@ -70,7 +70,7 @@ def _relative_standard_errors(spec, targets):
     _, jac = problem.renderer.render_with_jacobian(x)
     jac = jac.reshape(-1, jac.shape[-1]).astype(np.float64)
     errors = np.sqrt(np.diag(np.linalg.inv(jac.T @ jac))) / np.abs(x)
-    return {c.label: e for c, e in zip(problem.renderer.components, errors, strict=True)}
+    return {c.label: e for c, e in zip(problem.renderer.values.components, errors, strict=True)}
 
 
 def test_grazing_lights_make_eta_identifiable(sphere_spec):

@@ -45,9 +45,9 @@ def test_the_jacobian_through_render_forward_matches_central_differences(root, i
     for i in range(renderer.size):
         fd = central_difference(renderer, x, i, 1e-2 * abs(x[i]))
         err = np.linalg.norm(jacobian[..., i] - fd) / np.linalg.norm(fd)
-        print(f"{integrator} {renderer.components[i].label}: {err:.1e}")
+        print(f"{integrator} {renderer.values.components[i].label}: {err:.1e}")
         # Measured 1.2e-5 (ks) and 1.1e-5 (roughness) for both; a column 0.5% off fails.
-        assert err < 1e-4, (renderer.components[i].label, err)
+        assert err < 1e-4, (renderer.values.components[i].label, err)
 
 
 @pytest.mark.slow

@@ -20,7 +20,7 @@ from lumo.errors import SpecError
 from lumo.fitting import residuals
 from lumo.fitting.problem import Problem
 from lumo.fitting.spec import memory_size
-from lumo.render.renderer import trace_bytes
+from lumo.render.traces import trace_bytes
 
 
 def _spec(root, limit, coarse=False):
@@ -33,10 +33,10 @@ def test_a_fit_under_a_limit_keeps_what_fits_and_lands_where_an_unlimited_one_do
         root, monkeypatch):
     monkeypatch.setattr(residuals, "COARSE_PIXELS", 2048)  # coarse steps at 64x64
     unlimited = Problem(_spec(root, None))
-    size = trace_bytes(unlimited.renderer.traced(0))
+    size = trace_bytes(unlimited.renderer.traces.of(0))
     # Room for two of the five targets' traces (the limit's half).
     limited = Problem(_spec(root, 5 * size))
-    kept = [limited.renderer.kept(i) for i in range(len(limited.spec.targets))]
+    kept = [limited.renderer.traces.kept(i) for i in range(len(limited.spec.targets))]
     assert kept == [True, True, False, False, False]
     assert limited.renderer.traces._held <= 2.5 * size
     np.testing.assert_array_equal(limited.targets, unlimited.targets)

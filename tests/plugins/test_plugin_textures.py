@@ -121,7 +121,7 @@ def test_a_textured_scene_traces_once_and_its_other_parameters_fit():
     scene = _scene({"type": "lumo_cooktorrance", "kd": kd, "ks": 0.6, "roughness": 0.2})
     renderer = lumo.Renderer([scene], ["mat.ks", "mat.roughness"], spp=4, seed=1)
     assert renderer.traceable == [True]
-    truth = renderer.current_values()
+    truth = renderer.values.current()
     target = renderer.render(truth)
     np.testing.assert_allclose(target[0], _render(scene), rtol=1e-5, atol=1e-6)
     # Gauss-Newton on the Jacobian from 20% off: the texture is held, ks and roughness

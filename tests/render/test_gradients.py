@@ -60,17 +60,17 @@ def check_jacobian(components, jacobian, differences):
 
 def test_jacobian_matches_central_differences(renderer, differences):
     _, jacobian = renderer.render_with_jacobian(X)
-    check_jacobian(renderer.components, jacobian, differences)
+    check_jacobian(renderer.values.components, jacobian, differences)
 
 
 def test_a_jacobian_half_a_percent_off_fails(renderer, differences):
     """`check_jacobian` rejects the Jacobian with any one column scaled by 1 + 5e-3."""
     _, jacobian = renderer.render_with_jacobian(X)
-    for i, component in enumerate(renderer.components):
+    for i, component in enumerate(renderer.values.components):
         off = jacobian.copy()  # the renderer keeps the array it returned
         off[..., i] *= 1 + 5e-3
         with pytest.raises(AssertionError, match=re.escape(f"{component.label}: relative error")):
-            check_jacobian(renderer.components, off, differences)
+            check_jacobian(renderer.values.components, off, differences)
 
 
 def test_later_iterations_compile_nothing(renderer):

@@ -35,7 +35,7 @@ def test_a_moved_light_lights_the_cached_hits_as_a_full_render_does(root):
     assert occluders(general.scenes[0])  # the pebble shadows the floor
     assert all(special.traceable) and not any(general.traceable)
     assert special.traces.moved == [(0,), (0,)]
-    x0 = general.current_values()
+    x0 = general.values.current()
     np.testing.assert_allclose(x0[2:], [1.5, -1.0, 3.0, -2.0, 0.5, 2.5, 20.0, 20.0, 20.0])
     for x in (x0, x0 + np.array([0.1, 5.0, 0.3, -0.2, 0.4, 0.2, 0.3, -0.5, 2.0, 3.0, 1.0])):
         ig, jg = general.render_with_jacobian(x)
@@ -59,7 +59,7 @@ def _check_against_differences(renderer, columns, h, edges=0.01):
     their own, are left out (at most a share `edges` of them). The bar, 1.1e-3 of the
     column's largest, is three times the largest error measured (3.7e-4, a directional
     light's `phi`, llvm_ad_rgb); a column 0.5% off fails."""
-    x = renderer.current_values()
+    x = renderer.values.current()
     _, jacobian = renderer.render_with_jacobian(x)
     for k in columns:
         difference = central_difference(renderer, x, k, h)
@@ -71,7 +71,7 @@ def _check_against_differences(renderer, columns, h, edges=0.01):
         assert kink.sum() <= edges * kink.size
         for off, fails in ((1.0, False), (1.005, True)):
             err = np.abs(off * jacobian[..., k] - difference)[~kink].max() / scale
-            assert (err >= 1.1e-3) == fails, (renderer.components[k].label, off, err)
+            assert (err >= 1.1e-3) == fails, (renderer.values.components[k].label, off, err)
 
 
 def test_the_positions_jacobian_matches_central_differences(root):
@@ -96,7 +96,7 @@ def test_a_directional_lights_angles_are_its_direction(root):
     special, general = _directional(root), _directional(root, specialise=False)
     assert special.traceable == [True] and special.traces.moved == [(0,)]
     toward = np.array([0.4, 0.3, 0.8]) / np.linalg.norm([0.4, 0.3, 0.8])
-    x0 = special.current_values()
+    x0 = special.values.current()
     np.testing.assert_allclose(x0[:2], [np.degrees(np.arccos(toward[2])),
                                         np.degrees(np.arctan2(0.3, 0.4))], rtol=1e-5)
     for x in (x0, x0 + np.array([5.0, -20.0, 0.1])):
@@ -104,13 +104,13 @@ def test_a_directional_lights_angles_are_its_direction(root):
         i, j = special.render_with_jacobian(x)
         assert _close(ig, i) and _close(jg, j)
     # Written back, the angles are those the scene's light shines from.
-    np.testing.assert_allclose(special.current_values(), x, rtol=1e-5)
+    np.testing.assert_allclose(special.values.current(), x, rtol=1e-5)
     _check_against_differences(special, [0, 1], 0.05)
 
 
 def test_residual_sums_of_moved_lights_are_the_images_and_jacobians(root):
     _, special, traced = _renderers(root)
-    x = special.current_values()
+    x = special.values.current()
     targets = traced.render(x * 1.05).astype(np.float64)
     scale = _weights(targets)
     sums = special.residual_sums(targets, scale)
@@ -125,7 +125,7 @@ def test_residual_sums_of_moved_lights_are_the_images_and_jacobians(root):
 
 def test_a_moved_light_compiles_nothing_after_the_first_step(root):
     (special,) = _renderers(root, {})
-    x = special.current_values()
+    x = special.values.current()
     special.render_with_jacobian(x)
     special.render_with_jacobian(x * 1.01)
     dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -174,7 +174,7 @@ def test_exposure_white_balance_and_ambient_shade_the_cached_hits(root):
     general, special = (Renderer([s() for s in scenes], keys, scopes=scopes, spp=2, seed=3,
                                  **option) for option in ({"specialise": False}, {}))
     assert all(special.traceable) and special.coverage() is None  # every pixel moves
-    x0 = general.current_values()
+    x0 = general.values.current()
     np.testing.assert_allclose(x0, [1, 1, 1, 1, 1, 0, 0, 0, 0.4])
     x = np.array([0.8, 1.3, 1.1, 0.9, 1.2, 0.1, 0.2, 0.05, 0.5])
     ig, jg = general.render_with_jacobian(x)
@@ -210,8 +210,8 @@ def test_sums_that_call_one_bsdf_directly_read_the_scene_where_they_light_it(key
 
     special = Renderer([scene()], keys, spp=2, seed=1)
     reference = Renderer([scene()], keys, spp=2, seed=1, freeze=False)
-    assert occluders(special.scenes[0]) and isinstance(special.traced(0).shader, mi.BSDF)
-    x = special.current_values()
+    assert occluders(special.scenes[0]) and isinstance(special.traces.of(0).shader, mi.BSDF)
+    x = special.values.current()
     targets = reference.render(x * 1.02).astype(np.float64)
     scale = _weights(targets)
     sums = special.residual_sums(targets, scale)
@@ -245,12 +245,12 @@ def test_a_spot_lights_position_is_lit_anew_and_its_cone_turns_with_it(root, tmp
                                  ["spot.position", "mat.ks"], spp=2, seed=3, **option)
                         for option in ({}, {"specialise": False}))
     assert special.traceable == [True] and special.traces.moved == [(0,)]
-    x0 = special.current_values()
+    x0 = special.values.current()
     np.testing.assert_allclose(x0, [1.0, -1.5, 3.5, 0.4], rtol=1e-6)
     for x in (x0, x0 + np.array([0.2, 0.3, -0.1, 0.1])):
         ig, jg = general.render_with_jacobian(x)
         i, j = special.render_with_jacobian(x)
         assert _close(ig, i) and _close(jg, j)
-    np.testing.assert_allclose(special.current_values(), x, rtol=1e-6)
+    np.testing.assert_allclose(special.values.current(), x, rtol=1e-6)
     special.render_with_jacobian(x0)
     _check_against_differences(special, [0, 1, 2], 0.005, edges=0.03)

@@ -62,7 +62,7 @@ def test_same_images_and_jacobians(root, case):
     name, sets, keys, values = CASES[case]
     general, special = _pair(_scenes(root, name, sets, **values), keys, spp=2, seed=3)
     assert all(special.traceable) and not any(general.traceable)
-    x0 = general.current_values()
+    x0 = general.values.current()
     for x in (x0, x0 * 1.2):
         ig, jg = general.render_with_jacobian(x)
         is_, js = special.render_with_jacobian(x)
@@ -96,7 +96,7 @@ def test_same_images_with_ambient_area_light_and_shadows(max_depth):
 
     general, special = _pair([scene], ["mat.ks", "mat.n", "mat.kd"], spp=3)
     assert occluders(general.scenes[0]) and all(special.traceable)
-    x = general.current_values() * 1.1
+    x = general.values.current() * 1.1
     ig, jg = general.render_with_jacobian(x)
     is_, js = special.render_with_jacobian(x)
     assert _close(ig, is_) and _close(jg, js)
@@ -108,7 +108,7 @@ def test_teapot_with_self_shadowing(root):
     general, special = _pair(_scenes(root, "cooktorrance_teapot", [{}], resolution=24),
                              ["mat.roughness", "mat.ks"])
     assert occluders(general.scenes[0])
-    x = general.current_values()
+    x = general.values.current()
     assert _close(general.render_with_jacobian(x)[1], special.render_with_jacobian(x)[1])
 
 
@@ -165,7 +165,7 @@ def _kernel_ops(renderer, x):
 def test_shading_the_cache_costs_fewer_operations(root):
     general, special = _pair(_scenes(root, "phong_sphere", [{}], resolution=16),
                              ["mat.ks", "mat.n"])
-    x = general.current_values()
+    x = general.values.current()
     assert _kernel_ops(special, x) < 0.7 * _kernel_ops(general, x)
 
 
@@ -173,7 +173,7 @@ def test_coverage_is_where_the_jacobian_can_be_nonzero(root):
     general, special = _pair(_scenes(root, "phong_sphere", [{}], resolution=32),
                              ["mat.ks", "mat.n", "mat.kd"])
     covered = special.coverage()
-    _, jac = general.render_with_jacobian(general.current_values())
+    _, jac = general.render_with_jacobian(general.values.current())
     assert covered.shape == jac.shape[:-1]
     assert not np.any(jac[~covered])
     # The sphere of radius 1 in an orthographic view 2.4 wide covers pi / 2.4^2.
@@ -248,7 +248,7 @@ def test_refraction_traces_the_first_hits_once(root, name, keys):
         keys = [k for k in params.keys() if k.endswith((".eta", ".kt_refract"))][:2]
     general, special = _pair(scenes, keys, spp=2)
     assert all(special.traceable) and special.coverage() is None
-    x = general.current_values() * 1.02
+    x = general.values.current() * 1.02
     ig, jg = general.render_with_jacobian(x)
     is_, js = special.render_with_jacobian(x)
     assert _close(ig, is_) and _close(jg, js)
@@ -278,17 +278,17 @@ def test_a_fit_that_bends_no_ray_traces_the_whole_tree_once(root, name, keys, va
     pass that is frozen and whose sums stay in Dr.Jit. A fit of `eta` traces it anew."""
     scenes = _scenes(root, name, [{}], resolution=16, **values)
     general, special = _pair(scenes, keys, spp=2)
-    assert special.traces.trees == [True] and special.traced(0).tree is not None
+    assert special.traces.trees == [True] and special.traces.of(0).tree is not None
     for k in (1.02, 0.97):  # recorded, then replayed
-        x = general.current_values() * k
+        x = general.values.current() * k
         ig, jg = general.render_with_jacobian(x)
         is_, js = special.render_with_jacobian(x)
         assert _close(ig, is_) and _close(jg, js)
         assert np.all(np.abs(jg).reshape(-1, len(x)).max(axis=0) > 0)
-    assert list(special._frozen) == [(0, None)]
+    assert list(special.jacobians.frozen) == [(0, None)]
     _check_sums(special, x, ig, jg)
     bent = Renderer([scenes[0]()], ["glass.eta", *keys[:1]], spp=2)
-    assert bent.traces.trees == [False] and bent.traced(0).draws is not None
+    assert bent.traces.trees == [False] and bent.traces.of(0).draws is not None
 
 
 def _with_backdrop(root, tmp_path):
@@ -314,7 +314,7 @@ def test_a_trace_keeps_what_its_bsdfs_read_and_is_one_kernel(root, tmp_path):
     renderer = Renderer([s() for s in scenes], ["mat.ks", "mat.n"], spp=2)
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
         dr.kernel_history()
-        traces = [renderer.traced(i) for i in range(3)]
+        traces = [renderer.traces.of(i) for i in range(3)]
         history = dr.kernel_history()
     intersecting = [k for k in history if k["type"] == dr.KernelType.JIT
                     and k["operation_count"] > 100]
@@ -328,7 +328,7 @@ def test_a_trace_keeps_what_its_bsdfs_read_and_is_one_kernel(root, tmp_path):
         rebuilt = type(traced).unpacked(packed).si
         assert dr.all(rebuilt.wi == traced.si.wi, axis=None) and dr.width(rebuilt.p) == 1
     backdrop = lumo.load_scene(_with_backdrop(root, tmp_path), {"resolution": 8})
-    full = Renderer([backdrop], ["mat.ks"], spp=2).traced(0)
+    full = Renderer([backdrop], ["mat.ks"], spp=2).traces.of(0)
     assert full.read is None and dr.width(full.si.p) == dr.width(full.si.n) == 8 * 8 * 2
     assert full.packed()[0] is full.si
 
@@ -342,13 +342,13 @@ def test_one_bsdf_is_called_directly_and_its_pass_traced(root, case):
     scenes = _scenes(root, name, sets, **values)
     renderer = Renderer([s() for s in scenes], keys, spp=2, seed=3)
     reference = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
-    assert all(isinstance(renderer.traced(i).shader, mi.BSDF) for i in range(len(sets)))
-    x = renderer.current_values()
+    assert all(isinstance(renderer.traces.of(i).shader, mi.BSDF) for i in range(len(sets)))
+    x = renderer.values.current()
     for k in range(3):
         image, jac = renderer.render_with_jacobian(x * (1 + 0.1 * k))
         expected_image, expected_jac = reference.render_with_jacobian(x * (1 + 0.1 * k))
         assert _close(image, expected_image) and _close(jac, expected_jac)
-    assert renderer._frozen == {}
+    assert renderer.jacobians.frozen == {}
 
 
 @pytest.mark.parametrize("case", ["phong", "phong mirror energy"])
@@ -359,18 +359,18 @@ def test_a_frozen_pass_replays_the_same_jacobians(root, tmp_path, case):
     _, sets, keys, values = CASES[case]
     path = _with_backdrop(root, tmp_path)
     scenes = [lambda s=s: lumo.load_scene(path, {**values, **s}) for s in sets]
-    assert not isinstance(Renderer([scenes[0]()], keys).traced(0).shader, mi.BSDF)
+    assert not isinstance(Renderer([scenes[0]()], keys).traces.of(0).shader, mi.BSDF)
     traced = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
     frozen = Renderer([s() for s in scenes], keys, spp=2, seed=3)
-    x0 = traced.current_values()
+    x0 = traced.values.current()
     for k in range(5):
         x = x0 * (1 + 0.1 * k)
         it, jt = traced.render_with_jacobian(x)
         if_, jf = frozen.render_with_jacobian(x)
         assert _close(it, if_) and _close(jt, jf)
         # The scene holds the values of this step, not those of a recording.
-        np.testing.assert_allclose(frozen.current_values(), x, rtol=1e-6)
-    recordings = [f.n_recordings for f in frozen._frozen.values()]
+        np.testing.assert_allclose(frozen.values.current(), x, rtol=1e-6)
+    recordings = [f.n_recordings for f in frozen.jacobians.frozen.values()]
     assert len(recordings) == len(sets) and max(recordings) <= 2
 
 
@@ -392,7 +392,7 @@ def test_a_frozen_pass_reads_the_parameters_not_fitted(root, tmp_path):
         return _with_kd(path, kd)
 
     frozen = Renderer([scene(0.3)], ["mat.ks", "mat.n"], spp=1)
-    x = frozen.current_values()
+    x = frozen.values.current()
     for k in range(3):
         frozen.render_with_jacobian(x * (1 + 0.1 * k))
     params = mi.traverse(frozen.scenes[0])
@@ -430,7 +430,7 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     scenes = _scenes(root, name, sets, **values)
     renderer = Renderer([s() for s in scenes], keys, spp=2, seed=3)
     reference = Renderer([s() for s in scenes], keys, spp=2, seed=3, freeze=False)
-    x0 = renderer.current_values()
+    x0 = renderer.values.current()
     targets = reference.render(x0 * 1.1).astype(np.float64)
     scale = _weights(targets)
     sums = renderer.residual_sums(targets, scale)
@@ -447,7 +447,7 @@ def test_residual_sums_in_drjit_are_the_images_and_jacobians(root, case):
     # BSDF as an input held the recording's leaves after a replay).
     assert [f.n_recordings for f in sums.passes] == [1]
     # Read after the calls, the scenes hold the last call's values.
-    np.testing.assert_allclose(renderer.current_values(), x, rtol=1e-6)
+    np.testing.assert_allclose(renderer.values.current(), x, rtol=1e-6)
     assert _close(renderer.render(x), reference.render(x))
 
 
@@ -459,7 +459,7 @@ def test_residual_sums_of_weights_made_a_target_at_a_time(root):
     name, sets, keys, values = CASES["phong"]
     scenes = _scenes(root, name, sets, **values)
     renderer = Renderer([s() for s in scenes], keys, spp=2, seed=3)
-    x0 = renderer.current_values()
+    x0 = renderer.values.current()
     targets = renderer.render(x0 * 1.1).astype(np.float64)
     mask = _weights(targets) > 0
     weights = np.array([0.5, 2.0])
@@ -492,7 +492,7 @@ def test_an_inline_bsdfs_texture_that_bends_rays_traces_the_tree_anew(root, tmp_
     general, special = _pair([lambda: lumo.load_scene(path, {"resolution": 12,
                                                              "max_depth": 4})], keys, spp=2)
     assert special.traceable == [True] and special.traces.trees == [False]
-    x0 = general.current_values()
+    x0 = general.values.current()
     for x in (x0, x0 * np.array([1.1, 1.0])):
         (ig, jg), (i, j) = general.render_with_jacobian(x), special.render_with_jacobian(x)
         assert _close(ig, i) and _close(jg, j)
@@ -508,10 +508,10 @@ def test_films_hold_no_image_after_a_render(root):
     for scenes, specialise in ((_scenes(root, name, sets, **values), True),
                                (_scenes(root, name, sets, **values), False), (pebble, True)):
         renderer = Renderer([s() for s in scenes], keys, spp=2, specialise=specialise)
-        x = renderer.current_values()
+        x = renderer.values.current()
         images, _ = renderer.render_with_jacobian(x)
         renderer.render_all()
-        assert images.max() > 0 and bool(renderer._frozen) == (scenes is pebble)
+        assert images.max() > 0 and bool(renderer.jacobians.frozen) == (scenes is pebble)
         for scene in renderer.scenes:
             assert not np.asarray(scene.sensors()[0].film().bitmap()).any()
 
@@ -523,7 +523,7 @@ def test_residual_sums_of_targets_that_shade_differently(root):
                      resolution=16)
     renderer = Renderer([s() for s in scenes], ["mat.n", "mat.kd"], spp=2)
     reference = Renderer([s() for s in scenes], ["mat.n", "mat.kd"], spp=2, freeze=False)
-    x = renderer.current_values()
+    x = renderer.values.current()
     targets = reference.render(x * 1.1).astype(np.float64)
     scale = _weights(targets, seed=1)
     sums = renderer.residual_sums(targets, scale)
@@ -541,7 +541,7 @@ def test_residual_sums_read_the_parameters_not_fitted(phong_scene_path):
 
     keys = ["mat.ks", "mat.n"]
     renderer = Renderer([scene(0.3)], keys, spp=1)
-    x = renderer.current_values()
+    x = renderer.values.current()
     targets = renderer.render(x * 1.2).astype(np.float64)
     scale = np.ones_like(targets)
     sums = renderer.residual_sums(targets, scale)
@@ -565,7 +565,7 @@ def test_residual_sums_only_where_the_pixels_are_their_samples_means(root, tmp_p
     gaussian.write_text(source.replace('<rfilter type="box"/>', '<rfilter type="gaussian"/>'))
     renderer = Renderer([lumo.load_scene(gaussian, {"resolution": 8})], ["mat.ks"], spp=1)
     assert all(renderer.traceable)
-    images = renderer.render(renderer.current_values()).astype(np.float64)
+    images = renderer.render(renderer.values.current()).astype(np.float64)
     assert renderer.residual_sums(images, np.ones_like(images)) is None
 
 
@@ -580,27 +580,27 @@ def test_a_tree_traced_anew_replays_frozen_at_every_eta(root):
     keys = ["glass.eta", "glass.ks_mirror"]
     traced = Renderer([scene()], keys, spp=2, freeze=False)
     frozen = Renderer([scene()], keys, spp=2)
-    x0 = frozen.current_values()
+    x0 = frozen.values.current()
     widths = set()
     for k, eta in enumerate((1.3, 1.6, 1.45, 2.2)):
         if k == 2:  # room for a quarter of the rays of each level: too little
-            frozen._capacities[0] = tuple(c // 4 for c in frozen.capacities(0))
+            frozen.traces._capacities[0] = tuple(c // 4 for c in frozen.traces.capacities(0))
         x = np.array([eta, x0[1]])
         it, jt = traced.render_with_jacobian(x)
         if_, jf = frozen.render_with_jacobian(x)
         assert _close(it, if_) and _close(jt, jf)
         assert np.abs(jf[..., 0]).max() > 0
         widths.add(frozen.scenes[0].integrator().tree_widths(frozen.scenes[0],
-                                                             frozen.traced(0)))
+                                                             frozen.traces.of(0)))
         _check_sums(frozen, x, it, jt)
     assert len(widths) == 4  # each eta its own level sizes
     # Passes for the first capacities, the quarter and those grown from it; at new
     # values of eta they replay.
-    assert len(frozen._frozen) == 3
-    recordings = [f.n_recordings for f in frozen._frozen.values()]
+    assert len(frozen.jacobians.frozen) == 3
+    recordings = [f.n_recordings for f in frozen.jacobians.frozen.values()]
     for eta in (1.35, 1.9):
         frozen.render_with_jacobian(np.array([eta, x0[1]]))
-    assert [f.n_recordings for f in frozen._frozen.values()] == recordings
+    assert [f.n_recordings for f in frozen.jacobians.frozen.values()] == recordings
 
 
 def test_residual_sums_of_targets_whose_scaled_light_is_another_in_the_list(root, tmp_path):
@@ -623,7 +623,7 @@ def test_residual_sums_of_targets_whose_scaled_light_is_another_in_the_list(root
 
     renderer = Renderer(scenes(), keys, spp=2)
     reference = Renderer(scenes(), keys, spp=2, freeze=False)
-    x = renderer.current_values() * 1.1
+    x = renderer.values.current() * 1.1
     images, jacobian = reference.render_with_jacobian(x)
     _check_sums(renderer, x, images, jacobian)
 
@@ -645,8 +645,8 @@ def test_residual_sums_join_targets_with_different_lights(root, tmp_path):
 
     renderer = Renderer(scenes(), keys, spp=2)
     reference = Renderer(scenes(), keys, spp=2, freeze=False)
-    assert [len(renderer.traced(i).lights) for i in range(2)] == [1, 2]
-    x = renderer.current_values()
+    assert [len(renderer.traces.of(i).lights) for i in range(2)] == [1, 2]
+    x = renderer.values.current()
     targets = reference.render(x * 1.1).astype(np.float64)
     scale = _weights(targets, seed=2)
     sums = renderer.residual_sums(targets, scale)
@@ -661,7 +661,7 @@ def test_residual_sums_do_not_depend_on_the_thread_count(root):
     fewer threads than a serial fit, and must land where it does."""
     name, sets, keys, values = CASES["cook-torrance"]
     renderer = Renderer([s() for s in _scenes(root, name, sets, **values)], keys, spp=2)
-    x = renderer.current_values()
+    x = renderer.values.current()
     targets = renderer.render(x * 1.1).astype(np.float64)
     sums = renderer.residual_sums(targets, _weights(targets))
     threads = dr.thread_count()
@@ -688,7 +688,7 @@ def test_residual_sums_where_shading_calls_bsdfs_through_pointers(root, tmp_path
 
     renderer = Renderer(scenes(), keys, spp=2)
     reference = Renderer(scenes(), keys, spp=2, freeze=False)
-    x = renderer.current_values()
+    x = renderer.values.current()
     targets = reference.render(x * 1.1).astype(np.float64)
     scale = _weights(targets, seed=3)
     sums = renderer.residual_sums(targets, scale)
@@ -713,7 +713,7 @@ def test_a_second_fits_sums_compile_nothing(root):
 
     def first_call():
         renderer = Renderer([s() for s in _scenes(root, name, sets, **values)], keys, spp=2)
-        x = renderer.current_values()
+        x = renderer.values.current()
         targets = renderer.render(x * 1.1).astype(np.float64)
         sums = renderer.residual_sums(targets, _weights(targets))
         dr.set_flag(dr.JitFlag.KernelHistory, True)
@@ -770,10 +770,10 @@ def test_a_jacobian_pass_that_cannot_be_recorded_runs_as_it_is():
 
     frozen = Renderer([scene()], ["paint.alpha", "lamp.position"], spp=2)
     traced = Renderer([scene()], ["paint.alpha", "lamp.position"], spp=2, freeze=False)
-    assert not isinstance(frozen.traced(0).shader, mi.BSDF)  # through pointers
-    x = frozen.current_values()
+    assert not isinstance(frozen.traces.of(0).shader, mi.BSDF)  # through pointers
+    x = frozen.values.current()
     for y in (x, x * 1.05):
         image, jacobian = frozen.render_with_jacobian(y)
         expected_image, expected_jacobian = traced.render_with_jacobian(y)
         assert _close(image, expected_image) and _close(jacobian, expected_jacobian)
-    assert frozen._unfrozen == {0}
+    assert frozen.jacobians._unfrozen == {0}
