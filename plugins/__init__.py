@@ -13,6 +13,7 @@ Modules:
     whitted: `lumo_whitted`, Whitted's and Hall's deterministic ray tracing.
     protocol: the contracts (lobes, the interaction a BSDF reads, trace-once).
     scene: what a scene's shapes and BSDFs ask of an integrator.
+    _trace_once: the trace-once plumbing (`TraceOnce`) an integrator's recursion gets.
     _mixture: the plumbing the two reflection BSDFs share (a Lambertian lobe mixed in).
     _properties: reading and checking plugin properties, shared by the BSDFs.
 """

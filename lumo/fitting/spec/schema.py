@@ -119,7 +119,7 @@ class RenderSpec:
     targets (None: the fit's own), whether to trace once where the scene allows
     (`specialise`), the sampler that draws the fit's samples, and the memory that
     bounds a fit's traces (`memory_limit`, bytes, of which the traces kept take half at
-    most, `lumo.render.renderer.Traces`, and past a quarter of which the analysis renders
+    most, `lumo.render.traces.Traces`, and past a quarter of which the analysis renders
     each target's Jacobian when it uses it, `lumo.fitting.problem.Problem.streamed`; None:
     `default_memory_limit()`, on each of a sharded fit's workers too).
 
