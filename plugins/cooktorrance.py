@@ -38,7 +38,7 @@ from lumo.plugins.protocol import Domain, Lobe
 _NAME = "lumo_cooktorrance"
 
 
-class CookTorranceBSDF(base()):
+class CookTorranceBSDF(base()):  # type: ignore[misc]  # a base built per Mitsuba variant
     TEXTURED = {"kd": True, "ks": False, "roughness": False, "eta": False}
     # The image shows the specular lobe's weight as `ks F(eta)`.
     LOBES = (Lobe("diffuse", ("kd",)),

@@ -29,7 +29,7 @@ from lumo.plugins.protocol import Domain, Lobe
 _NAME = "lumo_phong"
 
 
-class PhongBSDF(base()):
+class PhongBSDF(base()):  # type: ignore[misc]  # a base built per Mitsuba variant
     TEXTURED = {"kd": True, "ka": True, "ks": False, "n": False}
     LOBES = (Lobe("diffuse", ("kd",)),
              Lobe("specular", ("ks",), shape=("n",), highlight=True))

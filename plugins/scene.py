@@ -21,7 +21,7 @@ def scene_flags(scene: mi.Scene) -> tuple[bool, bool]:
 
 def scene_bsdfs(scene: mi.Scene) -> list:
     """The scene's BSDFs, each once, in the order of the shapes that hold them."""
-    bsdfs = []
+    bsdfs: list[mi.BSDF] = []
     for shape in scene.shapes():
         bsdf = shape.bsdf()
         if bsdf is not None and all(bsdf is not b for b in bsdfs):

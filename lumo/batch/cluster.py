@@ -10,7 +10,7 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator
 
 from lumo.batch.records import FitOutcome, Task, one_line
 from lumo.batch.worker import Worker
@@ -25,7 +25,7 @@ def _dask_fit(task: Task, init: dict, threads_per_host: dict[str, int]) -> FitOu
     from distributed import get_worker
 
     host = urlsplit(get_worker().address).hostname
-    if init.get("threads") is None and threads_per_host.get(host):
+    if host is not None and init.get("threads") is None and threads_per_host.get(host):
         init = {**init, "threads": max(1, (os.cpu_count() or 1) // threads_per_host[host])}
     worker: Worker | None = getattr(_thread, "worker", None)
     if worker is None or worker.dead or worker.init != init or worker.process.poll() is not None:
@@ -42,7 +42,7 @@ def _dask_fit(task: Task, init: dict, threads_per_host: dict[str, int]) -> FitOu
 
 
 def run_dask(tasks: list[Task], client, init: dict,
-             stopped: Callable[[], bool]) -> Iterator[FitOutcome]:
+             stopped: Callable[[], bool]) -> Generator[FitOutcome, None, None]:
     """Run `tasks` on the cluster of `client`, each Dask worker's processes set up with
     `init`; yield their outcomes as the fits end, return once `stopped()` says the batch
     was asked to stop, and cancel the fits not yet done when closed."""

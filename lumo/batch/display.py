@@ -5,8 +5,12 @@ line per fit as it ends, and a closing line.
 from __future__ import annotations
 
 import pathlib
+from typing import TYPE_CHECKING
 
 from lumo.batch.records import FAILED, FitOutcome
+
+if TYPE_CHECKING:  # rich is imported when a display opens, not with lumo
+    from rich.progress import Progress
 
 
 class Display:
@@ -17,7 +21,7 @@ class Display:
 
         self.total, self.quiet = total, quiet
         self.console = console or Console()
-        self.progress = None
+        self.progress: Progress | None = None
         self.counts: dict[str, int] = {}
 
     def announce(self, fits: int, skipped: int, changed: int, output: pathlib.Path) -> None:

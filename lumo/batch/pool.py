@@ -7,14 +7,14 @@ from __future__ import annotations
 import select
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator
 
 from lumo.batch.records import BatchError, FitOutcome, Task
 from lumo.batch.worker import Worker
 
 
 def run_local(tasks: list[Task], workers: int, init: dict,
-              stopped: Callable[[], bool]) -> Iterator[FitOutcome]:
+              stopped: Callable[[], bool]) -> Generator[FitOutcome, None, None]:
     """Run `tasks` on `workers` worker processes set up with `init`; yield their outcomes
     as the fits end, return once `stopped()` says the batch was asked to stop, and stop
     the workers when closed."""

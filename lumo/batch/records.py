@@ -56,6 +56,6 @@ class FitOutcome:
 def one_line(exc: BaseException) -> str:
     """An exception as a `FitOutcome.error`: a LumoError's first line as it is, any other
     prefixed with its type."""
-    text = str(exc).strip().splitlines()
-    text = text[0] if text else ""
+    lines = str(exc).strip().splitlines()
+    text = lines[0] if lines else ""
     return text if isinstance(exc, LumoError) else f"{type(exc).__name__}: {text}".rstrip(": ")

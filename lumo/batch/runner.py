@@ -130,7 +130,7 @@ def run_batch(fits: Iterable, output, *, workers: int = 1, scheduler: str | None
             folder = output / case.name
             clean_temporaries(folder)
             state, row = _finished(folder, case)
-            if state == "finished" and not force:
+            if state == "finished" and row is not None and not force:
                 rows[case.name] = row
                 skipped.append(case.name)
                 continue
@@ -147,7 +147,7 @@ def run_batch(fits: Iterable, output, *, workers: int = 1, scheduler: str | None
         tasks = [Task(c.name, c.spec, fit_function, timeout) for c in todo]
         signals = _Signals()
         if client is not None:
-            init = {"variant": variant, "threads": None}
+            init: dict[str, Any] = {"variant": variant, "threads": None}
             outcomes = run_dask(tasks, client, init, signals.stopped)
         else:
             threads = max(1, (os.cpu_count() or 1) // workers)

@@ -25,7 +25,6 @@ import sys
 import tempfile
 import time
 import traceback
-from collections.abc import Callable
 from typing import Any
 
 from lumo.batch.records import FitOutcome, Task, one_line
@@ -140,9 +139,17 @@ class Worker:
         timeout = self.task.timeout if self.task else None
         return timeout is not None and now - self.started > timeout
 
+    @property
+    def _running(self) -> Task:
+        """The fit sent and not yet answered (`expire` and `_crashed` come only during
+        one)."""
+        if self.task is None:
+            raise RuntimeError("no fit is running in this worker")
+        return self.task
+
     def expire(self) -> FitOutcome:
         """Stop a fit past its timeout."""
-        task = self.task
+        task = self._running
         self.process.kill()
         self.process.wait()
         self.dead = True
@@ -153,7 +160,7 @@ class Worker:
                        seconds=time.monotonic() - self.started)
 
     def _crashed(self) -> FitOutcome:
-        task = self.task
+        task = self._running
         try:
             code = self.process.wait(timeout=30)  # it closed its end: it is exiting
         except subprocess.TimeoutExpired:
@@ -258,7 +265,7 @@ def _setup(init: dict[str, Any]) -> None:
 def _fit_one(task: Task) -> FitOutcome:
     try:
         module, _, name = task.fit_function.partition(":")
-        function: Callable = importlib.import_module(module)
+        function: Any = importlib.import_module(module)  # a module, then its attributes
         for part in name.split("."):
             function = getattr(function, part)
         result = function(task.spec)

@@ -102,7 +102,7 @@ def run(args) -> int:
     if strides:
         console.print(f"coarse: {len(strides)} of the {result.steps} steps on a pixel in "
                       f"{strides[0]} x {strides[0]}, the rest on every pixel")
-    cluster = result.settings.get("cluster")
+    cluster = (result.settings or {}).get("cluster")
     if cluster:
         console.print(f"targets sharded over {len(cluster['shards'])} Dask workers: "
                       f"{cluster['shards']}")
@@ -112,8 +112,9 @@ def run(args) -> int:
     if unidentifiable:
         names = ", ".join(sorted(unidentifiable))
         console.print(f"the targets carry no information about: {names}")
-    if (result.uncertainty or {}).get("caveat"):
-        console.print(f"standard errors not meaningful: {result.uncertainty['caveat']}")
+    caveat = (result.uncertainty or {}).get("caveat")
+    if caveat:
+        console.print(f"standard errors not meaningful: {caveat}")
     if args.output:
         written = result.save(args.output)
         console.print(f"wrote {written}")

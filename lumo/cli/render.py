@@ -63,9 +63,9 @@ def run(args) -> int:
                             f"{len(numbers)}", file=args.scene, field="--set")
         params[key] = type(current)(*numbers)
     params.update()
-    image = mi.render(scene, spp=args.spp or 0, seed=args.seed)
-    dr.eval(image)
-    image = np.asarray(image)
+    rendered = mi.render(scene, spp=args.spp or 0, seed=args.seed)
+    dr.eval(rendered)
+    image = np.asarray(rendered)
     path = io.write_exr(args.output, image)
     print(f"wrote {path} ({image.shape[1]}x{image.shape[0]}, {mi.variant()})")
     return 0

@@ -90,6 +90,8 @@ def _through_zero(problem: Problem, x) -> dict[str, str]:
             # ((eta - 1) / (eta + 1))^2 at normal incidence: that weight at 0 (a fit
             # on its way along ks F(eta) = 0 towards eta = 1) is ks at 0.
             eta = _scene_value(problem, x, p.key)
+            if eta is None:  # never: `p.key` is fitted
+                continue
             weight = abs(value) * ((eta - 1.0) / (eta + 1.0)) ** 2
             if weight < zero:
                 ks = fitted_keys[key]
@@ -121,10 +123,12 @@ def _consistent_with_zero(problem: Problem, x, uncertainty) -> dict[str, str]:
         lobe = protocol.shaped_by(owner, leaf)
         if lobe is not None and f"{bsdf}.{lobe.fresnel}" in names:
             continue  # the lobe's weight is ks F(eta): ks's error is the trade-off's
-        error = errors.get(coefficient)
-        if error is None or np.ndim(values[coefficient]) != 0:
+        error = None if coefficient is None else errors.get(coefficient)
+        if coefficient is None or error is None:
             continue
-        value = float(values[coefficient])
+        value = values[coefficient]
+        if isinstance(value, list):  # a colour's
+            continue
         if abs(value) < ZERO_WITHIN * error:
             out[p.name] = (f"{p.name} unidentifiable: {coefficient} = {value:.3g} ± {error:.2g} "
                            f"is within {ZERO_WITHIN:g} standard errors of 0 ({how})")

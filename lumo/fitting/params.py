@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pathlib
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 if TYPE_CHECKING:
-    from lumo.fitting.spec import ParameterSpec
+    from lumo.fitting.spec import ParameterSpec, Scalar
 
 
 def _sigmoid(u, xp):
@@ -94,7 +95,7 @@ def coded_to_physical(u, codes, lo, hi, xp):
     return x
 
 
-def to_unconstrained(x: np.ndarray, transform: str, lo: float, hi: float) -> np.ndarray:
+def to_unconstrained(x: np.ndarray | float, transform: str, lo: float, hi: float) -> np.ndarray:
     """`u` from physical values `x` (NumPy, float64, elementwise) of one transform and
     bounds: the inverse of `TRANSFORMS[transform].to_physical`. Values on a bound are
     nudged inside by a relative 1e-9 so that `u` stays finite; `fold`'s `u` is `x`
@@ -106,6 +107,12 @@ def to_unconstrained(x: np.ndarray, transform: str, lo: float, hi: float) -> np.
     v, a, b = (np.log(x), np.log(lo), np.log(hi)) if transform == "log" else (x, lo, hi)
     s = np.clip((v - a) / (b - a), 1e-9, 1 - 1e-9)
     return np.log(s / (1 - s))
+
+
+def components(init: Scalar | pathlib.Path) -> int:
+    """How many components a parameter's `init` gives it: three for a colour, else one
+    (a number, or the path of a texel map's image)."""
+    return 1 if isinstance(init, pathlib.Path) else len(np.atleast_1d(init))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,7 +127,7 @@ class Packing:
 
     @property
     def sizes(self) -> list[int]:
-        return [len(np.atleast_1d(p.init)) for p in self.parameters]
+        return [components(p.init) for p in self.parameters]
 
     @property
     def keys(self) -> list[str]:

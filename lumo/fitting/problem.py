@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import pathlib
 import time
+from collections.abc import Mapping
 
 import numpy as np
 
 from lumo.errors import SpecError
-from lumo.fitting.params import Packing
+from lumo.fitting.params import Packing, components
 from lumo.fitting.photometric import read_mask, read_target
 from lumo.fitting.reference import render_reference
 from lumo.fitting.result import relative_error
@@ -59,10 +60,10 @@ class Problem:
             for p in self.packing.parameters:
                 width = 3 if any(c.key == p.key and c.channel is not None
                                  for c in self.renderer.components) else 1
-                if width != len(np.atleast_1d(p.init)):
+                if width != components(p.init):
                     raise SpecError(
                         f"'{p.key}' has {width} components, init has "
-                        f"{len(np.atleast_1d(p.init))}", file=spec.source,
+                        f"{components(p.init)}", file=spec.source,
                         field=f"{p.field}.init")
         check_domains(spec, self.renderer.params[0])
         scene_values = self.renderer.current_values()
@@ -253,7 +254,7 @@ class Problem:
             i += size
         return axes
 
-    def relative_errors(self, x) -> dict[str, float] | None:
+    def relative_errors(self, x) -> Mapping[str, float | None] | None:
         """Per parameter, `max |x - truth| / |truth|` over its components (a point's:
         `|x - truth| / |truth|`, the vectors' lengths); None if any truth is unknown."""
         return self.scalar_errors(x, self.x_truth)

@@ -56,11 +56,11 @@ def render_reference(spec, target, shape, *, field: str | None = None) -> np.nda
     sampler = (own_sampler([scene], render.fit_sampler(spec.solver.method), render.spp)
                if render.own_samples else None)
     if sampler is not None:
-        image = render_drawn_by(scene, seed, sampler.sample_count(), sampler)
+        rendered = render_drawn_by(scene, seed, sampler.sample_count(), sampler)
     else:
-        image = mi.render(scene, spp=render.target_spp or render.spp, seed=seed)
-    dr.eval(image)
-    image = np.maximum(np.asarray(image, dtype=np.float32), 0.0)
+        rendered = mi.render(scene, spp=render.target_spp or render.spp, seed=seed)
+    dr.eval(rendered)
+    image = np.maximum(np.asarray(rendered, dtype=np.float32), 0.0)
     if image.shape != tuple(shape):
         raise SpecError(f"the reference renders {image.shape[1]}x{image.shape[0]} with "
                         f"{image.shape[2]} channels; the fit's sensor {shape[1]}x{shape[0]} "

@@ -78,7 +78,7 @@ class Residuals:
     def __init__(self, renderer, targets, weights, mask, hook: Callable | None = None):
         self.renderer = renderer
         self.hook = hook
-        self._kept = None
+        self._kept: tuple[np.ndarray, Sums] | None = None
         targets = np.asarray(targets)  # as given (no copy): float64 where it is used
         scale = np.broadcast_to(np.asarray(weights, dtype=np.float64)[:, None, None, None],
                                 targets.shape)

@@ -37,7 +37,7 @@ def relative_error(value, truth, axes: str | None = None) -> float:
     channels; for a point (`axes` `xyz`), `|value - truth| / |truth|` of the vectors."""
     value, truth = np.atleast_1d(value), np.atleast_1d(truth)
     if axes == "xyz":
-        return float(np.linalg.norm(value - truth) / max(np.linalg.norm(truth), 1e-30))
+        return float(np.linalg.norm(value - truth) / max(float(np.linalg.norm(truth)), 1e-30))
     return float(np.max(np.abs(value - truth) / np.maximum(np.abs(truth), 1e-30)))
 
 

@@ -22,6 +22,7 @@ import gc
 import pathlib
 import time
 from collections.abc import Callable
+from typing import Any
 
 import drjit as dr
 import mitsuba as mi
@@ -93,7 +94,9 @@ class Kind:
     methods: tuple[str, ...]
     sharded: bool
     own_parameters: bool
-    analyse: Callable[[Problem, np.ndarray, Solution], Analysis]
+    # Of the kind's own `problem` (a `TexelProblem` for texels): no narrower type fits
+    # every kind's.
+    analyse: Callable[[Any, np.ndarray, Solution], Analysis]
 
 
 # A fit is of the first kind that claims any of its parameters.
@@ -274,7 +277,8 @@ def _dense(problem: Problem, history: History, client=None, cluster=None) -> Sol
             history.add(x, loss * level["scale"], coarse=level["stride"])
 
     spec = problem.spec.solver
-    shards, state = None, {"evaluations": 0, "lost": None, "error": None}
+    shards = None
+    state: dict[str, Any] = {"evaluations": 0, "lost": None, "error": None}
 
     def sharded(made: Residuals, stride=None) -> Residuals:
         # Its sums from the shards; its own where a worker is lost.

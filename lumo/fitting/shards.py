@@ -68,7 +68,8 @@ class Shard:
             spec = spec.replace(render=dataclasses.replace(
                 spec.render, memory_limit=_worker_memory()))
         self.problem = p = Problem(spec)
-        self.residuals = {None: Residuals(p.renderer, p.targets, p.sqrt_w, p.masks)}
+        self.residuals: dict[int | None, Residuals] = {
+            None: Residuals(p.renderer, p.targets, p.sqrt_w, p.masks)}
         if stride is not None:
             self.residuals[stride] = Residuals(p.renderer, p.targets, p.sqrt_w,
                                                strided(p.masks, stride))

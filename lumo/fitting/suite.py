@@ -116,7 +116,7 @@ def load_cases(path) -> tuple[Case, ...]:
                          file=path, field="suite")
     combined = []
     for (case_name, case), (point_name, point) in itertools.product(
-            cases or [(None, {})], points or [(None, [])]):
+            cases or [("", {})], points or [("", [])]):
         label = "_".join(n for n in (case_name, point_name) if n)
         merged = _merge(base, case, path, label)
         for keys, value in point:

@@ -76,7 +76,8 @@ def texel_shape(params: mi.SceneParameters, key: str) -> tuple[int, int, int] | 
         return None
     node, value = params.properties[key][2], params[key]
     if isinstance(node, mi.Texture) and isinstance(value, mi.TensorXf) and value.ndim == 3:
-        return tuple(int(s) for s in value.shape)
+        height, width, channels = (int(s) for s in value.shape)
+        return height, width, channels
     return None
 
 

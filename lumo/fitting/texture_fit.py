@@ -19,6 +19,7 @@ marginalised (`lumo.fitting.sparse.covariance`).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import drjit as dr
 import mitsuba as mi
@@ -137,14 +138,16 @@ class TexelProblem(Problem):
                               + [Problem.physical(self, u)])
 
     def unconstrained(self, x) -> np.ndarray:
-        return np.concatenate([to_unconstrained(x[m.span], m.parameter.transform,
+        # (`ParameterSpec.transform` is typed `str | None`; its `__post_init__` sets it.)
+        return np.concatenate([to_unconstrained(x[m.span],
+                                                m.parameter.transform,  # type: ignore[arg-type]
                                                 *m.parameter.bounds) for m in self.maps]
                               + [self.packing.to_unconstrained(x[self.texel_count:])])
 
     def _texels(self, u, xp) -> list:
         """Each map's physical texels of the unconstrained `u` (NumPy, or a `mi.Float`
         in Dr.Jit)."""
-        return [TRANSFORMS[m.parameter.transform].to_physical(
+        return [TRANSFORMS[m.parameter.transform].to_physical(  # type: ignore[index]
             u[m.span] if xp is np else dr.gather(mi.Float, u, dr.arange(mi.UInt32, m.offset,
                                                                       m.offset + m.size)),
             *m.parameter.bounds, xp) for m in self.maps]
@@ -275,21 +278,24 @@ class TexelProblem(Problem):
         smooth = self.smoothing @ np.asarray(x[:self.texel_count])
         return residuals + float(smooth @ smooth), targets, count + len(smooth)
 
-    def errors(self, x, observed: np.ndarray | None) -> dict[str, float] | None:
+    def errors(self, x, observed: np.ndarray | None) -> dict[str, float | None] | None:
         """Per map, the RMS relative error over its `observed` texels (None where its
         truth is unknown, or what is observed is not known); per scalar, as a
         `Problem`'s."""
-        out = {}
+        out: dict[str, float | None] = {}
         for m in self.maps:
             out[m.name] = (None if m.parameter.truth is None or observed is None else
                            observed_rms_error(x[m.span], self.x_truth[m.span],
                                               observed[m.span]))
         t = self.texel_count
         scalars = self.scalar_errors(x[t:], self.x_truth[t:])
-        out.update(scalars or {p.name: None for p in self.packing.parameters})
+        if scalars is None:  # a scalar's truth is unknown: none of theirs
+            out.update(dict.fromkeys((p.name for p in self.packing.parameters), None))
+        else:
+            out.update(scalars)
         return out if any(v is not None for v in out.values()) else None
 
-    def relative_errors(self, x) -> dict[str, float] | None:
+    def relative_errors(self, x) -> Mapping[str, float | None] | None:
         return self.errors(x, self.observed_texels)
 
     def linearise(self, x) -> Linearised:
@@ -297,6 +303,9 @@ class TexelProblem(Problem):
         the smoothness terms' rows last."""
         r = self.residual_numpy(x)  # writes the texels
         m = int(self.masks.sum())
+        if self.jacobian is None:
+            raise RuntimeError("linearise: the scenes do not trace once, so `ready` made "
+                               "no texel Jacobian")
         J = self.jacobian.linearise(r[:m], np.asarray(x[self.texel_count:], dtype=np.float64))
         if not self.smoothing.shape[0]:
             return J

@@ -67,7 +67,7 @@ class Rows:
         """`J` and `r` (and each clustering's labels) as one block."""
         J = np.asarray(jacobian, dtype=np.float64)
         r = np.asarray(residuals, dtype=np.float64)
-        return Rows(1, lambda b: (J, r), {name: (lambda b, v=labels: np.asarray(v))
+        return Rows(1, lambda b: (J, r), {name: _constant(labels)
                                           for name, labels in (clusters or {}).items()})
 
     def __iter__(self):
@@ -85,8 +85,14 @@ class Rows:
             total = squares.sum(axis=0) if total is None else total + squares.sum(axis=0)
             fourth = (np.square(squares).sum(axis=0) if fourth is None
                       else fourth + np.square(squares).sum(axis=0))
+        if g is None or gram is None or total is None or fourth is None:
+            raise ValueError("Rows.sums: no blocks (count is 0)")
         return g, gram, total, fourth
 
+
+def _constant(labels) -> Callable[[int], np.ndarray]:
+    """Every block's labels: those of `Rows.of`'s one block."""
+    return lambda b: np.asarray(labels)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,7 +160,7 @@ def not_at_minimum(status: str) -> str:
             f"where it stopped, not the fitted values' uncertainty")
 
 
-def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
+def covariance(jacobian: np.ndarray | Rows, residuals: np.ndarray | None, labels, *,
                scales=None, sigma: float | None = None, rcond: float = RCOND,
                clusters=None, values=None) -> Uncertainty:
     """Standard errors and correlations from `J` (m, p) and the residuals `r` (m,).
@@ -282,7 +288,8 @@ def _reduce(rows: Rows, p: int, clusters: dict):
     the labels of block `b`'s rows), over every column."""
     m, squares, gram = 0, 0.0, np.zeros((p, p))
     factors = []
-    meats = {name: [0, np.zeros((p, p))] for name in clusters}
+    groups = dict.fromkeys(clusters, 0)
+    meats = {name: np.zeros((p, p)) for name in clusters}
     for b, (J, r) in enumerate(rows):
         m += len(r)
         squares += float(r @ r)
@@ -294,11 +301,11 @@ def _reduce(rows: Rows, p: int, clusters: dict):
             # Each cluster's pull on the parameters, `J_g^T r_g`, summed column by column.
             pulls = np.stack([np.bincount(index, weights=J[:, j] * r, minlength=count)
                               for j in range(p)], axis=1).reshape(count, p)
-            meats[name][0] += count
-            meats[name][1] += pulls.T @ pulls
+            groups[name] += count
+            meats[name] += pulls.T @ pulls
     r_factor = (np.zeros((p, p)) if not factors else factors[0] if len(factors) == 1
                 else np.linalg.qr(np.vstack(factors), mode="r"))
-    return m, squares, gram, r_factor, {name: tuple(v) for name, v in meats.items()}
+    return m, squares, gram, r_factor, {name: (groups[name], meats[name]) for name in meats}
 
 
 def own_noise(uncertainty: Uncertainty, rows: Rows, scales=None) -> Uncertainty:

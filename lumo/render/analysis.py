@@ -234,7 +234,8 @@ def _coverage(scene: mi.Scene, bsdfs) -> tuple[list[float], tuple[int, int]]:
         si = scene.ray_intersect(ray)
         hits = si.bsdf()
         # Opaque: a pointer as a literal would compile a kernel per instance.
-        shares = [float(dr.count(si.is_valid() & (hits == dr.opaque(mi.BSDFPtr, b)))[0])
+        # (Dr.Jit's stub types `dr.count` as `object`; it returns an array here.)
+        shares = [float(dr.count(si.is_valid() & (hits == dr.opaque(mi.BSDFPtr, b)))[0])  # type: ignore[index]
                   / (w * h) for b in bsdfs]
     return shares, (w, h)
 
@@ -278,7 +279,8 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         # The properties fitted, a texture's value (`reflectance.value`) by its property.
         fitted = tuple(f[1].removesuffix(".value").removesuffix(".data")
                        for f in found if f is not None and f[0] is bsdf)
-        used, unused = [], []
+        used: list[str] = []
+        unused: list[str] = []
         for lobe in lobes(bsdf):
             weights = lobe.weights
             keys = [k for w in weights for k in (prefix + w, f"{prefix}{w}.value")

@@ -70,7 +70,7 @@ def check_llvm() -> tuple[int, int, int]:
         )
     version = tuple(dr.detail.llvm_version())
     if _llvm_checked:
-        return version  # type: ignore[return-value]
+        return version
     major = version[0]
     if major in _LLVM_BROKEN:
         raise BackendError(
@@ -83,7 +83,7 @@ def check_llvm() -> tuple[int, int, int]:
             f"process: {_INSTALL_HINT}"
         )
     _llvm_checked = True
-    return version  # type: ignore[return-value]
+    return version
 
 
 def resolve_variant(variant: str | None = None) -> str:

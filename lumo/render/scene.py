@@ -38,7 +38,8 @@ def load_scene(path, values: dict[str, Any] | None = None) -> mi.Scene:
         raise SceneError("no such scene file", file=path)
     kwargs = {name: _xml_value(v) for name, v in (values or {}).items()}
     try:
-        return mi.load_file(str(path), **kwargs)
+        # (The stub's `**kwargs` after `parallel: bool` makes mypy check a str against it.)
+        return mi.load_file(str(path), **kwargs)  # type: ignore[arg-type]
     except RuntimeError as exc:
         message = str(exc).strip().splitlines()
         raise SceneError(f"Mitsuba cannot load the scene: {message[-1] if message else exc}",

@@ -169,8 +169,9 @@ class SceneValues:
                     f"{self.params[within[0]].properties[key][2].class_name()} keeps it outside "
                     f"Dr.Jit); lumo fits Float and Color3f values and bitmaps' texels "
                     f"(`<texture>.data`)", file=source)
-            if _axes(value) is not None:
-                self.components += [Component(key, c, scope, _axes(value)) for c in range(3)]
+            axes = _axes(value)
+            if axes is not None:
+                self.components += [Component(key, c, scope, axes) for c in range(3)]
             elif isinstance(value, mi.Float) and dr.width(value) == 1:
                 self.components.append(Component(key, None, scope))
             elif isinstance(self.params[within[0]].properties[key][2], mi.Texture):
@@ -189,18 +190,20 @@ class SceneValues:
         # An emitter's place (a point light's position) apart: its update reads the
         # value on the host (the emitter keeps a scalar copy), which a frozen pass
         # cannot record; the emitter samples the value as written (`attach`).
-        self._fitted, self._placed = [], []
+        self._fitted: list[mi.SceneParameters] = []
+        self._placed: list[mi.SceneParameters] = []
         # Per scene, the `to_world` of each emitter that a key of lumo's own places, as
         # loaded: what those keys leave as it was (an angle not fitted, a spot's
         # orientation).
         self._loaded: list[dict[str, np.ndarray]] = []
         for i, params in enumerate(self.params):
-            keys = {self.components[k].key for k in self.local[i]}
-            turned = {self.transforms[key] for key in keys if key in self.transforms}
-            keys -= set(self.transforms)
-            placed = {key for key in keys if isinstance(params.properties[key][2], mi.Emitter)
+            held_keys = {self.components[k].key for k in self.local[i]}
+            turned = {self.transforms[key] for key in held_keys if key in self.transforms}
+            held_keys -= set(self.transforms)
+            placed = {key for key in held_keys
+                      if isinstance(params.properties[key][2], mi.Emitter)
                       and isinstance(params[key], mi.Point3f)} | turned
-            for kept, held in ((self._fitted, keys - placed), (self._placed, placed)):
+            for kept, held in ((self._fitted, held_keys - placed), (self._placed, placed)):
                 copy = params.copy()
                 copy.keep(sorted(held))
                 kept.append(copy)

@@ -263,8 +263,8 @@ def _table(rows, results) -> tuple[list[str], list[list[tuple[str, str]]]]:
         cells = []
         for column in header:
             value = row.get(column)
-            name, suffix = parameters.get(column, (None, None))
-            if suffix == "_se" and any(label == name or label.startswith(f"{name}[")
+            parameter, suffix = parameters.get(column, (None, None))
+            if suffix == "_se" and any(label == parameter or label.startswith(f"{parameter}[")
                                        for label in unidentifiable):
                 cells.append(("unidentifiable", "text"))
             elif suffix == "_se" and value is not None and not row["standard_errors_meaningful"]:
@@ -348,10 +348,12 @@ def _fit_styles(count: int) -> list[dict[str, Any]]:
     colours come round again with other line styles and markers."""
     import matplotlib
 
+    # (tab10 and tab20 are `ListedColormap`s, which have `colors`; the registry is typed
+    # with their base.)
     if count <= 10:
-        colours = list(matplotlib.colormaps["tab10"].colors)
+        colours = list(matplotlib.colormaps["tab10"].colors)  # type: ignore[attr-defined]
     else:
-        tab20 = matplotlib.colormaps["tab20"].colors
+        tab20 = matplotlib.colormaps["tab20"].colors  # type: ignore[attr-defined]
         colours = list(tab20[0::2]) + list(tab20[1::2])
     lines, markers = ("-", "--", ":", "-."), ("o", "s", "^", "D")
     styles = []

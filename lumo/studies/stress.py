@@ -263,6 +263,8 @@ def _write_targets(case: StressCase, directory: pathlib.Path) -> dict[str, Any]:
     from lumo.fitting.spec import parse_spec
     from lumo.io import write_exr
 
+    if case.image is None:
+        raise ValueError(f"stress case '{case.name}' has no synthetic targets to write")
     problem = Problem(parse_spec(case.fit))
     fit = {**case.fit, "targets": []}
     directory.mkdir(parents=True, exist_ok=True)
@@ -348,7 +350,7 @@ def run_case(case: StressCase, directory: pathlib.Path | None = None) -> Verdict
         kept = {}
     error = max(kept.values()) if kept else None
     right = error is None or error <= case.tolerance
-    if not finite or not np.isfinite(result.images).all():
+    if not finite or result.images is None or not np.isfinite(result.images).all():
         outcome, finite = "UNEXPLAINED", False
     elif result.status == "successful":
         outcome = "pass" if right else "UNEXPLAINED"

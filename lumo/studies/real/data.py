@@ -14,6 +14,7 @@ import os
 import pathlib
 from importlib import resources
 from numbers import Integral, Real
+from typing import Any
 
 import numpy as np
 
@@ -205,9 +206,10 @@ def ball_suite(data_root, fits_dir) -> str:
     fit, _ = ball_lights(len(data))
     albedo = lambert_colour(data, fit)
     # The Phong scene's $names that Cook-Torrance lacks are set per case.
-    cases = [{"name": "lambert",
-              "scene": {"set": {"ks": 0.0, "lobe": "half", "normalization": "lecture"}},
-              "parameters": {"exposure": dict(EXPOSURE, init=0.2)}}]
+    cases: list[dict[str, Any]] = [
+        {"name": "lambert",
+         "scene": {"set": {"ks": 0.0, "lobe": "half", "normalization": "lecture"}},
+         "parameters": {"exposure": dict(EXPOSURE, init=0.2)}}]
     for lobe in ("half", "mirror"):
         for normalization in ("lecture", "energy"):
             exposure = dict(EXPOSURE, init=0.2 if normalization == "lecture" else 0.6)

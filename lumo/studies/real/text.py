@@ -94,7 +94,7 @@ def report_text(rows, batch, data_root) -> str:
         parts.append(_gray_lights_text(rows["gray"], data_root))
         profile = gray_profile(data_root)
         best = min(profile, key=lambda r: r["loss_over_lambert"])
-        held = min(profile, key=lambda r: r["heldout_over_lambert"])
+        held_out = min(profile, key=lambda r: r["heldout_over_lambert"])
         better = sum(r["heldout_over_lambert"] < 1 for r in profile)
         parts += ["\nThe loss profile over `n` (best `exposure` and `ks >= 0` at each `n`, "
                   "by linear least squares on the ideal sphere; `lumo.studies.real.gray_profile`): "
@@ -102,8 +102,8 @@ def report_text(rows, batch, data_root) -> str:
                   f"{100 * (1 - best['loss_over_lambert']):.2g}% of Lambert's (at n = "
                   f"{best['n']:.3g}, ks = {best['ks']:.2g}). Fitted to 11 lights and "
                   "predicting the 12th, in turn: the held-out sum of squares falls by "
-                  f"at most {100 * (1 - held['heldout_over_lambert']):.2g}% of Lambert's "
-                  f"(n = {held['n']:.3g}), and falls at {better} of the {len(profile)} "
+                  f"at most {100 * (1 - held_out['heldout_over_lambert']):.2g}% of Lambert's "
+                  f"(n = {held_out['n']:.3g}), and falls at {better} of the {len(profile)} "
                   "exponents.\n\n",
                   markdown_table(["n", "ks", "loss / Lambert's", "held-out loss / Lambert's"],
                                  [[f"{r['n']:.3g}", f"{r['ks']:.3g}",
