@@ -79,7 +79,8 @@ def base():
 
 @functools.cache
 def _base(variant: str):
-    class TraceOnceIntegrator(mi.ad.integrators.common.ADIntegrator):
+    # Mitsuba's stubs lack its Python integrators (`mi.ad.integrators.common`).
+    class TraceOnceIntegrator(mi.ad.integrators.common.ADIntegrator):  # type: ignore[name-defined]
         """`TraceOnce` from a subclass's recursion (see the module's docstring)."""
 
         def schedule_trace(self, scene, sensor, seed, spp, sampler=None, tree=False,

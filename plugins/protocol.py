@@ -198,12 +198,12 @@ class Traced(NamedTuple):
         `unpacked` undoes it."""
         if self.read is None:
             return tuple(self)
-        return tuple(self._replace(si={name: getattr(self.si, name) for name in self.read}))
+        return ({name: getattr(self.si, name) for name in self.read}, *self[1:])
 
     @classmethod
     def unpacked(cls, fields) -> Traced:
-        traced = cls(*fields)
-        return traced if traced.read is None else traced._replace(si=kept_interaction(traced.si))
+        traced = cls(*fields)  # of a kept interaction, `si` is its fields by name
+        return traced if traced.read is None else traced._replace(si=kept_interaction(fields[0]))
 
 
 def seeded(sensor: mi.Sensor, seed, spp: int,

@@ -64,6 +64,8 @@ parameter bends them, else anew). `lumo.Renderer` uses them; the image is the on
 
 from __future__ import annotations
 
+from typing import cast
+
 import drjit as dr
 import mitsuba as mi
 
@@ -88,7 +90,7 @@ MOVED = {"PointLight": ("position",), "DirectionalEmitter": ("theta", "phi"),
 IMAGE = ("ambient", "exposure", "white_balance")
 
 
-class WhittedIntegrator(base()):
+class WhittedIntegrator(base()):  # type: ignore[misc]  # a base built per Mitsuba variant
     SCALED = SCALED
     MOVED = MOVED
     IMAGE = IMAGE
@@ -104,7 +106,8 @@ class WhittedIntegrator(base()):
         self.ambient = mi.Color3f(ambient)
         # Literals (1 where not given, which multiplies nothing): a frozen pass that
         # does not fit them reads no variable it was not given.
-        self.exposure = mi.Float(float(props.get("exposure", 1.0)))
+        # `Properties.get` is typed `object`: a number property is a float or an int.
+        self.exposure = mi.Float(float(cast(float, props.get("exposure", 1.0))))
         balance = props.get("white_balance", 1.0)
         self.white_balance = mi.Color3f(float(balance) if isinstance(balance, float | int)
                                         else balance)
@@ -116,7 +119,7 @@ class WhittedIntegrator(base()):
         self.ambient_on = bool(dr.any(dr.max(self.ambient) > 0))
         self.shadows = bool(props.get("shadows", True))
         self.hide_emitters = bool(props.get("hide_emitters", False))
-        self.max_blockers = int(props.get("max_blockers", 4))
+        self.max_blockers = int(cast(int, props.get("max_blockers", 4)))
         if self.max_blockers < 0:
             raise ValueError(f"lumo_whitted: 'max_blockers' must be >= 0, "
                              f"got {self.max_blockers}")

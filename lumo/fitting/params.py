@@ -29,7 +29,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from lumo.fitting.spec import ParameterSpec, Scalar
+    from lumo.fitting.spec import ParameterSpec
+    from lumo.fitting.spec.schema import Scalar
 
 
 def _sigmoid(u, xp):

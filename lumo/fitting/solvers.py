@@ -109,7 +109,9 @@ def _float64():
 def _configure_jax() -> None:
     import jax
 
-    if _compilation_cache and jax.config.jax_compilation_cache_dir is None:
+    # jax's `Config` stub declares none of its options as attributes.
+    if (_compilation_cache
+            and jax.config.jax_compilation_cache_dir is None):  # type: ignore[attr-defined]
         jax.config.update("jax_compilation_cache_dir", str(cache_dir() / "jax"))
         # The steps compile in a fraction of a second, under JAX's default threshold.
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0)
@@ -173,7 +175,7 @@ def _build(method: str, rtol: float, atol: float, size: int):
 
     solver = _optimistix_solver(method, rtol, atol)
     least_squares = method in LEAST_SQUARES_METHODS
-    tags = frozenset()
+    tags: frozenset[object] = frozenset()
     f_struct = jax.ShapeDtypeStruct((size + 1,) if least_squares else (), jnp.float64)
 
     def model(u, args):

@@ -8,6 +8,7 @@ and the integrator's own `render_forward` for Mitsuba's integrators."""
 from __future__ import annotations
 
 import weakref
+from typing import cast
 
 import drjit as dr
 import mitsuba as mi
@@ -65,6 +66,7 @@ class JacobianPasses:
         else:
             try:
                 if frozen:
+                    assert traced is not None  # `frozen` shades a cached trace
                     while True:
                         developed, counts = frozen_call(
                             self._frozen_pass(i, self.traces.capacities(i)), values,
@@ -115,7 +117,9 @@ class JacobianPasses:
         tangent carried into the scene before the pass (`SceneValues.assign_tangent`):
         the trace shaded, or the camera samples of `seed` rendered."""
         scene = self.traces.scenes[i]
-        integrator = scene.integrator()
+        # Traced once or not (`of`), the scene's integrator is a `TraceOnce`, and one of
+        # Mitsuba's `ADIntegrator`s (`sample_rays`, `sample`), which its stubs lack.
+        integrator = cast(TraceOnce, scene.integrator())
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         sensor = scene.sensors()[0]
         if traced is None:
@@ -152,7 +156,8 @@ class JacobianPasses:
         primal render, then one forward render per component, whose key's value
         carries the tangent of that component alone."""
         scene = self.traces.scenes[i]
-        integrator = scene.integrator()
+        # A `SamplingIntegrator`: `Renderer` refuses any other (`differentiable`).
+        integrator = cast(mi.SamplingIntegrator, scene.integrator())
         values = [dr.opaque(mi.Float, float(v)) for v in x]
         self.values.assign(values, only=i)
         with dr.suspend_grad():

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import cast
 
 import drjit as dr
 import mitsuba as mi
@@ -69,7 +70,8 @@ def image(scene: mi.Scene, seed, spp: int, traced=None,
     by the scene's own (`mi.render`), `spp` per pixel."""
     if traced is not None:
         with dr.suspend_grad():
-            developed = develop(scene, scene.integrator().shade(scene, traced), traced)
+            L = cast(TraceOnce, scene.integrator()).shade(scene, traced)
+            developed = develop(scene, L, traced)
     elif sampler is not None:
         developed = render_drawn_by(scene, seed, spp, sampler)
     else:
@@ -121,7 +123,7 @@ def shade_forward(scene: mi.Scene, traced, leaves, capacities=None):
     alone attached, and the counts of a tree traced anew in buffers of `capacities`
     (`lumo_whitted.shade_within`; None without)."""
     with dr.resume_grad():
-        L, counts = scene.integrator().shade_within(scene, traced, capacities)
+        L, counts = cast(TraceOnce, scene.integrator()).shade_within(scene, traced, capacities)
         return develop_with_tangents(scene.sensors()[0].film(), L, leaves, traced.valid,
                                      traced.weight, traced.pos, traced.wavelengths,
                                      traced.spp), counts

@@ -228,6 +228,7 @@ class Renderer:
         new_scope()
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if self._cache_x is not None and np.array_equal(x, self._cache_x):
+            assert self._cache_images is not None  # cached with `_cache_x`
             return self._cache_images
         self.values.assign_vector(x)
         images = self.render_all(specialised=True)
@@ -273,20 +274,24 @@ class Renderer:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if (self._cache_x is not None and np.array_equal(x, self._cache_x)
                 and self._cache_jacobian is not None):
+            assert self._cache_images is not None  # cached with `_cache_x`
             return self._cache_images, self._cache_jacobian
         # The last point's arrays go before the new ones are made.
         self._cache_x = self._cache_images = self._cache_jacobian = None
         self.values.write_back()  # a frozen pass's scene is one of its inputs
-        images = jacobians = None  # filled target by target: no list of them to stack
+        # Filled target by target: no list of them to stack.
+        images: np.ndarray | None = None
+        jacobians: np.ndarray | None = None
         seed = self.next_seed()
         for i in range(len(self.scenes)):
             image, jacobian = self.jacobians.of(i, x, seed)
-            if images is None:
+            if images is None or jacobians is None:
                 count = len(self.scenes)
                 images = np.empty((count,) + image.shape, np.float32)
                 jacobians = np.empty((count,) + jacobian.shape, np.float32)
             images[i], jacobians[i] = image, jacobian
         self.renders += len(self.scenes)
+        assert images is not None and jacobians is not None  # a renderer has a scene
         self._cache_x = x.copy()
         self._cache_images = images
         self._cache_jacobian = jacobians
@@ -302,6 +307,7 @@ class Renderer:
         x = np.asarray(x, dtype=np.float64).reshape(-1)
         if (self._cache_x is not None and np.array_equal(x, self._cache_x)
                 and self._cache_jacobian is not None):
+            assert self._cache_images is not None  # cached with `_cache_x`
             return self._cache_images[i], self._cache_jacobian[i]
         self.values.write_back()
         self.renders += 1

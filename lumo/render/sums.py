@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import dataclasses
 import weakref
+from collections.abc import Callable, Sequence
+from typing import cast
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from lumo.plugins.protocol import TraceOnce
 from lumo.render.analysis import fitted_property, pixel_means
 from lumo.render.arrays import aligned, frozen_call, new_scope, unrecordable
 from lumo.render.evaluator import Sums
@@ -40,7 +43,7 @@ class SumsView:
     passes: Passes
 
     @property
-    def scenes(self) -> list[mi.Scene]:
+    def scenes(self) -> Sequence[mi.Scene]:
         """The targets' scenes."""
         return self.traces.scenes
 
@@ -57,8 +60,9 @@ class _Group:
     fields: tuple | None  # the joined trace as the pass's input (`ResidualSums._inputs`);
     # None: the renderer's trace of the group's one target, asked for at each call
     direct: bool  # whether the pass reads one BSDF's values alone, not the scene
-    owner: object  # `() ->` the values the pass reads of what holds the BSDFs
-    make: object  # `capacities ->` the group's pass (`ResidualSums._pass`)
+    owner: Callable[[], object]  # `() ->` the values the pass reads of what holds the BSDFs
+    make: Callable[[tuple[int, ...] | None], Callable]  # `capacities ->` the group's pass
+    # (`ResidualSums._pass_of`)
     passed: dict = dataclasses.field(default_factory=dict)  # capacities -> the frozen
     # pass, or the pass itself where it cannot be recorded
 
@@ -94,7 +98,7 @@ class ResidualSums:
         self._direct: dict[int, object] = {}  # group's first scene -> its BSDF called directly
         data = []
         for scenes in _shading_groups(view):
-            integrator = view.scenes[scenes[0]].integrator()
+            integrator = cast(TraceOnce, view.scenes[scenes[0]].integrator())
             traces = [view.traces.of(i) for i in scenes]
             traced = integrator.join(traces) if len(traces) > 1 else traces[0]
             # (pixels, channels), the group's targets end to end, built channel by
@@ -127,7 +131,7 @@ class ResidualSums:
                 dr.eval(index)
             else:
                 index = None
-            fields = self._inputs(traced)
+            fields: tuple | None = self._inputs(traced)
             if not view.traces.kept(scenes[0]):
                 # A trace the renderer does not keep (`memory_limit`): its pass asks for
                 # it again at each call; or, for a quarter of its pixels or fewer (a
@@ -221,10 +225,16 @@ class ResidualSums:
         the lights' other values, the shapes a shadow ray meets) or adds the ambient
         term (the integrator's); else None."""
         if (isinstance(traced.shader, mi.BSDF) and not traced.moved
-                and not self.view.scenes[i].integrator().ambient_on):
+                and not cast(TraceOnce, self.view.scenes[i].integrator()).ambient_on):
             return None
         view = weakref.ref(self.view)
-        return lambda: view().scenes[i]
+
+        def scene():
+            alive = view()
+            assert alive is not None  # the view outlives the passes that call this
+            return alive.scenes[i]
+
+        return scene
 
     def _owner(self, i: int, traced):
         """`() ->` what holds scene `i`'s parameters that are not fitted, an input of its
@@ -237,10 +247,11 @@ class ResidualSums:
             return whole
         shader = traced.shader
         params = mi.traverse(shader)  # assignments change its values in place
-        scene, values = self.view.scenes[i], self.view.values.params[i]
+        scene, scene_params = self.view.scenes[i], self.view.values.params[i]
         # The fitted keys as the BSDF's own traverse names them: its property (`ks`),
         # or its texture's value (`reflectance.value`).
-        found = [fitted_property(scene, values, key) for key in self.view.values.scene_keys(i)]
+        found = [fitted_property(scene, scene_params, key)
+                 for key in self.view.values.scene_keys(i)]
         fitted = {f[1] for f in found if f is not None and f[0] is shader}
         others = [key for key in params.keys() if key not in fitted]
 

@@ -8,12 +8,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
+from typing import cast
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from lumo.plugins.protocol import sampled_pixels
+from lumo.plugins.protocol import TraceOnce, sampled_pixels
 from lumo.render.analysis import fixed_tree, moved_light, scaled_light
 from lumo.render.values import SceneValues
 
@@ -98,7 +99,8 @@ class Traces:
         pending = [i] + [j for j in range(len(self.scenes)) if j != i and self.traceable[j]
                          and (j, seed, spp) not in self._cache]
         if self.budget is not None:  # as many as fit, by the bytes a sample takes
-            room, fits = self.budget - self._held, []
+            room: float = self.budget - self._held
+            fits = []
             for j in pending:
                 size = self._samples(j, spp) * (self._per_sample or _TRACE_BYTES)
                 if size <= room:
@@ -107,7 +109,7 @@ class Traces:
             pending = fits if i in fits else [i]
         held = {j: _at_one(self.scenes[j], self.scaled[j]) for j in pending}
         try:
-            scheduled = {j: self.scenes[j].integrator().schedule_trace(
+            scheduled = {j: _integrator(self.scenes[j]).schedule_trace(
                 self.scenes[j], self.scenes[j].sensors()[0], seed, spp, self.sampler,
                 tree=self.trees[j], scaled=tuple(self.scaled[j].values()),
                 moved=self.moved[j]) for j in pending}
@@ -117,7 +119,7 @@ class Traces:
             for j, values in held.items():  # the lights' own values back
                 _at_one(self.scenes[j], self.scaled[j], values)
         for j, traced in scheduled.items():
-            traced = self.scenes[j].integrator().finish_trace(self.scenes[j], traced)
+            traced = _integrator(self.scenes[j]).finish_trace(self.scenes[j], traced)
             size = trace_bytes(traced)
             self._per_sample = max(self._per_sample or 0.0,
                                    size / max(dr.width(traced.valid), 1))
@@ -127,7 +129,10 @@ class Traces:
             elif j == i:
                 self._last = (key, traced)
         self.seconds += time.perf_counter() - start
-        return self._cache[key] if key in self._cache else self._last[1]
+        if key in self._cache:
+            return self._cache[key]
+        assert self._last is not None  # scene `i`'s trace, where the budget left it out
+        return self._last[1]
 
     def _samples(self, i: int, spp: int) -> int:
         """The camera samples of scene `i`'s trace at `spp` (its film and border)."""
@@ -155,7 +160,7 @@ class Traces:
             return None
         if i not in self._capacities:
             scene = self.scenes[i]
-            self._capacities[i] = _room(scene.integrator().tree_widths(scene, self.of(i)))
+            self._capacities[i] = _room(_integrator(scene).tree_widths(scene, self.of(i)))
         return self._capacities[i]
 
     def overflows(self, i: int, counts) -> bool:
@@ -170,7 +175,7 @@ class Traces:
         """Make room in scene `i`'s capacities for its tree at the values it holds (the
         counts of a level below one that overflowed are short: the widths are traced)."""
         scene, capacities = self.scenes[i], self._capacities[i]
-        widths = scene.integrator().tree_widths(scene, self.of(i))
+        widths = _integrator(scene).tree_widths(scene, self.of(i))
         room = _room(widths)
         grown = tuple(max(room[k] if k < len(room) else 0,
                           capacities[k] if k < len(capacities) else 0)
@@ -179,6 +184,11 @@ class Traces:
             raise RuntimeError(f"lumo: the ray tree of target {i} outgrew its capacities "
                                f"{capacities}, and its traced widths {widths} do not")
         self._capacities[i] = grown
+
+
+def _integrator(scene: mi.Scene) -> TraceOnce:
+    """The integrator of a traceable scene, which traces once."""
+    return cast(TraceOnce, scene.integrator())
 
 
 def _room(widths) -> tuple[int, ...]:

@@ -8,7 +8,7 @@ import pathlib
 import re
 import tomllib
 from importlib import resources
-from typing import Any
+from typing import Any, NoReturn
 
 from lumo.errors import SpecError, did_you_mean
 from lumo.fitting.spec.schema import (
@@ -58,7 +58,7 @@ class _Reader:
     def __init__(self, file: pathlib.Path | None):
         self.file = file
 
-    def fail(self, field: str, message: str):
+    def fail(self, field: str, message: str) -> NoReturn:
         raise SpecError(message, file=self.file, field=field)
 
     def keys(self, table: dict, allowed: tuple[str, ...], field: str) -> None:
@@ -304,7 +304,8 @@ def _resolution(r: _Reader, value: Any) -> tuple[int, int] | None:
         value = [value, value]
     if not isinstance(value, list) or len(value) != 2:
         r.fail("render.resolution", f"expected [width, height], got {value!r}")
-    return tuple(r.integer(v, "render.resolution", 1) for v in value)
+    width, height = (r.integer(v, "render.resolution", 1) for v in value)
+    return width, height
 
 
 def _render(r: _Reader, data: dict) -> RenderSpec:

@@ -144,7 +144,7 @@ def run(output, *, data_root=DEFAULT_DATA, workers: int = 1, force: bool = False
         path = output / "batch" / name / "result.json"
         if path.is_file():
             results[name] = json.loads(path.read_text())
-    rows = {"ball": [], "gray": [], "measured": []}
+    rows: dict[str, list[dict[str, object]]] = {"ball": [], "gray": [], "measured": []}
     per_light: dict[str, tuple[list[int], tuple[float, ...]]] = {}
     for name, case in cases.items():
         result = results.get(name)
