@@ -256,6 +256,69 @@ def neighbour_correlation(problem: Problem, x) -> float | None:
     return None if norm == 0 else float(cross / norm)
 
 
+def _unexplained(problem: Problem, x) -> str | None:
+    """Where the targets do not share the fit's samples (renders of other samples, of
+    another integrator or scene, read as EXR images: not photographs, nor a
+    reference's measured material) and the residuals at a converged fit are a pattern
+    over the image (neighbouring pixels that share no sample correlate at
+    `WHITE_BELOW` or more) rather than noise: a sentence saying the model cannot
+    explain the targets, with the residuals' RMS against the fit's own noise (from
+    another draw of its samples) and the causes lumo can see (`_causes`); else None.
+    """
+    spec = problem.spec
+    if not problem.decorrelated or any(
+            t.reference is not None or (t.image is not None
+                                        and t.image.suffix.lower() == ".png")
+            for t in spec.targets):
+        return None
+    rho = neighbour_correlation(problem, x)
+    if rho is None or rho < WHITE_BELOW:
+        return None
+    images, redrawn = problem.render(x), problem.redrawn(x)
+    residual = own = 0.0
+    for w, image, again, target, mask in zip(problem.sqrt_w, images, redrawn,
+                                             problem.targets, problem.masks, strict=True):
+        residual += float(np.sum(np.square(w * (image[mask].astype(np.float64)
+                                                - target[mask]))))
+        own += 0.5 * float(np.sum(np.square(w * (again[mask].astype(np.float64)
+                                                 - image[mask]))))
+    count = int(problem.masks.sum())
+    rms, noise = np.sqrt(residual / count), np.sqrt(own / count)
+    said = (f"a misfit: the model cannot explain the targets; the residuals' RMS is "
+            f"{rms:.3g}, {rms / noise:.1f} times the fit's own noise ({noise:.3g}, from "
+            f"another draw of its samples), and a pattern over the image (neighbouring "
+            f"pixels correlate {rho:.2f}): the values are the model's best, not the "
+            f"material's")
+    return _join(said, *_causes(problem, x))
+
+
+def _causes(problem: Problem, x) -> list[str]:
+    """What lumo can see that would make a model miss rendered targets: an integrator
+    that stops at direct light, and what the fitted materials and the lights hold
+    fixed."""
+    causes = []
+    integrator = problem.renderer.scenes[0].integrator()
+    depth = getattr(integrator, "max_depth", None)
+    if isinstance(integrator, protocol.TraceOnce):
+        causes.append("the scene's integrator renders direct light (and ideal mirror and "
+                      "refracted rays) only: interreflections in the targets (a path "
+                      "tracer's render) it cannot give; render with `prb` or `path`")
+    elif depth is not None and 0 < depth <= 2:
+        causes.append(f"the scene's integrator stops at max_depth {depth} (direct light): "
+                      f"interreflections in the targets it cannot give")
+    fitted = [p.key for p in problem.spec.parameters]
+    owners = {key.split(".")[0] for key in fitted}
+    params = problem.renderer.params[0]
+    fixed = [key for key in params.keys() if key not in fitted
+             and (key.split(".")[0] in owners or ".emitter." in key
+                  or key.endswith((".radiance.value", ".intensity.value")))
+             and params.flags(key) & mi.ParamFlags.NonDifferentiable.value == 0]
+    if fixed:
+        shown = ", ".join(fixed[:4]) + (f" and {len(fixed) - 4} more" if len(fixed) > 4 else "")
+        causes.append(f"the scene holds fixed {shown}: fit those the targets may differ in")
+    return causes
+
+
 def _noise_limit(problem: Problem, x, uncertainty) -> str | None:
     """Where the residuals left at a converged fit are pixel noise (`WHITE_BELOW`), a
     sentence that says noise limits the answer: the standard errors it allows, the
@@ -401,6 +464,9 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
     misfit = _misfit(problem, x) if status == "successful" else None
     if misfit is not None:
         return "local_minimum", _join(misfit, bounds), names
+    unexplained = _unexplained(problem, x) if status == "successful" else None
+    if unexplained is not None:
+        return "misfit", _join(unexplained, bounds), names
     stall = _stalled(problem, x, uncertainty, sums) if status == "successful" else None
     if stall is not None:
         return "stalled", _join(stall, bounds), names

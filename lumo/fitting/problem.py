@@ -8,6 +8,7 @@ parameter moves them.
 
 from __future__ import annotations
 
+import contextlib
 import pathlib
 import time
 
@@ -116,9 +117,10 @@ class Problem:
         return self.packing.to_unconstrained(x)
 
     def adam_pass(self, targets: list, weights: list, integrator):
-        """`u -> loss` for `lumo.fitting.solvers.solve_adam`: the scenes rendered by
-        `mi.render` (with `integrator`, else each scene's own) at the physical values
-        of `u` (a `mi.Float` with its gradient enabled), the loss `0.5 sum w (image -
+        """`(u, step) -> loss` for `lumo.fitting.solvers.solve_adam`: the scenes
+        rendered by `mi.render` (with `integrator`, else each scene's own) at the
+        physical values of `u` (a `mi.Float` with its gradient enabled), with the
+        samples of seed `seed + step` (Mitsuba's workflow), the loss `0.5 sum w (image -
         target)^2` and its reverse pass. `targets` and `weights`: per target, a
         `mi.TensorXf` of the image's shape."""
         import drjit as dr
@@ -126,11 +128,13 @@ class Problem:
 
         renderer, packing = self.renderer, self.packing
 
-        def loss_and_backward(u):
+        def loss_and_backward(u, step):
             components = [dr.gather(mi.Float, u, i) for i in range(renderer.size)]
             renderer.values.assign(packing.to_physical(components, dr))
             loss = mi.Float(0.0)
-            seed = renderer.next_seed()
+            # A new draw of the samples at every step, as in Mitsuba's tutorials;
+            # `mi.render` decorrelates the reverse pass's from them (`seed_grad`).
+            seed = renderer.seed + step
             for scene, params, target, weight in zip(renderer.scenes, renderer.values.params,
                                                      targets, weights, strict=True):
                 image = mi.render(scene, params, spp=renderer.spp, seed=seed,
@@ -328,29 +332,81 @@ class Problem:
         size = 4 * int(np.prod(self.masks.shape)) * (self.renderer.size + 1)
         return size > self.memory_limit // 4 and not self.renderer.reseed
 
+    @property
+    def decorrelated(self) -> bool:
+        """Whether the fit's answer is the root of `J_B^T r_A`, its Jacobian from
+        another draw of its samples than its residuals (`lumo.fitting.run`): where its
+        samples are fixed and some target does not share them (an image, another
+        scene's render, a synthetic target of other spp or seed). With one draw for
+        both, the loss's expectation holds the render's variance, which the
+        parameters move (a path tracer's sharper lobe is noisier), and its minimum
+        is pulled off the truth; a target that shares the samples has no such pull."""
+        render = self.spec.render
+        return render.decorrelate and not render.reseed and not (render.own_samples
+                                          and all(t.synthetic for t in self.spec.targets))
+
+    @property
+    def jacobian_seed(self) -> int:
+        """The seed of the decorrelated Jacobian's draw (`decorrelated`)."""
+        return (self.renderer.seed + JACOBIAN_SEED) % 2**32
+
+    @contextlib.contextmanager
+    def _drawn(self, seed: int):
+        """The renderer draws the samples of `seed` within (its last point's images
+        and Jacobian forgotten on the way in and out; the traces are kept per seed)."""
+        renderer, own = self.renderer, self.renderer.seed
+        renderer.forget()
+        renderer.seed = seed
+        try:
+            yield
+        finally:
+            renderer.forget()
+            renderer.seed = own
+
     def rows(self, x) -> Rows:
         """The Jacobian of the residuals at `x` and the residuals, target by target
         (`Rows`: each target's in float64 only while it is used), clustered by pixel
-        and, where no target is synthetic, by target. The renderer's images and
-        Jacobian of every target are rendered once and kept, unless they would take
-        more than a quarter of the fit's `memory_limit`: then each target's is rendered
-        whenever its rows are used (`Renderer.jacobian_of`), at the cost of a render
-        per target and use."""
+        and, where no target is synthetic, by target; where the fit is `decorrelated`,
+        the Jacobian of the other draw, with the residuals' own as the `sensitivity`.
+        The renderer's images and Jacobian of every target are rendered once and kept,
+        unless they would take more than a quarter of the fit's `memory_limit`: then
+        each target's is rendered whenever its rows are used (`Renderer.jacobian_of`),
+        at the cost of a render per target and use."""
         shape = self.masks.shape
+        renderer = self.renderer
         if not self.streamed:
-            images, jac = self.renderer.render_with_jacobian(x)
+            images, jac = renderer.render_with_jacobian(x)
+            other = None
+            if self.decorrelated:
+                with self._drawn(self.jacobian_seed):
+                    other = renderer.render_with_jacobian(x)[1]
 
             def rendered(t):
-                return images[t], jac[t]
+                return images[t], jac[t], None if other is None else other[t]
         else:
             def rendered(t):
-                return self.renderer.jacobian_of(t, x)
+                image, jacobian = renderer.jacobian_of(t, x)
+                if not self.decorrelated:
+                    return image, jacobian, None
+                with self._drawn(self.jacobian_seed):
+                    return image, jacobian, renderer.jacobian_of(t, x)[1]
+
+        own: dict[int, np.ndarray] = {}  # block -> the residuals' own draw's Jacobian
 
         def make(t):
             mask, w = self.masks[t], self.sqrt_w[t]
-            image, jacobian = rendered(t)
-            return (w * jacobian[mask].astype(np.float64),
-                    w * (image[mask].astype(np.float64) - self.targets[t][mask]))
+            image, jacobian, other = rendered(t)
+            residuals = w * (image[mask].astype(np.float64) - self.targets[t][mask])
+            if other is None:
+                return w * jacobian[mask].astype(np.float64), residuals
+            own.clear()
+            own[t] = w * jacobian[mask].astype(np.float64)
+            return w * other[mask].astype(np.float64), residuals
+
+        def sensitivity(t):
+            if t not in own:
+                make(t)
+            return own[t]
 
         # Pixels that share camera samples (a filter wider than a box splats each into
         # its neighbours) share their noise: the clusters are square tiles of the
@@ -370,7 +426,8 @@ class Problem:
         if not any(t.synthetic for t in self.spec.targets):
             clusters = {"targets": lambda t: np.zeros(int(self.masks[t].sum()), np.intp),
                         **clusters}
-        return Rows(len(self.targets), make, clusters)
+        return Rows(len(self.targets), make, clusters,
+                    sensitivity if self.decorrelated else None)
 
     def uncertainty(self, x):
         lo, hi = self.packing.bounds().T
@@ -389,7 +446,7 @@ class Problem:
         # The fit's own noise: its residuals' change to another draw of its samples.
         rows = self.rows(x)
         images = self.renderer.render(x)  # cached by the Jacobian's pass, unless streamed
-        redrawn = self.renderer.render_redrawn(x, seed=_other_seed(self.renderer.seed))
+        redrawn = self.redrawn(x)
 
         def difference(t):
             J, _ = rows.make(t)
@@ -397,7 +454,14 @@ class Problem:
             return J, self.sqrt_w[t] * (redrawn[t][mask] - images[t][mask]).astype(np.float64)
 
         return own_noise(result, Rows(rows.count, difference,
-                                      {"pixels": rows.clusters["pixels"]}), scales)
+                                      {"pixels": rows.clusters["pixels"]},
+                                      rows.sensitivity), scales)
+
+    def redrawn(self, x) -> np.ndarray:
+        """The images at `x` from another draw of the fit's samples (neither the
+        residuals' nor the Jacobian's): their difference from `render(x)` is twice the
+        variance of the fit's own Monte Carlo noise."""
+        return self.renderer.render_redrawn(x, seed=_other_seed(self.renderer.seed))
 
     def parameters_json(self, x, analysis=None) -> dict:
         """`result.json`'s parameters at `x`: per name its value, init, truth, standard
@@ -447,6 +511,10 @@ def check_scalars(spec: FitSpec, parameters) -> tuple:
 def load_scenes(spec: FitSpec) -> list:
     """One scene per target, its `set` values applied."""
     return [load_scene(spec.scene, {**spec.scene_set, **t.set}) for t in spec.targets]
+
+
+# The decorrelated Jacobian's seed, as an offset from the fit's (`Problem.jacobian_seed`).
+JACOBIAN_SEED = 0x6A09E667
 
 
 def _other_seed(seed: int) -> int:

@@ -71,7 +71,7 @@ class FitResult:
 
     Attributes:
         status: how the fit ended (`successful`, `max_steps_reached`,
-            `unidentifiable`, `ill_conditioned`, `local_minimum`, `stalled`, a target's
+            `unidentifiable`, `ill_conditioned`, `local_minimum`, `misfit`, `stalled`, a target's
             trouble, or optimistix's name for another outcome; `lumo.fitting.diagnosis`);
             never an exception. reason: a sentence saying why.
         steps: solver steps taken; renders: primal renders plus forward/reverse passes.

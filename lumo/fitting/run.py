@@ -208,6 +208,9 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     cluster: dict = {}  # a fit across a cluster: its shards, and a worker lost
     solve = _adam if method == "adam" else SOLVES[problem.structure]
     solution = solve(problem, history, client, cluster)
+    decorrelated = None
+    if method != "adam" and problem.structure == "dense" and problem.decorrelated:
+        solution, decorrelated = _decorrelate(problem, solution, history)
     seconds = time.perf_counter() - history.start
     entries = history.flush()
 
@@ -236,7 +239,8 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         settings={"spp": renderer.spp, "seed": spec.render.seed,
                   "sampler": renderer.sampler_name or "scene",
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
-                  "targets": len(spec.targets), **cluster},
+                  "targets": len(spec.targets), **cluster,
+                  **({} if decorrelated is None else {"jacobian": decorrelated})},
         residual_count=int(problem.masks.sum()),
         parameters=problem.parameters_json(x, analysis),
         uncertainty=None if analysis.uncertainty is None else analysis.uncertainty.to_json(),
@@ -307,6 +311,55 @@ def _dense(problem: Problem, history: History, client=None, cluster=None) -> Sol
     return Solution(problem.physical(u), status, count + more)
 
 
+# The most Newton steps on the decorrelated sums after a solve (`_decorrelate`), and the
+# share of each value's standard error within which a step ends them.
+DECORRELATED_STEPS = 8
+SETTLED_WITHIN = 0.1
+
+
+def _decorrelate(problem: Problem, solution: Solution, history: History
+                 ) -> tuple[Solution, dict]:
+    """The root of `J_B^T r_A` from the solve's end (`Problem.decorrelated`): Newton
+    steps `-H^-1 J_B^T r_A` within the bounds, `H` the symmetric part of `J_B^T J_A`
+    (the derivative of `J_B^T r_A` to first order; `J_B^T J_B` would count the
+    Jacobian's own noise as curvature and shorten every step), until a step moves each
+    value by less than `SETTLED_WITHIN` of its standard error, at most
+    `DECORRELATED_STEPS`. The solve, on the residuals' own draw, is pulled off the
+    truth by its variance; its end is a start near the root. Where `H` is not positive
+    definite (a Jacobian all noise), `J_B^T J_B` takes its place. A solve that did not
+    succeed is left as it ended. Gives the solution and what `settings.jacobian` says:
+    the draw's seed and spp, the steps, and whether they settled."""
+    said = {"seed": problem.jacobian_seed, "spp": problem.renderer.spp, "steps": 0,
+            "settled": False}
+    if solution.status != "successful":
+        return solution, said
+    x = solution.x
+    for _ in range(DECORRELATED_STEPS):
+        rows = problem.rows(x)
+        g = h = gram = 0.0
+        squares, count = 0.0, 0
+        for b in range(rows.count):
+            J, r = rows.make(b)
+            g, h, gram = g + J.T @ r, h + J.T @ rows.sensitivity(b), gram + J.T @ J
+            squares, count = squares + float(r @ r), count + len(r)
+        h = 0.5 * (h + h.T)
+        if np.linalg.eigvalsh(h).min() <= 0:
+            h = gram
+        if said["steps"]:
+            history.add(x, 0.5 * squares, decorrelated=True)
+        step, pinned = problem.gauss_newton_step(x, g, h)
+        inverse = np.linalg.pinv(h)
+        se = np.sqrt(squares / max(count - len(x), 1) * np.diag(inverse @ gram @ inverse))
+        if np.all(pinned | (np.abs(step) <= SETTLED_WITHIN * se)):
+            said["settled"] = True
+            break
+        x = x + step
+        said["steps"] += 1
+    problem.renderer.forget()
+    return Solution(x, solution.status, solution.steps + said["steps"],
+                    solution.iterations), said
+
+
 def _optimistix(problem: Problem, u0, residuals: Residuals, max_steps: int):
     spec = problem.spec.solver
     return solve_optimistix(u0, residuals.reduced, *problem.packing.arrays(),
@@ -361,7 +414,8 @@ def _adam(problem: Problem, history: History, client=None, cluster=None) -> Solu
     solver = spec.solver
     u, status, steps = solve_adam(
         problem.adam_pass(targets, weights, integrator), problem.unconstrained(problem.x_init),
-        max_steps=solver.max_steps, learning_rate=solver.learning_rate, rtol=solver.rtol,
+        max_steps=solver.max_steps, learning_rate=solver.learning_rate,
+        decay=solver.learning_rate_decay, rtol=solver.rtol,
         atol=solver.atol, on_step=lambda u, loss: history.add(problem.physical(u), loss))
     problem.after_adam()
     return Solution(problem.physical(u), status, steps)

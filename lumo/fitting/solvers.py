@@ -314,13 +314,16 @@ def solve_optimistix(u0: np.ndarray, reduced: Callable, codes, lo, hi, *, method
 
 
 def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_rate: float,
-               rtol: float, atol: float,
+               rtol: float, atol: float, decay: float = 1.0,
                on_step: Callable[[np.ndarray, float | None], None]) -> tuple[np.ndarray, str, int]:
     """Minimise with `mi.ad.Adam`.
 
     Arguments:
-        loss_and_backward: `u (mi.Float, gradient enabled) -> loss (float)`; it must
-            run `dr.backward` on the loss so that `dr.grad(u)` holds the gradient.
+        loss_and_backward: `(u (mi.Float, gradient enabled), step) -> loss (float)`;
+            it must run `dr.backward` on the loss so that `dr.grad(u)` holds the
+            gradient, and may draw new samples at every `step`.
+        decay: the learning rate at the last step as a share of the first, reached
+            geometrically (1: constant, as in Mitsuba's tutorials).
         on_step: `(u, loss)` at each step's `u`, with the loss there; and at the end,
             with None (a loss not evaluated).
 
@@ -329,16 +332,17 @@ def solve_adam(loss_and_backward, u0: np.ndarray, *, max_steps: int, learning_ra
     """
     opt = mi.ad.Adam(lr=learning_rate)
     opt["u"] = aligned(np.asarray(u0, dtype=np.float32), mi.Float)
-    decay = 0.01 ** (1.0 / max(max_steps, 1))
+    rate = decay ** (1.0 / max(max_steps, 1))
     still, steps, status = 0, 0, "max_steps_reached"
     previous = np.asarray(u0, dtype=np.float64)
     while steps < max_steps:
         # The pass that gives the gradient at u_k also gives the loss at u_k: the
         # history entry of step k costs no extra render.
-        loss = loss_and_backward(opt["u"])
+        loss = loss_and_backward(opt["u"], steps)
         on_step(previous, loss)
         opt.step()
-        opt.set_learning_rate(learning_rate * decay ** (steps + 1))
+        if rate != 1.0:
+            opt.set_learning_rate(learning_rate * rate ** (steps + 1))
         steps += 1
         u = np.asarray(opt["u"], dtype=np.float64)
         still = still + 1 if np.all(np.abs(u - previous) <= atol + rtol * np.abs(u)) else 0

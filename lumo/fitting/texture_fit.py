@@ -159,13 +159,15 @@ class TexelProblem(Problem):
         pairs = {k: (*(mi.UInt32(i) for i in neighbours(m.shape)), m.parameter.smoothness)
                  for k, m in enumerate(maps) if m.parameter.smoothness}
 
-        def loss_and_backward(u):
+        def loss_and_backward(u, step):
             # A render and a reverse pass per scene, each from its own graph from `u`: one
             # `dr.backward` over several scenes whose textures hold the same texels gives
             # the gradient of the last scene's render alone (measured: Mitsuba 3.9, Dr.Jit
             # 1.5), and one over graphs sharing a node consumes that node's edges.
             total = 0.0
-            seed = renderer.next_seed()
+            # A new draw of the samples at every step, as in Mitsuba's tutorials;
+            # `mi.render` decorrelates the reverse pass's from them (`seed_grad`).
+            seed = renderer.seed + step
             for i, (scene, params) in enumerate(zip(renderer.scenes, renderer.values.params,
                                                     strict=True)):
                 for x, m in zip(self._texels(u, dr), maps, strict=True):

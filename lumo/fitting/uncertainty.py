@@ -36,6 +36,14 @@ samples); clustered by target, each image's misfit counts as one draw. It needs 
 clusters than parameters (else `M` is singular) and is a rough estimate with few: given
 several clusterings, lumo takes the first with enough clusters, else the formula above,
 and says which (`covariance` and `clustered_by` in the JSON).
+
+A fit whose targets do not share its samples takes its Jacobian from another draw of
+them (`lumo.fitting.run`: the residuals `r_A` of its own, the Jacobian `J_B` of the
+other): its answer is the root of `J_B^T r_A`, whose spread is `H^-1 M H^-1` with the
+meat of `J_B` and `r_A` as above and the bread `H` the symmetric part of `J_B^T J_A`
+(`Rows.sensitivity`), not `J^T J`: a path tracer's Jacobian at a few spp is largely
+noise (`J^T J` four times `J_B^T J_A` for a Cornell box's `alpha` at 16 spp), which
+`J^T J` counts as sensitivity and which would shrink the standard errors.
 """
 
 from __future__ import annotations
@@ -55,12 +63,15 @@ class Rows:
     m x p of them is never held in float64 at once.
 
     `make(b)` gives block `b`'s `(J_b, r_b)` in float64; `clusters`, per clustering,
-    `b ->` the labels of block `b`'s rows (`covariance`'s), no cluster in two blocks.
+    `b ->` the labels of block `b`'s rows (`covariance`'s), no cluster in two blocks;
+    `sensitivity`, where the Jacobian is another draw's than the residuals', `b ->` the
+    Jacobian of the residuals' own draw (`J_A`; the bread is then `sym(J_b^T J_A)`).
     """
 
     count: int
     make: Callable[[int], tuple[np.ndarray, np.ndarray]]
     clusters: dict[str, Callable[[int], np.ndarray]] = dataclasses.field(default_factory=dict)
+    sensitivity: Callable[[int], np.ndarray] | None = None
 
     @staticmethod
     def of(jacobian, residuals, clusters=None) -> Rows:
@@ -182,7 +193,8 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     labels = tuple(labels)
     p = len(labels)
     sigma_given = sigma is not None
-    m, squares, gram, r_factor, meats = _reduce(rows, p, {} if sigma_given else rows.clusters)
+    m, squares, gram, r_factor, meats, bread = _reduce(rows, p,
+                                                       {} if sigma_given else rows.clusters)
     if sigma is None:
         sigma = float(np.sqrt(squares / max(m - p, 1)))
     norms = np.sqrt(np.diag(gram))
@@ -216,11 +228,11 @@ def covariance(jacobian: np.ndarray, residuals: np.ndarray, labels, *,
     corr: list[list[float | None]] = [[None] * p for _ in range(p)]
     method, groups, unit = "iid", 0, ""
     if keep:
-        inverse = np.linalg.inv(gram[np.ix_(keep, keep)])
+        inverse = np.linalg.inv(bread[np.ix_(keep, keep)])
         # The iid covariance is sigma^2 times this; correlations do not depend on sigma,
         # so that a noise-free fit (sigma = 0) still reports them.
-        cov = inverse * sigma * sigma
-        shape = inverse
+        shape = inverse @ gram[np.ix_(keep, keep)] @ inverse if rows.sensitivity else inverse
+        cov = shape * sigma * sigma
         for name, (count, meat) in meats.items():
             if count <= len(keep):
                 continue
@@ -279,14 +291,17 @@ def _reduce(rows: Rows, p: int, clusters: dict):
     (p x p; block by block of `QR_ROWS` rows, the factor of the blocks' stacked factors
     being the whole one's, so that no copy of the m x p columns is made), and per
     clustering `(G, sum_g J_g^T r_g r_g^T J_g)` over its `G` clusters (`clusters[name](b)`:
-    the labels of block `b`'s rows), over every column."""
-    m, squares, gram = 0, 0.0, np.zeros((p, p))
+    the labels of block `b`'s rows), over every column; and the bread, `J^T J` or, with
+    `rows.sensitivity`, `sym(J^T J_A)`."""
+    m, squares, gram, bread = 0, 0.0, np.zeros((p, p)), np.zeros((p, p))
     factors = []
     meats = {name: [0, np.zeros((p, p))] for name in clusters}
     for b, (J, r) in enumerate(rows):
         m += len(r)
         squares += float(r @ r)
         gram += J.T @ J
+        if rows.sensitivity is not None:
+            bread += J.T @ rows.sensitivity(b)
         factors += [np.linalg.qr(J[a:a + QR_ROWS], mode="r")
                     for a in range(0, J.shape[0], QR_ROWS)]
         for name, labels in clusters.items():
@@ -298,7 +313,8 @@ def _reduce(rows: Rows, p: int, clusters: dict):
             meats[name][1] += pulls.T @ pulls
     r_factor = (np.zeros((p, p)) if not factors else factors[0] if len(factors) == 1
                 else np.linalg.qr(np.vstack(factors), mode="r"))
-    return m, squares, gram, r_factor, {name: tuple(v) for name, v in meats.items()}
+    bread = gram if rows.sensitivity is None else 0.5 * (bread + bread.T)
+    return m, squares, gram, r_factor, {name: tuple(v) for name, v in meats.items()}, bread
 
 
 def own_noise(uncertainty: Uncertainty, rows: Rows, scales=None) -> Uncertainty:
@@ -311,8 +327,8 @@ def own_noise(uncertainty: Uncertainty, rows: Rows, scales=None) -> Uncertainty:
         J, difference = rows.make(b)
         return J, difference / np.sqrt(2.0)
 
-    part = covariance(Rows(rows.count, halved, rows.clusters), None, uncertainty.labels,
-                      scales=scales)
+    part = covariance(Rows(rows.count, halved, rows.clusters, rows.sensitivity), None,
+                      uncertainty.labels, scales=scales)
     own = tuple(None if se is None else p
                 for se, p in zip(uncertainty.standard_errors, part.standard_errors, strict=True))
     return dataclasses.replace(uncertainty, own_noise=own)

@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-EXPLAINING = ("unidentifiable", "ill_conditioned", "local_minimum", "stalled",
+EXPLAINING = ("unidentifiable", "ill_conditioned", "local_minimum", "misfit", "stalled",
               "clipped_target", "constant_target")
 TARGET_STATUSES = ("clipped_target", "constant_target")
 
@@ -344,7 +344,7 @@ def run_case(case: StressCase, directory: pathlib.Path | None = None) -> Verdict
     disclaimed = set((result.uncertainty or {}).get("unidentifiable", []))
     kept = {k: v for k, v in errors.items()
             if k not in disclaimed and not any(d.startswith(f"{k}[") for d in disclaimed)}
-    if result.status in TARGET_STATUSES + ("local_minimum", "stalled"):
+    if result.status in TARGET_STATUSES + ("local_minimum", "misfit", "stalled"):
         kept = {}
     error = max(kept.values()) if kept else None
     right = error is None or error <= case.tolerance

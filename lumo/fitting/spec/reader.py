@@ -291,6 +291,8 @@ def _solver(r: _Reader, data: dict) -> SolverSpec:
         atol=r.number(s.get("atol", _SOLVER.atol), "solver.atol"),
         learning_rate=r.number(s.get("learning_rate", _SOLVER.learning_rate),
                                "solver.learning_rate"),
+        learning_rate_decay=r.number(s.get("learning_rate_decay", _SOLVER.learning_rate_decay),
+                                     "solver.learning_rate_decay"),
         adam_integrator=_optional_name(r, s, "adam_integrator", "solver"),
         coarse=r.boolean(s.get("coarse", _SOLVER.coarse), "solver.coarse"),
     )
@@ -328,6 +330,7 @@ def _render(r: _Reader, data: dict) -> RenderSpec:
         specialise=specialise,
         sampler=sampler,
         memory_limit=memory_limit,
+        decorrelate=r.boolean(d.get("decorrelate", _RENDER.decorrelate), "render.decorrelate"),
         spp=r.integer(d.get("spp", _RENDER.spp), "render.spp", 1),
         seed=r.integer(d.get("seed", _RENDER.seed), "render.seed", 0),
         resolution=resolution,

@@ -99,7 +99,9 @@ class ParameterSpec:
 @dataclasses.dataclass(frozen=True)
 class SolverSpec:
     """`[solver]`: the method (`METHODS`), its step limit and tolerances, Adam's
-    learning rate and the integrator Adam renders with (None: the scene's), and whether
+    learning rate, its rate at the last step as a share of the first
+    (`learning_rate_decay`: 1 keeps it constant, as Mitsuba's tutorials do), and the
+    integrator Adam renders with (None: the scene's), and whether
     an optimistix fit of many pixels takes its first steps on a subset of them
     (`coarse`; `lumo.fitting.residuals.coarse_stride` says when)."""
 
@@ -108,6 +110,7 @@ class SolverSpec:
     rtol: float = 1e-8
     atol: float = 1e-8
     learning_rate: float = 0.05
+    learning_rate_decay: float = 1.0
     adam_integrator: str | None = None
     coarse: bool = True
 
@@ -132,7 +135,12 @@ class RenderSpec:
     error field that the fit absorbs as a bias (`benchmarks/calibration.py` measures
     it): at the same spp, multi-jittered pixel samples make it 5 to 20 times smaller
     than independent ones, and take any spp (`stratified` and `ldsampler` round it up
-    to a square)."""
+    to a square).
+
+    `decorrelate`: against targets that do not share the fit's samples, the answer is
+    the root of the residuals of the fit's samples times the Jacobian of another draw
+    (`lumo.fitting.problem.Problem.decorrelated`); false keeps the one draw's least
+    squares, whose minimum the render's variance pulls off the truth."""
 
     spp: int = 4
     seed: int = 0
@@ -143,6 +151,7 @@ class RenderSpec:
     target_seed: int | None = None
     sampler: str = "auto"
     memory_limit: int | None = None
+    decorrelate: bool = True
 
     @property
     def own_samples(self) -> bool:
@@ -281,6 +290,8 @@ truth = 40.0                            # the known answer (default: unknown, nu
 # rtol = 1e-8                           # stop when, between steps, u and |residual|
 # atol = 1e-8                           #   change by less than atol + rtol |.|
 # learning_rate = 0.05                  # adam only
+# learning_rate_decay = 1.0             # adam only: the rate at the last step as a
+                                        #   share of the first (1: constant)
 # adam_integrator = "prb"               # adam only: render with this Mitsuba
                                         #   integrator (default: the scene's)
 # coarse = true                         # first steps on a subset of the pixels,
@@ -293,6 +304,8 @@ truth = 40.0                            # the known answer (default: unknown, nu
                                         #   scene's)
 # reseed = false                        # new samples at every evaluation
 # specialise = true                     # trace once where the scene allows
+# decorrelate = true                    # the Jacobian from another draw of the
+                                        #   samples, against targets of others
 # memory_limit = "2GiB"                 # what a fit's traces may hold, the traces
                                         #   kept half of it at most (default: half
                                         #   the machine's memory)
