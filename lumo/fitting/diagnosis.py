@@ -308,7 +308,7 @@ def _causes(problem: Problem, x) -> list[str]:
                       f"interreflections in the targets it cannot give")
     fitted = [p.key for p in problem.spec.parameters]
     owners = {key.split(".")[0] for key in fitted}
-    params = problem.renderer.params[0]
+    params = problem.renderer.values.params[0]
     fixed = [key for key in params.keys() if key not in fitted
              and (key.split(".")[0] in owners or ".emitter." in key
                   or key.endswith((".radiance.value", ".intensity.value")))
