@@ -20,8 +20,9 @@ Part 2, against Mitsuba's Adam as its tutorials write it (`mi.ad.Adam`, a consta
 learning rate, `mi.render(..., seed=it)`: new samples every iteration, the reverse
 pass decorrelated by Mitsuba's `seed_grad`; values clamped to their range), fitting the
 red wall and `alpha` jointly from the tutorial's start (the wall at 0.5 gray, `alpha`
-0.5), the best of a grid of learning rates: the worst relative error against time,
-and the time each reaches within 2 of lumo's standard errors of the truth. Timings
+0.5), over a grid of learning rates: the error in lumo's standard errors (the worst
+over the four values of `|value - truth| / se`) against time, the time each first
+reaches 2, and the range over its last 50 iterations; lumo's from its history. Timings
 are this machine's, in one run.
 """
 
@@ -120,9 +121,9 @@ def part1(seeds: int, resolution: int) -> None:
                       f"{', '.join(sorted(statuses))}", flush=True)
 
 
-def _tutorial_adam(resolution: int, lr: float, iterations: int, target: np.ndarray):
-    """Mitsuba's tutorial loop on the red wall and `alpha`: (seconds, worst relative
-    error) per iteration."""
+def _tutorial_adam(resolution: int, lr: float, iterations: int, target: np.ndarray, error):
+    """Mitsuba's tutorial loop on the red wall and `alpha`: (seconds, `error` of the
+    values `[r, g, b, alpha]`) per iteration."""
     import drjit as dr
     import mitsuba as mi
 
@@ -145,8 +146,7 @@ def _tutorial_adam(resolution: int, lr: float, iterations: int, target: np.ndarr
         params.update(opt)
         red = np.asarray(opt[keys[0]]).reshape(-1)
         alpha = float(np.asarray(opt[keys[1]]).reshape(-1)[0])
-        error = max(np.max(np.abs(red - RED) / RED), abs(alpha - 0.2) / 0.2)
-        trace.append((time.perf_counter() - start, float(error)))
+        trace.append((time.perf_counter() - start, error(np.array([*red, alpha]))))
     return trace
 
 
@@ -167,21 +167,28 @@ def part2(resolution: int, iterations: int, rates: list[float]) -> None:
     truths = np.array([*RED, 0.2])
     ses = np.array([v for p in result.parameters.values()
                     for v in np.atleast_1d(p["standard_error"])])
-    error = float(np.max(np.abs(np.array(values) - truths) / truths))
-    within = 2 * float(np.max(ses / truths))
-    print(f"lumo lm: {result.status}, worst relative error {error:.3g} in {seconds:.1f} s "
-          f"({result.steps} steps); 2 standard errors are {within:.3g} relative")
-    print(f"{'Adam lr':>8} {'error at 25%':>12} {'50%':>8} {'100%':>8} {'s':>6} "
-          f"{'s to 2 SE':>9} {'last 50 iterations: worst error range':>38}")
+
+    def error(v) -> float:  # the worst |value - truth| in lumo's standard errors
+        return float(np.max(np.abs(np.asarray(v, dtype=float) - truths) / ses))
+
+    steps = [(e["seconds"], error([x for v in e["values"].values() for x in np.atleast_1d(v)]))
+             for e in result.history]
+    reached = next((s for s, e in steps if e <= 2), None)
+    print(f"lumo lm: {result.status}, {result.steps} steps in {seconds:.1f} s; standard "
+          f"errors {', '.join(f'{s:.3g}' for s in ses)} (r, g, b, alpha); error "
+          f"{error(values):.2f} SE at the end, first within 2 SE at "
+          f"{'never' if reached is None else f'{reached:.1f} s'}")
+    print(f"{'Adam lr':>8} {'SE at 25%':>10} {'50%':>8} {'100%':>8} {'s':>6} "
+          f"{'s to 2 SE':>9} {'last 50 iterations, SE':>24}")
     for lr in rates:
-        trace = _tutorial_adam(resolution, lr, iterations, target)
+        trace = _tutorial_adam(resolution, lr, iterations, target, error)
         errors = np.array([e for _, e in trace])
-        reached = next((s for s, e in trace if e <= within), None)
+        reached = next((s for s, e in trace if e <= 2), None)
         tail = errors[-50:]
-        print(f"{lr:8.3g} {errors[len(errors) // 4 - 1]:12.3g} {errors[len(errors) // 2 - 1]:8.3g} "
+        print(f"{lr:8.3g} {errors[len(errors) // 4 - 1]:10.3g} {errors[len(errors) // 2 - 1]:8.3g} "
               f"{errors[-1]:8.3g} {trace[-1][0]:6.1f} "
               f"{'never' if reached is None else f'{reached:.1f}':>9} "
-              f"{tail.min():18.3g} to {tail.max():.3g}", flush=True)
+              f"{tail.min():14.3g} to {tail.max():.3g}", flush=True)
 
 
 def main() -> None:
