@@ -260,14 +260,21 @@ def neighbour_correlation(problem: Problem, x) -> float | None:
     return None if norm == 0 else float(cross / norm)
 
 
+# A converged fit's residuals whose RMS is above this many times the noise's (the fit's
+# own and, where lumo rendered them, the targets') are more than noise (`_unexplained`).
+MISFIT_ABOVE = 2.0
+
+
 def _unexplained(problem: Problem, x) -> str | None:
     """Where the targets do not share the fit's samples (renders of other samples, of
     another integrator or scene, read as EXR images: not photographs, nor a
-    reference's measured material) and the residuals at a converged fit are a pattern
-    over the image (neighbouring pixels that share no sample correlate at
-    `WHITE_BELOW` or more) rather than noise: a sentence saying the model cannot
-    explain the targets, with the residuals' RMS against the fit's own noise (from
-    another draw of its samples) and the causes lumo can see (`_causes`); else None.
+    reference's measured material) and the residuals at a converged fit are more than
+    the noise explains: their RMS above `MISFIT_ABOVE` times the noise's (the fit's
+    own, from another draw of its samples, and a synthetic target's, that times the
+    ratio of the spp; an image's is not known and counts as 0), and a pattern over the
+    image (neighbouring pixels that share no sample correlate at `WHITE_BELOW` or
+    more). Gives a sentence saying the model cannot explain the targets, with those
+    figures and the causes lumo can see (`_causes`); else None.
     """
     spec = problem.spec
     if not problem.decorrelated or any(
@@ -287,12 +294,18 @@ def _unexplained(problem: Problem, x) -> str | None:
         own += 0.5 * float(np.sum(np.square(w * (again[mask].astype(np.float64)
                                                  - image[mask]))))
     count = int(problem.masks.sum())
-    rms, noise = np.sqrt(residual / count), np.sqrt(own / count)
+    render = spec.render
+    share = (render.spp / (render.target_spp or render.spp)
+             if all(t.synthetic for t in spec.targets) else 0.0)
+    rms, noise = np.sqrt(residual / count), np.sqrt(own * (1.0 + share) / count)
+    if not rms > MISFIT_ABOVE * noise:
+        return None
+    whose = "the fit's own and the targets'" if share else "the fit's own"
     said = (f"a misfit: the model cannot explain the targets; the residuals' RMS is "
-            f"{rms:.3g}, {rms / noise:.1f} times the fit's own noise ({noise:.3g}, from "
-            f"another draw of its samples), and a pattern over the image (neighbouring "
-            f"pixels correlate {rho:.2f}): the values are the model's best, not the "
-            f"material's")
+            f"{rms:.3g}, {rms / noise:.1f} times the noise's ({noise:.3g}: {whose}, "
+            f"from another draw of the fit's samples), and a pattern over the image "
+            f"(neighbouring pixels correlate {rho:.2f}): the values are the model's "
+            f"best, not the material's")
     return _join(said, *_causes(problem, x))
 
 

@@ -156,7 +156,7 @@ def _check_recovered(result):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("roughness,eta,ks", CASES)
-def test_lm_recovers_roughness_and_eta(sphere_spec, roughness, eta, ks):
+def test_lm_is_exact_on_same_sample_targets_roughness_and_eta(sphere_spec, roughness, eta, ks):
     values = {"roughness": roughness, "eta": eta, "ks": ks}
     parameters = tuple(
         dataclasses.replace(p, truth=values[p.name][0], init=values[p.name][1])

@@ -24,7 +24,7 @@ def _spec(root, name, **changes):
 
 
 @pytest.mark.parametrize("truth,init", [(1.05, 1.15), (1.5, 1.35), (2.4, 2.15)])
-def test01_eta_through_a_sphere(root, truth, init):
+def test01_eta_through_a_sphere_exact_on_same_sample_targets(root, truth, init):
     spec = _spec(root, "hall_sphere_eta", eta={"truth": truth, "init": init})
     result = lumo.fit(spec)
     error = result.relative_errors()["eta"]

@@ -52,7 +52,7 @@ def test_the_jacobian_through_render_forward_matches_central_differences(root, i
 
 @pytest.mark.slow
 @pytest.mark.parametrize("integrator", INTEGRATORS)
-def test_lm_recovers_through_mitsubas_integrators(root, integrator):
+def test_lm_is_exact_on_same_sample_targets_through_mitsubas_integrators(root, integrator):
     result = lumo.fit(_spec(root, integrator))
     assert result.status == "successful", result.reason
     assert result.settings["sampler"] == "scene"  # Mitsuba's draw from the sensor's

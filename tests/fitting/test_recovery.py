@@ -1,5 +1,7 @@
-"""(d) Recovery on noise-free targets: from starts 50% off in ks and a factor of 2 off
-in n, LM recovers both to a relative 1e-3, Adam to 1e-2."""
+"""(d) Exactness on same-sample targets (rendered with the fit's own samples, so the
+truth's residual is 0): from starts 50% off in ks and a factor of 2 off in n, LM
+recovers both to a relative 1e-3, Adam to 1e-2. Accuracy against targets the fit did
+not render: `test_accuracy.py`, `test_noise.py`, `test_monte_carlo.py`."""
 
 import dataclasses
 
@@ -18,7 +20,7 @@ def spec(root):
     "ks0,n0",
     [(0.2, 80.0), (0.6, 20.0)],  # ks -50% / n x2, and ks +50% / n /2
 )
-def test_lm_recovers_ks_and_n(spec, ks0, n0):
+def test_lm_is_exact_on_same_sample_targets_ks_and_n(spec, ks0, n0):
     params = tuple(
         dataclasses.replace(p, init=ks0 if p.name == "ks" else n0) for p in spec.parameters
     )
@@ -58,7 +60,7 @@ def test_adam_recovers_to_1e_2(spec):
 
 
 @pytest.mark.parametrize("lobe", ["mirror"])
-def test_lm_recovers_kd_with_mirror_lobe_and_energy_normalization(spec, lobe):
+def test_lm_is_exact_on_same_sample_targets_kd_with_mirror_lobe(spec, lobe):
     kd = lumo.ParameterSpec("kd", "mat.kd", (0.4, 0.4, 0.4), (0.0, 1.0), (0.2, 0.3, 0.6))
     spec = spec.replace(
         scene_set={**spec.scene_set, "lobe": lobe, "normalization": "energy", "resolution": 32},

@@ -184,7 +184,7 @@ def test_normal_solve_matches_dense(root, truth_files, direct):
 
 
 # ---------------------------------------------------------------------------- recovery
-def test_lm_recovers_maps_and_exponent(root, truth_files, tmp_path):
+def test_lm_is_exact_on_same_sample_targets_maps_and_exponent(root, truth_files, tmp_path):
     result = lumo.fit(_spec(root, truth_files))
     assert result.status == "successful", result.reason
     errors = result.relative_errors()
