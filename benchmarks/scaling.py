@@ -3,25 +3,33 @@ targets, lumo (`lm`) against Mitsuba's usual workflow (`adam` with `prb`), as a 
 and a log-log figure.
 
     .venv/bin/python benchmarks/scaling.py [--sizes 64 128 256 512] [--targets 3]
-        [--spp 8] [--coarse on off] [--adam-steps 100] [--memory-limit none 1.5GiB]
+        [--spp 8] [--coarse on off] [--adam-steps 100] [--rates 0.01,0.02,0.05,0.1]
+        [--target-spp 0] [--target-seed 7] [--memory-limit none 1.5GiB]
         [--phases] [--first] [-o DIR]
 
 The job: the Cook-Torrance sphere (`scenes/cooktorrance_sphere.xml`, its kd the truth's),
 `ks`, `roughness` and `eta` fitted from `fits/cooktorrance_sphere.toml`'s starts, from
-noise-free synthetic targets (rendered at the truth with the fit's own samples) under
-`--targets` lights spread from 20 to 100 degrees off the camera.
+synthetic targets under `--targets` lights spread from 20 to 100 degrees off the camera:
+by default rendered at the truth with the fit's own samples (the error column is then
+exactness, which LM reaches and Adam, new samples at every step, cannot); with
+`--target-spp N` rendered with N spp and seed `--target-seed` (other samples than the
+fit's), when each Adam row also prints its error in the standard errors of the LM fit
+of the same film, targets and spp (|value - truth| / se, worst component; within 2 is
+what the noise allows).
 
 Each configuration runs in a process of its own (`--job`): the same fit twice, the first
 untimed (the kernels, the solver's compilation, Dr.Jit's memory allocated), the second
 measured, as the second fit of a batch would run; the process's peak resident set
 (`ru_maxrss`) is its peak memory. lumo's seconds and render equivalents are the fit's
-own (`FitResult.seconds`, over one plain render of every target). Adam runs
-`--adam-steps` steps at its default learning rate (its time grows with the steps; its
-error at the end is printed, not matched), its render equivalents over the same plain
-render. `--coarse on off` runs lumo both with and without its coarse steps (`[solver]
-coarse`); `--memory-limit none 1.5GiB` with the default `[render] memory_limit` and
-with that one (and prints the fitted values, to compare); `--phases` the peak resident
-set and the seconds of each phase of the second fit. `--first` measures the first fit instead, as a
+own (`FitResult.seconds`, over one plain render of every target). Adam (Mitsuba's
+tutorial loop with `prb`: a constant learning rate, new samples at every step) runs
+`--adam-steps` steps at each rate of `--rates`, and the row is the rate whose last
+values are nearest the truth (printed; its time grows with the steps, its error at the
+end is printed, not matched), its render equivalents over the same plain render.
+`--coarse on off` runs lumo both with and without its coarse steps (`[solver] coarse`);
+`--memory-limit none 1.5GiB` with the default `[render] memory_limit` and with that one
+(and prints the fitted values, to compare); `--phases` the peak resident set and the
+seconds of each phase of the second fit. `--first` measures the first fit instead, as a
 `lumo fit` of one file runs: its seconds include compiling, and the peak is its own.
 """
 
@@ -36,11 +44,15 @@ import subprocess
 import sys
 import time
 
+import fair_adam
+import numpy as np
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps: int,
-             memory_limit: int | None = None):
+             memory_limit: int | None = None, rate: float = fair_adam.RATES[0],
+             target_spp: int = 0, target_seed: int = fair_adam.TARGET_SEED):
     import lumo
 
     spec = lumo.load_spec(ROOT / "fits" / "cooktorrance_sphere.toml")
@@ -48,14 +60,14 @@ def job_spec(size: int, targets: int, spp: int, method: str, coarse: bool, steps
                                           for k in range(targets)]
     parameters = tuple(p for p in spec.parameters if p.name != "kd")
     solver = dataclasses.replace(spec.solver, method=method, coarse=coarse)
-    if method == "adam":
-        solver = dataclasses.replace(solver, adam_integrator="prb", max_steps=steps)
-    return spec.replace(
+    spec = spec.replace(
         scene_set={**spec.scene_set, "resolution": size},
         targets=tuple(lumo.TargetSpec(synthetic=True, set={"light_angle": a})
                       for a in angles),
         parameters=parameters, solver=solver,
         render=dataclasses.replace(spec.render, spp=spp, memory_limit=memory_limit))
+    spec = fair_adam.other_samples(spec, target_spp, target_seed)
+    return fair_adam.adam(spec, rate, steps, "prb") if method == "adam" else spec
 
 
 # The phases of a fit whose peak memory and seconds `--phases` reports, by the function
@@ -129,6 +141,9 @@ def run_job(args) -> dict:
             "status": result.status, "error": max(errors.values(), default=float("nan")),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "values": {name: p["value"] for name, p in result.parameters.items()},
+            "truths": fair_adam.truths(result),
+            "standard_errors": {name: se.tolist() for name, se
+                                in fair_adam.standard_errors(result).items()},
             "phases_mb": {phase: round(mb) for phase, mb in peaks.items()},
             "wall_seconds": time.perf_counter() - start,
             "phases_seconds": {phase: round(t, 2) for phase, t in seconds.items()}}
@@ -153,6 +168,7 @@ def main():
     parser.add_argument("--first", action="store_true",
                         help="measure the first fit of a fresh process, not the second")
     parser.add_argument("--job", help=argparse.SUPPRESS)
+    fair_adam.add_arguments(parser, target_spp=0)
     args = parser.parse_args()
     if args.job:
         print(json.dumps(run_job(args)))
@@ -161,6 +177,7 @@ def main():
     from lumo.fitting.spec import memory_size
 
     limits = [None if text == "none" else memory_size(text) for text in args.memory_limit]
+    samples = dict(target_spp=args.target_spp, target_seed=args.target_seed)
     jobs = []
     for targets in args.targets:
         for spp in args.spp:
@@ -168,31 +185,41 @@ def main():
                 for coarse in args.coarse:
                     for limit in limits:
                         jobs.append(dict(size=size, targets=targets, spp=spp, method="lm",
-                                         coarse=coarse == "on", steps=0, memory_limit=limit))
+                                         coarse=coarse == "on", steps=0, memory_limit=limit,
+                                         **samples))
                 if args.adam_steps:
-                    jobs.append(dict(size=size, targets=targets, spp=spp, method="adam",
-                                     coarse=False, steps=args.adam_steps))
+                    jobs.append([dict(size=size, targets=targets, spp=spp, method="adam",
+                                      coarse=False, steps=args.adam_steps, rate=rate,
+                                      **samples) for rate in args.rates])
+    targets = (f"{args.target_spp} spp, seed {args.target_seed}" if args.target_spp
+               else "the fit's own samples (errors: exactness)")
+    print(f"targets: {targets}; Adam at the best of rates "
+          f"{', '.join(map(str, args.rates))}, 'in SE' against the LM fit of the same "
+          f"film, targets and spp")
     print("| method | film | targets | spp | samples | steps | status | max rel. error "
-          "| fit seconds | render equivalents | peak RSS MB |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    rows = []
+          "| in SE | fit seconds | render equivalents | peak RSS MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    rows, yardsticks = [], {}
     for job in jobs:
-        out = subprocess.run([sys.executable, __file__, "--job", json.dumps(job)]
-                             + ["--phases"] * args.phases + ["--first"] * args.first,
-                             capture_output=True, text=True, cwd=ROOT)
-        if out.returncode != 0:
-            print(f"job {job} failed:\n{out.stderr[-2000:]}", file=sys.stderr)
+        row = (_best_adam([_run(j, args) for j in job], yardsticks) if isinstance(job, list)
+               else _run(job, args))
+        if row is None:
             continue
-        row = json.loads(out.stdout.strip().splitlines()[-1])
         rows.append(row)
-        name = row["method"] + ("" if row["method"] != "lm" else
+        key = (row["size"], row["targets"], row["spp"])
+        if row["method"] == "lm":
+            yardsticks.setdefault(key, row)
+        in_se = (_in_se(row, yardsticks[key]) if row["method"] == "adam"
+                 and args.target_spp and key in yardsticks else float("nan"))
+        name = row["method"] + (f" lr {row['rate']:g}" if row["method"] != "lm" else
                                 " coarse" if row["coarse"] else " full")
         if row.get("memory_limit"):
             name += f", memory_limit {row['memory_limit'] / 2**30:.3g} GiB"
         samples = row["size"] ** 2 * row["spp"] * row["targets"]
         print(f"| {name} | {row['size']}x{row['size']} | {row['targets']} | {row['spp']} "
               f"| {samples:.2e} | {row['steps']} | {row['status']} | {row['error']:.1e} "
-              f"| {row['seconds']:.3f} | {row['equivalents']:.1f} | {row['peak_mb']:.0f} |",
+              f"| {in_se:.2f} | {row['seconds']:.3f} | {row['equivalents']:.1f} "
+              f"| {row['peak_mb']:.0f} |",
               flush=True)
         if row["phases_mb"]:
             print("    peak MB per phase: " + ", ".join(
@@ -208,6 +235,33 @@ def main():
         (args.output / "scaling.json").write_text(json.dumps(rows, indent=1))
         _figure(rows, args.output / "scaling.png")
         print(f"wrote {args.output / 'scaling.json'} and {args.output / 'scaling.png'}")
+
+
+def _run(job: dict, args) -> dict | None:
+    """One job in a process of its own: its row, or None (the failure printed)."""
+    out = subprocess.run([sys.executable, __file__, "--job", json.dumps(job)]
+                         + ["--phases"] * args.phases + ["--first"] * args.first,
+                         capture_output=True, text=True, cwd=ROOT)
+    if out.returncode != 0:
+        print(f"job {job} failed:\n{out.stderr[-2000:]}", file=sys.stderr)
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _in_se(row: dict, lm: dict) -> float:
+    """`row`'s last values in the standard errors of the LM fit `lm`, worst component."""
+    ses = {name: np.asarray(se, dtype=float) for name, se in lm["standard_errors"].items()}
+    return fair_adam.error_in_se(row["values"], row["truths"], ses)
+
+
+def _best_adam(runs: list[dict | None], yardsticks: dict) -> dict | None:
+    """Of Adam's runs at each rate, the one whose last values are nearest the truth:
+    in the LM fit's standard errors where there is one, else in relative error."""
+    runs = [r for r in runs if r is not None]
+    if not runs:
+        return None
+    lm = yardsticks.get((runs[0]["size"], runs[0]["targets"], runs[0]["spp"]))
+    return min(runs, key=lambda r: _in_se(r, lm) if lm else r["error"])
 
 
 def _figure(rows, path):

@@ -1,22 +1,32 @@
-"""Texture maps: time to an RMS relative error of 1e-3 on the observed texels, lumo's
-`lm` (the sparse Jacobian and its normal equations, `lumo.fitting.sparse`) against
-Mitsuba's usual workflow (`adam` with `prb`, reverse mode), on the same job, in one run;
-with peak memory, and a step's cost in render equivalents against a fit of the same
-scene's constants.
+"""Texture maps: time to an accuracy on the observed texels that the noise allows, and
+to exactness on targets of the fit's own samples, lumo's `lm` (the sparse Jacobian and
+its normal equations, `lumo.fitting.sparse`) against Mitsuba's usual workflow (`adam`
+with `prb`, reverse mode, at the best of a grid of learning rates), on the same job, in
+one run; with peak memory, and a step's cost in render equivalents against a fit of the
+same scene's constants.
 
     .venv/bin/python benchmarks/textures.py [--sizes 64 256 512] [--adam-seconds 300]
+        [--rates 0.01,0.02,0.05,0.1] [--target-spp 64] [--target-seed 7] [--within 2]
 
 The job, at each texture size S: `scenes/phong_textured_plane.xml` (a square filling
 the view, S x S pixels, 4 spp), a kd map (RGB) and a ks map of S x S texels with one
 exponent n (truth 12), `scenes/textures/make_maps.py`'s maps at that size; three point
-lights (targets, rendered at the truth with the fit's own samples); every texel starts
-flat (kd 0.3, ks 0.4), n at 8. Unknowns: 4 S^2 + 1 (16 385, 262 145 and 1 048 577).
+lights (targets rendered at the truth); every texel starts flat (kd 0.3, ks 0.4), n at
+8. Unknowns: 4 S^2 + 1 (16 385, 262 145 and 1 048 577). Two races per size:
+
+- Accuracy (the claim): targets of other samples (`--target-spp` spp, seed
+  `--target-seed`), time until the RMS relative error of kd and of ks on the observed
+  texels is within `--within` (2) times the same RMS of the standard errors of lumo's
+  LM fit (RMS of the texels' standard errors over RMS of the truth, printed per map).
+- Exactness, same-sample targets: targets with the fit's own samples, time to an RMS
+  relative error of 1e-3. LM lands on these exactly; Adam, new samples at every step as
+  Mitsuba's tutorials do, cannot: this race is exactness, not accuracy.
 
 - lumo: `method = "lm"` (the fit's sampler, multijitter).
-- Adam: `method = "adam"`, `adam_integrator = "prb"`, the scene's sampler; its
-  learning rate is the best of `--learning-rates` at the smallest size (each run for
-  `--adam-seconds` at most), then that rate at the larger sizes. A run that does not
-  reach the threshold within `--adam-seconds` gives a bound: its ratio is "> x".
+- Adam: `method = "adam"`, `adam_integrator = "prb"`, the scene's sampler, a constant
+  learning rate; its rate is the best of `--rates` at the smallest size, per race (each
+  run for `--adam-seconds` at most), then that rate at the larger sizes. A run that does
+  not reach the threshold within `--adam-seconds` gives a bound: its ratio is "> x".
 
 Each job runs in a process of its own (`--job`), after one untimed warm-up fit at a
 small size in that process (Dr.Jit's kernels); its peak memory is that process's peak
@@ -36,6 +46,7 @@ import subprocess
 import sys
 import tempfile
 
+import fair_adam
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -51,7 +62,8 @@ def _maps(size: int) -> dict[str, np.ndarray]:
 
 
 def job_spec(size: int, directory: pathlib.Path, method: str, learning_rate: float = 0.05,
-             max_steps: int = 100, constants: bool = False):
+             max_steps: int = 100, constants: bool = False, target_spp: int = 0,
+             target_seed: int = fair_adam.TARGET_SEED):
     import lumo
     from lumo.io import write_exr
 
@@ -77,7 +89,7 @@ def job_spec(size: int, directory: pathlib.Path, method: str, learning_rate: flo
                       lumo.ParameterSpec("ks", "mat.ks.data", 0.4, (0.0, 1.0), ks), n)
     lights = ({"light_x": 1, "light_y": 1}, {"light_x": -1, "light_y": 0.5},
               {"light_x": 0, "light_y": -1})
-    return lumo.FitSpec(
+    return fair_adam.other_samples(lumo.FitSpec(
         scene=scene,
         targets=tuple(lumo.TargetSpec(synthetic=True, set=dict(light)) for light in lights),
         parameters=parameters,
@@ -86,17 +98,19 @@ def job_spec(size: int, directory: pathlib.Path, method: str, learning_rate: flo
         solver=lumo.fitting.spec.SolverSpec(method=method, max_steps=max_steps,
                                             learning_rate=learning_rate,
                                             adam_integrator="prb" if method == "adam" else None),
-        render=lumo.fitting.spec.RenderSpec(spp=4))
+        render=lumo.fitting.spec.RenderSpec(spp=4)), target_spp, target_seed)
 
 
-def _reached(history) -> tuple[float | None, int | None, dict]:
-    """The first entry whose maps are all within the threshold: its seconds, step."""
-    for entry in history:
-        errors = entry["errors"] or {}
-        if all(errors.get(name) is not None and errors[name] <= THRESHOLD
-               for name in ("kd", "ks")):
-            return entry["seconds"], entry["step"], errors
-    return None, None, history[-1]["errors"]
+def reached(row: dict, thresholds: dict[str, float]) -> dict:
+    """`row` (a job's) with the first entry of its trace whose maps are all within
+    their `thresholds`: its seconds, step and errors (None, None and the last errors
+    where none is)."""
+    found = next(((seconds, step, errors) for seconds, step, errors in row["trace"]
+                  if all(errors.get(name) is not None and errors[name] <= threshold
+                         for name, threshold in thresholds.items())),
+                 (None, None, row["trace"][-1][2]))
+    return row | {"thresholds": thresholds, "reached_seconds": found[0],
+                  "reached_step": found[1], "errors": found[2]}
 
 
 def run_job(args) -> dict:
@@ -108,22 +122,39 @@ def run_job(args) -> dict:
         if args.job == "base":
             load_problem(job_spec(args.size, directory, "lm"))
             return {"peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+        samples = dict(target_spp=args.target_spp, target_seed=args.target_seed)
         lumo.fit(job_spec(16, directory, args.job, args.learning_rate, max_steps=3,
-                          constants=args.constants))  # warm
+                          constants=args.constants, **samples))  # warm
         spec = job_spec(args.size, directory, args.job, args.learning_rate,
-                        max_steps=args.max_steps, constants=args.constants)
+                        max_steps=args.max_steps, constants=args.constants, **samples)
         if args.job == "adam":
             spec = _capped(spec, args.adam_seconds)
         result = lumo.fit(spec)
-    seconds, step, errors = _reached(result.history)
     return {"method": args.job, "size": args.size, "status": result.status,
+            "noise": _noise(result, args.size),
+            "trace": [(e["seconds"], e["step"], e["errors"] or {}) for e in result.history],
             "steps": result.steps, "seconds": result.seconds,
             "render_seconds": result.render_seconds,
-            "reached_seconds": seconds, "reached_step": step, "errors": errors,
             "final_errors": result.history[-1]["errors"],
             "render_equivalents_per_step": result.seconds / result.render_seconds
             / max(result.steps, 1),
             "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+
+
+def _noise(result, size: int) -> dict[str, float] | None:
+    """Per map, the RMS of its observed texels' standard errors over the RMS of the
+    truth there: the relative error the noise allows, in the units of the fit's error
+    (None where the fit gave no standard errors)."""
+    truths = {"kd": _maps(size)["phong_kd"], "ks": _maps(size)["phong_ks"]}
+    out = {}
+    for name, truth in truths.items():
+        entry = result.maps.get(name) or {}
+        std, observed = entry.get("std"), entry.get("observed")
+        if std is None or observed is None or not observed.any():
+            return None
+        t = np.asarray(truth, dtype=float).reshape(std.shape)[observed]
+        out[name] = float(np.sqrt(np.mean(std[observed] ** 2)) / np.sqrt(np.mean(t * t)))
+    return out
 
 
 def _capped(spec, seconds: float):
@@ -149,40 +180,60 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 512])
     parser.add_argument("--adam-seconds", type=float, default=300.0)
-    parser.add_argument("--learning-rates", type=float, nargs="+", default=[0.02, 0.05, 0.1])
     parser.add_argument("--job", choices=["lm", "adam", "base"])
     parser.add_argument("--size", type=int)
     parser.add_argument("--learning-rate", type=float, default=0.05)
     parser.add_argument("--max-steps", type=int, default=100)
     parser.add_argument("--constants", action="store_true")
+    fair_adam.add_arguments(parser, target_spp=64)
     args = parser.parse_args()
     if args.job:
         print(json.dumps(run_job(args)))
         return
-    rows = []
-    best_rate = None
+    races = {"accuracy": ([], args.target_spp), "exactness": ([], 0)}
+    best_rate: dict[str, float] = {}
     for size in args.sizes:
         base = _subprocess("--job", "base", "--size", size)["peak_mb"]
-        lm = _subprocess("--job", "lm", "--size", size)
-        constants = _subprocess("--job", "lm", "--size", size, "--constants")
-        rates = [best_rate] if best_rate is not None else args.learning_rates
-        adams = [_subprocess("--job", "adam", "--size", size, "--learning-rate", rate,
-                             "--max-steps", 100000, "--adam-seconds", args.adam_seconds)
-                 | {"learning_rate": rate} for rate in rates]
-        adam = min(adams, key=lambda a: (a["reached_seconds"] is None,
-                                         a["reached_seconds"] or 0.0,
-                                         max(v for v in a["final_errors"].values()
-                                             if v is not None)))
-        best_rate = adam["learning_rate"]
-        rows.append((size, base, lm, adam, constants))
-        _print(rows, args)
+        constants = _subprocess("--job", "lm", "--size", size, "--constants",
+                                "--target-spp", 0)
+        for race, (rows, target_spp) in races.items():
+            samples = ("--target-spp", target_spp, "--target-seed", args.target_seed)
+            lm = _subprocess("--job", "lm", "--size", size, *samples)
+            if race == "accuracy":
+                if lm["noise"] is None:
+                    print(f"S {size}: lumo's fit gave no standard errors: no accuracy race")
+                    continue
+                thresholds = {k: args.within * v for k, v in lm["noise"].items()}
+            else:
+                thresholds = {"kd": THRESHOLD, "ks": THRESHOLD}
+            lm = reached(lm, thresholds)
+            rates = [best_rate[race]] if race in best_rate else args.rates
+            adams = [reached(_subprocess("--job", "adam", "--size", size, "--learning-rate",
+                                         rate, "--max-steps", 100000, "--adam-seconds",
+                                         args.adam_seconds, *samples), thresholds)
+                     | {"learning_rate": rate} for rate in rates]
+            adam = min(adams, key=lambda a: (a["reached_seconds"] is None,
+                                             a["reached_seconds"] or 0.0,
+                                             max(v for v in a["final_errors"].values()
+                                                 if v is not None)))
+            best_rate[race] = adam["learning_rate"]
+            rows.append((size, base, lm, adam, constants))
+            _print(race, rows, args, target_spp)
 
 
-def _print(rows, args) -> None:
-    print(f"\ntime to RMS relative error {THRESHOLD:g} on the observed texels of kd and ks "
-          f"(plane, S x S texels and pixels, 3 lights, 4 spp; Adam capped at "
-          f"{args.adam_seconds:g} s)")
-    head = ("S", "unknowns", "lm s", "lm steps", "adam s (lr)", "adam steps", "ratio",
+def _print(race, rows, args, target_spp) -> None:
+    if race == "accuracy":
+        print(f"\naccuracy: targets {target_spp} spp, seed {args.target_seed}; time to an "
+              f"RMS relative error on the observed texels within {args.within:g} x that of "
+              f"lumo's standard errors, per map")
+    else:
+        print(f"\nexactness, same-sample targets (the fit's own samples): time to RMS "
+              f"relative error {THRESHOLD:g} on the observed texels of kd and ks")
+    print(f"(plane, S x S texels and pixels, 3 lights, 4 spp; Adam capped at "
+          f"{args.adam_seconds:g} s, its rate the best of {', '.join(map(str, args.rates))} "
+          f"at the smallest size)")
+    head = ("S", "unknowns", "threshold kd, ks", "lm s", "lm steps", "adam s (lr)",
+            "adam steps", "ratio",
             "lm peak MB", "adam peak MB", "base MB", "RE/step lm", "RE/step const")
     print(" | ".join(head))
     for size, base, lm, adam, constants in rows:
@@ -196,8 +247,10 @@ def _print(rows, args) -> None:
             ratio = (f"{adam['reached_seconds'] / lm['reached_seconds']:.0f}x"
                      if lm["reached_seconds"] else "-")
         lm_s = "not reached" if lm["reached_seconds"] is None else f"{lm['reached_seconds']:.2f}"
+        threshold = ", ".join(f"{lm['thresholds'][k]:.2g}" for k in ("kd", "ks"))
         print(" | ".join(str(v) for v in (
-            size, 4 * size * size + 1, lm_s, lm["reached_step"], adam_s, adam["steps"], ratio,
+            size, 4 * size * size + 1, threshold, lm_s, lm["reached_step"], adam_s,
+            adam["steps"], ratio,
             f"{lm['peak_mb']:.0f}", f"{adam['peak_mb']:.0f}", f"{base:.0f}",
             f"{lm['render_equivalents_per_step']:.1f}",
             f"{constants['render_equivalents_per_step']:.1f}")))
