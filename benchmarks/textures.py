@@ -246,7 +246,8 @@ def _print(race, rows, args, target_spp) -> None:
             adam_s = f"{adam['reached_seconds']:.1f} (lr {adam['learning_rate']:g})"
             ratio = (f"{adam['reached_seconds'] / lm['reached_seconds']:.0f}x"
                      if lm["reached_seconds"] else "-")
-        lm_s = "not reached" if lm["reached_seconds"] is None else f"{lm['reached_seconds']:.2f}"
+        lm_s = (f"not reached (err {max(v for v in lm['final_errors'].values() if v):.2g})"
+                if lm["reached_seconds"] is None else f"{lm['reached_seconds']:.2f}")
         threshold = ", ".join(f"{lm['thresholds'][k]:.2g}" for k in ("kd", "ks"))
         print(" | ".join(str(v) for v in (
             size, 4 * size * size + 1, threshold, lm_s, lm["reached_step"], adam_s,
