@@ -161,7 +161,7 @@ def _unresolved(problem: Problem, sums) -> dict[str, float]:
             if flagged and 0 < k < MIN_PIXELS}
 
 
-def _misfit(problem: Problem, x) -> str | None:
+def local_minimum(problem: Problem, x) -> str | None:
     """Where every target is synthetic and rendered with the fit's own samples, the
     residual at the truth is exactly the targets' noise: a residual well above it means
     the fit stopped elsewhere (a local minimum, a start outside the basin)."""
@@ -478,7 +478,7 @@ def diagnose(status: str, problem: Problem, x, uncertainty) -> tuple[str, str, l
         return trouble[0], _join(trouble[1], *reasons, bounds), names
     if names:
         return "unidentifiable", _join(*reasons, bounds), names
-    misfit = _misfit(problem, x) if status == "successful" else None
+    misfit = local_minimum(problem, x) if status == "successful" else None
     if misfit is not None:
         return "local_minimum", _join(misfit, bounds), names
     unexplained = _unexplained(problem, x) if status == "successful" else None

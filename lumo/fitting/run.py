@@ -163,6 +163,7 @@ class History:
         self.problem, self.render_seconds, self.on_step = problem, render_seconds, on_step
         self.entries: list[dict] = []
         self._pending: list[tuple] = []
+        self.restart: int | None = None  # the restart whose steps these are (`_restarts`)
         self.start = time.perf_counter()
 
     def begin(self) -> None:
@@ -173,6 +174,8 @@ class History:
     def add(self, x, loss: float | None = None, **extra) -> None:
         """A step at the fit's vector `x` with its `loss` (None: evaluated when the
         entry is made), and `extra` fields (a coarse step's `coarse` stride)."""
+        if self.restart is not None:
+            extra = {**extra, "restart": self.restart}
         self._pending.append((np.array(x, dtype=np.float64), loss,
                               (time.perf_counter(), self.problem.renderer.renders), extra))
         if self.on_step:
@@ -210,27 +213,42 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     history.begin()
     cluster: dict = {}  # a fit across a cluster: its shards, and a worker lost
     solve = _adam if method == "adam" else SOLVES[problem.structure]
-    solution = solve(problem, history, client, cluster)
-    decorrelated = None
-    if method != "adam" and problem.structure == "dense" and problem.decorrelated:
-        solution, decorrelated = _decorrelate(problem, solution, history)
-    seconds = time.perf_counter() - history.start
-    entries = history.flush()
+    decorrelated: dict | None = None
 
-    x = solution.x
-    if problem.streamed:
-        # The last Jacobian of every target (a solve with the sums on the host left it),
-        # what the solve left in reference cycles, and Dr.Jit's cache of freed memory
-        # given back before the analysis makes its own arrays (the collection takes
-        # tens of milliseconds, spent only where the analysis is this large).
-        renderer.forget()
-        gc.collect()
-        dr.flush_malloc_cache()
-    images = problem.render(x)
+    def solved() -> Solution:
+        nonlocal decorrelated
+        solution = solve(problem, history, client, cluster)
+        if method != "adam" and problem.structure == "dense" and problem.decorrelated:
+            solution, decorrelated = _decorrelate(problem, solution, history)
+        if problem.streamed:
+            # The last Jacobian of every target (a solve with the sums on the host left
+            # it), what the solve left in reference cycles, and Dr.Jit's cache of freed
+            # memory given back before the analysis makes its own arrays (the
+            # collection takes tens of milliseconds, spent only where the analysis is
+            # this large).
+            renderer.forget()
+            gc.collect()
+            dr.flush_malloc_cache()
+        return solution
+
+    solution = solved()
+    seconds = time.perf_counter() - history.start
+    images = problem.render(solution.x)
     renders = renderer.renders
     # The analysis at the solution costs one Jacobian; it is not part of the solve's
-    # seconds and renders.
-    analysis = kind.analyse(problem, x, solution)
+    # seconds and renders, unless it sends the fit to restart (`_restarts`), which
+    # then counts every solve and analysis until the last.
+    analysis = kind.analyse(problem, solution.x, solution)
+    restarts = None
+    if method != "adam" and problem.structure == "dense" and client is None \
+            and _restartable(problem, solution, analysis):
+        solution, analysis, restarts = _restarts(problem, solution, analysis, solved,
+                                                 kind, history)
+        seconds = time.perf_counter() - history.start
+        images = problem.render(solution.x)
+        renders = renderer.renders
+    entries = history.flush()
+    x = solution.x
     return FitResult(
         status=analysis.status,
         reason=analysis.reason,
@@ -243,7 +261,8 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
                   "sampler": renderer.sampler_name or "scene",
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
                   "targets": len(spec.targets), **cluster,
-                  **({} if decorrelated is None else {"jacobian": decorrelated})},
+                  **({} if decorrelated is None else {"jacobian": decorrelated}),
+                  **({} if restarts is None else {"restarts": restarts})},
         residual_count=int(problem.masks.sum()),
         parameters=problem.parameters_json(x, analysis),
         uncertainty=None if analysis.uncertainty is None else analysis.uncertainty.to_json(),
@@ -315,10 +334,76 @@ def _dense(problem: Problem, history: History, client=None, cluster=None) -> Sol
     return Solution(problem.physical(u), status, count + more)
 
 
+# The statuses of a least-squares fit that may have ended in another basin than the
+# truth's, whose fit starts again (`_restarts`).
+RESTART_ON = ("local_minimum", "stalled")
+
+
+def _restartable(problem: Problem, solution: Solution, analysis: Analysis) -> bool:
+    """Whether a fit should start again from elsewhere: it ended `local_minimum` or
+    `stalled`, or, against targets rendered with its own samples (whose truth leaves a
+    residual of their noise alone), with residuals above that noise whatever its
+    status says (a lobe gone to 0 on the way: `ks F(eta)` with `eta` at its bound)."""
+    if analysis.status in RESTART_ON:
+        return True
+    return solution.status == "successful" and diagnosis.local_minimum(
+        problem, solution.x) is not None
+
+
+def _starts(problem: Problem) -> list[np.ndarray]:
+    """The restarts' starts: halfway from the fit's start to the middle of its bounds,
+    then that middle (the start where a bound is infinite), inside the bounds; a fit
+    tries as many of them as `[solver] restarts` says."""
+    lo, hi = problem.packing.bounds().T
+    x0 = np.asarray(problem.x_init, dtype=np.float64)
+    middle = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi), x0)
+    inside = 1e-3 * np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return [np.clip(x, lo + inside, hi - inside) for x in (0.5 * (x0 + middle), middle)]
+
+
+def _restarts(problem: Problem, solution: Solution, analysis: Analysis, solved, kind,
+              history: History) -> tuple[Solution, Analysis, dict]:
+    """The fit solved again from each of `_starts` until one ends neither restartable
+    nor with a larger loss; the fit with the least loss is kept. Gives it, its
+    analysis, and what `settings.restarts` says: each start's values, status and loss,
+    and which was kept (0 the first solve). History entries of a restart carry its
+    `restart` number."""
+    own = problem.x_init
+    best = (problem.loss(solution.x), solution, analysis)
+    tried = [{"start": problem.values(own), "status": analysis.status, "loss": best[0]}]
+    kept = 0
+    try:
+        for k, start in enumerate(_starts(problem)[:problem.spec.solver.restarts], start=1):
+            problem.x_init = start
+            history.restart = k
+            again = solved()
+            looked = kind.analyse(problem, again.x, again)
+            loss = problem.loss(again.x)
+            tried.append({"start": problem.values(start), "status": looked.status,
+                          "loss": loss})
+            if loss < best[0]:
+                best, kept = (loss, again, looked), k
+            if not _restartable(problem, again, looked) and kept == k:
+                break
+    finally:
+        problem.x_init = own
+        history.restart = None
+    return best[1], best[2], {"tried": tried, "kept": kept}
+
+
 # The most Newton steps on the decorrelated sums after a solve (`_decorrelate`), and the
 # share of each value's standard error within which a step ends them.
-DECORRELATED_STEPS = 8
-SETTLED_WITHIN = 0.1
+DECORRELATED_STEPS = 10
+# Of the iid standard errors of the step's sums: at fixed samples a path tracer's
+# `J_B^T r_A` is rough at a twentieth of a (clustered) standard error, where Newton's
+# steps go to and fro (measured on the Cornell box's `alpha`, prb, 64x64 at 16 spp).
+SETTLED_WITHIN = 0.25
+# The most a decorrelated step moves a value, in its standard errors (the iid ones of
+# the step's sums, two to four times smaller than the clustered ones a path tracer's
+# pixels give): the root lies a bias from the solve's end (13 clustered standard errors
+# for the Cornell box's `alpha` at 16 spp), not across the bounds, where a Jacobian of
+# noise may point.
+STEP_WITHIN = 10.0
 
 
 def _decorrelate(problem: Problem, solution: Solution, history: History
@@ -330,14 +415,18 @@ def _decorrelate(problem: Problem, solution: Solution, history: History
     value by less than `SETTLED_WITHIN` of its standard error, at most
     `DECORRELATED_STEPS`. The solve, on the residuals' own draw, is pulled off the
     truth by its variance; its end is a start near the root. Where `H` is not positive
-    definite (a Jacobian all noise), `J_B^T J_B` takes its place. A solve that did not
-    succeed is left as it ended. Gives the solution and what `settings.jacobian` says:
-    the draw's seed and spp, the steps, and whether they settled."""
+    definite (a Jacobian all noise), `J_B^T J_B` takes its place. A step longer than
+    `STEP_WITHIN` standard errors in some value is shortened to that; steps that do
+    not settle leave the fit at the point nearest the root they met (the least
+    Newton decrement `g^T H^-1 g`), ended `max_steps_reached`. A solve that did not
+    succeed is left as it ended. Gives the solution and what `settings.jacobian`
+    says: the draw's seed and spp, the steps, and whether they settled."""
     said = {"seed": problem.jacobian_seed, "spp": problem.renderer.spp, "steps": 0,
             "settled": False}
     if solution.status != "successful":
         return solution, said
     x = solution.x
+    nearest = (np.inf, x)
     for _ in range(DECORRELATED_STEPS):
         rows = problem.rows(x)
         own = rows.sensitivity
@@ -357,14 +446,21 @@ def _decorrelate(problem: Problem, solution: Solution, history: History
         step, pinned = problem.gauss_newton_step(x, g, h)
         inverse = np.linalg.pinv(h)
         se = np.sqrt(squares / max(count - p, 1) * np.diag(inverse @ gram @ inverse))
+        decrement = float(g @ inverse @ g)
+        if decrement < nearest[0]:
+            nearest = (decrement, x)
         if np.all(pinned | (np.abs(step) <= SETTLED_WITHIN * se)):
             said["settled"] = True
             break
-        x = x + step
+        longest = float(np.max(np.abs(step) / np.maximum(se, 1e-300)))
+        x = x + step * min(1.0, STEP_WITHIN / longest)
         said["steps"] += 1
+    else:
+        x = nearest[1]
     problem.renderer.forget()
-    return Solution(x, solution.status, solution.steps + said["steps"],
-                    solution.iterations), said
+    # Steps that did not settle ran out as a solve runs out of steps.
+    status = solution.status if said["settled"] else "max_steps_reached"
+    return Solution(x, status, solution.steps + said["steps"], solution.iterations), said
 
 
 def _optimistix(problem: Problem, u0, residuals: Residuals, max_steps: int):

@@ -60,6 +60,13 @@ def unrecordable(exc: BaseException) -> bool:
     return _says(exc, "while recording a frozen function is not supported")
 
 
+def detached(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) is `prb`'s refusal of a forward pass whose
+    radiance does not depend on the parameters: none of its paths meets one (a
+    material no camera sample of that draw reaches, a lobe of weight 0)."""
+    return _says(exc, "is not attached to the AD graph")
+
+
 def isolated(exc: BaseException) -> bool:
     """Whether `exc` (or what caused it: a frozen function's recording) is Dr.Jit's
     refusal to propagate derivatives into an isolated scope (`dr.isolate_grad`)."""

@@ -15,7 +15,7 @@ import mitsuba as mi
 import numpy as np
 
 from lumo.plugins.protocol import TraceOnce, seeded
-from lumo.render.arrays import frozen_call, isolated, unrecordable
+from lumo.render.arrays import detached, frozen_call, isolated, unrecordable
 from lumo.render.film import develop_tangents, let_go, split_channels
 from lumo.render.passes import Passes, forward_pass, shade_forward
 from lumo.render.traces import Traces
@@ -164,8 +164,14 @@ class JacobianPasses:
             channels = [np.asarray(mi.render(scene, spp=self.spp, seed=seed))]
         for k in self.values.local[i]:
             self.values.assign_tangent(values, i, k)
-            channels.append(np.asarray(integrator.render_forward(
-                scene, params=self.values.params[i], seed=seed, spp=self.spp)))
+            try:
+                tangent = np.asarray(integrator.render_forward(
+                    scene, params=self.values.params[i], seed=seed, spp=self.spp))
+            except Exception as exc:
+                if not detached(exc):
+                    raise
+                tangent = np.zeros_like(channels[0])  # no path of this draw meets it
+            channels.append(tangent)
         self.values.assign(values, only=i)
         self.passes.count += len(self.values.local[i])
         return np.concatenate(channels, axis=-1)

@@ -121,7 +121,8 @@ EXPECTED = {
     "cooktorrance/eta=1.5": ("pass", "successful"),
     "cooktorrance/eta=2.42": ("pass", "successful"),
     "cooktorrance/eta=4": ("pass", "successful"),
-    "cooktorrance/eta=0.75": ("explained", "local_minimum"),
+    # From inside (started at 0.9): LM first ends in a local minimum, a restart leaves it.
+    "cooktorrance/eta=0.75": ("pass", "successful"),
     "cooktorrance/ks=0": ("explained", "unidentifiable"),
     # Geometry.
     "phong/flipped normals": ("explained", "unidentifiable"),
@@ -188,13 +189,18 @@ def test_a_wrong_answer_is_unexplained_and_a_stop_short_says_so():
     assert (outcome.outcome, outcome.status) == ("UNEXPLAINED", "max_steps_reached")
 
 
-def test_a_converged_fit_with_residuals_left_is_a_local_minimum():
+def test_a_converged_fit_with_residuals_left_is_a_local_minimum_and_restarts_leave_it():
     # Fresnel from inside (eta = 0.75, started at 0.9): LM converges elsewhere, and the
-    # noise-free targets' residuals say so.
+    # noise-free targets' residuals say so; a restart from halfway to the bounds'
+    # middle (`[solver] restarts`, 2 by default) reaches the truth.
     case = next(c for c in stress.cases(full=True) if c.name == "cooktorrance/eta=0.75")
-    outcome = stress.run_case(case)
+    once = stress.StressCase(case.name, case.group, {
+        **case.fit, "solver": {**case.fit.get("solver", {}), "restarts": 0}})
+    outcome = stress.run_case(once)
     assert (outcome.outcome, outcome.status) == ("explained", "local_minimum")
     assert "a local minimum" in outcome.reason
+    outcome = stress.run_case(case)
+    assert (outcome.outcome, outcome.status) == ("pass", "successful"), outcome.reason
 
 
 @pytest.mark.slow

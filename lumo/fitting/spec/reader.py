@@ -295,6 +295,7 @@ def _solver(r: _Reader, data: dict) -> SolverSpec:
                                      "solver.learning_rate_decay"),
         adam_integrator=_optional_name(r, s, "adam_integrator", "solver"),
         coarse=r.boolean(s.get("coarse", _SOLVER.coarse), "solver.coarse"),
+        restarts=r.integer(s.get("restarts", _SOLVER.restarts), "solver.restarts", 0),
     )
 
 

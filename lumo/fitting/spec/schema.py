@@ -103,7 +103,9 @@ class SolverSpec:
     (`learning_rate_decay`: 1 keeps it constant, as Mitsuba's tutorials do), and the
     integrator Adam renders with (None: the scene's), and whether
     an optimistix fit of many pixels takes its first steps on a subset of them
-    (`coarse`; `lumo.fitting.residuals.coarse_stride` says when)."""
+    (`coarse`; `lumo.fitting.residuals.coarse_stride` says when); and how many times
+    a least-squares fit that ends in another basin than the truth's starts again from
+    elsewhere (`restarts`; `lumo.fitting.run._restarts`)."""
 
     method: str = "lm"
     max_steps: int = 100
@@ -113,6 +115,7 @@ class SolverSpec:
     learning_rate_decay: float = 1.0
     adam_integrator: str | None = None
     coarse: bool = True
+    restarts: int = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -296,6 +299,8 @@ truth = 40.0                            # the known answer (default: unknown, nu
                                         #   integrator (default: the scene's)
 # coarse = true                         # first steps on a subset of the pixels,
                                         #   where there are many
+# restarts = 2                          # starts again from elsewhere (at most 2),
+                                        #   after a local minimum or a stall
 
 [render]
 # spp = 4                               # samples per pixel and their seed, the same
