@@ -28,7 +28,7 @@ def run(args) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from lumo.fitting.result import check_output
+    from lumo.fitting.result import check_spec_output
     from lumo.fitting.run import fit
     from lumo.fitting.spec import default_spec_path, load_spec
     from lumo.render import backend
@@ -37,8 +37,8 @@ def run(args) -> int:
     backend.set_variant(args.variant)
     path = pathlib.Path(args.fit) if args.fit else default_spec_path()
     spec = load_spec(path)
-    if args.output:  # refused before the fit, not after it
-        check_output(args.output, spec.inputs)
+    if args.output:  # refused before the fit, not after it, when its result would be lost
+        check_spec_output(args.output, spec)
     # No markup in what it prints: reasons and labels hold brackets ("[render] spp",
     # "kd[r]"), which rich would take for tags and drop.
     console = Console(stderr=False, markup=False)

@@ -32,6 +32,24 @@ def check_output(directory, inputs, written=("result.json",)) -> None:
                             f"write the fit's output to another folder (-o)")
 
 
+def written_files(maps, images: int) -> list[str]:
+    """The files `FitResult.save` writes: `result.json`, each map's texels and standard
+    errors (`maps`, their names) and each of the `images` targets' render and residual."""
+    return (["result.json"] + [f"{name}{end}" for name in maps for end in (".exr", "_std.exr")]
+            + [f"{kind}_{i}.exr" for i in range(images) for kind in ("render", "residual")])
+
+
+def check_spec_output(directory, spec) -> None:
+    """`check_output` before a fit runs, against every file its result may write: a map
+    for each parameter of a bitmap's texels (`.data`), a render and residual per target.
+
+    Raises:
+        LumoError: naming the folder or the file.
+    """
+    maps = [p.name for p in spec.parameters if p.key.endswith(".data")]
+    check_output(directory, spec.inputs, written_files(maps, len(spec.targets)))
+
+
 def relative_error(value, truth, axes: str | None = None) -> float:
     """`max |value - truth| / |truth|` over the components of a value, a colour's
     channels; for a point (`axes` `xyz`), `|value - truth| / |truth|` of the vectors."""
@@ -162,12 +180,8 @@ class FitResult:
         }
 
     def _check_output(self, directory: pathlib.Path) -> None:
-        written = ["result.json"] + [f"{name}{end}" for name in self.maps
-                                     for end in (".exr", "_std.exr")]
-        if self.images is not None:
-            written += [f"{kind}_{i}.exr" for i in range(len(self.images))
-                        for kind in ("render", "residual")]
-        check_output(directory, self.inputs, written)
+        images = 0 if self.images is None else len(self.images)
+        check_output(directory, self.inputs, written_files(self.maps, images))
 
     def save(self, directory) -> pathlib.Path:
         """Write `result.json`, the final renders and residuals (EXR) and each map's

@@ -6,6 +6,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from lumo.io import read_exr
@@ -143,3 +144,26 @@ def test_variant_from_the_environment(tmp_path, phong_scene_path):
     assert proc.returncode == 2
     assert "LUMO_VARIANT: unknown variant 'cuda_ad_rgbx'" in proc.stderr
     assert not pathlib.Path(tmp_path / "x.exr").exists()
+
+
+def test_an_output_folder_over_the_targets_is_refused_before_the_fit(tmp_path, root):
+    """A target named as a file the fit writes (`render_0.exr`) inside the `-o` folder:
+    refused before the fit runs (nothing printed of the fit, nothing written), not
+    after it, when its result would be lost."""
+    from lumo.io import write_exr
+
+    out = tmp_path / "out"
+    out.mkdir()
+    target = write_exr(out / "render_0.exr", np.full((16, 16, 3), 0.1, np.float32))
+    before = target.read_bytes()
+    (tmp_path / "over.toml").write_text(
+        f'[scene]\nfile = "{root / "scenes" / "phong_sphere.xml"}"\n'
+        '[scene.set]\nresolution = 16\n'
+        '[[targets]]\nimage = "out/render_0.exr"\n'
+        '[parameters.ks]\nkey = "mat.ks"\ninit = 0.2\nbounds = [0.0, 1.0]\n')
+    proc = run(["fit", "--quiet", "over.toml", "-o", "out"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "render_0.exr: the fit reads this file" in proc.stderr
+    assert proc.stdout == ""  # the fit never started
+    assert sorted(p.name for p in out.iterdir()) == ["render_0.exr"]
+    assert target.read_bytes() == before
