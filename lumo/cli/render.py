@@ -27,7 +27,7 @@ def run(args) -> int:
 
     from lumo import io
     from lumo.render import backend
-    from lumo.render.scene import check_key, load_scene, outside_domain
+    from lumo.render.scene import check_key, check_samples, load_scene, outside_domain
 
     at_least(args.spp, 1, "--spp")
     if pathlib.Path(args.output).suffix.lower() != ".exr":
@@ -37,6 +37,7 @@ def run(args) -> int:
     values = parse_sets(args.set)
     xml_values = {k: v for k, v in values.items() if "." not in k}
     scene = load_scene(args.scene, xml_values)
+    check_samples(scene, args.spp, file=args.scene, field="--spp")
     params = mi.traverse(scene)
     for key, value in values.items():
         if "." not in key:

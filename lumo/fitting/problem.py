@@ -25,7 +25,7 @@ from lumo.fitting.uncertainty import Rows, covariance, own_noise
 from lumo.io import read_exr
 from lumo.render.analysis import sample_reach
 from lumo.render.renderer import Renderer
-from lumo.render.scene import load_scene, outside_domain
+from lumo.render.scene import check_samples, load_scene, outside_domain
 
 # The float32 steps of a parameter's value below which a Gauss-Newton step is not
 # judged (`Problem.gauss_newton_excess`): renders in float32 resolve no finer.
@@ -48,6 +48,9 @@ class Problem:
     def __init__(self, spec: FitSpec, scenes=None):
         self.spec = spec
         scenes = load_scenes(spec) if scenes is None else scenes
+        for spp, name in ((spec.render.spp, "spp"), (spec.render.target_spp, "target_spp")):
+            check_samples(scenes[0], spp, spec.render.resolution, file=spec.source,
+                          field=f"render.{name}")
         self.packing = Packing(self._scalar_parameters(scenes))
         self.memory_limit = spec.render.memory_limit or default_memory_limit()
         self.renderer = Renderer(scenes, self.packing.keys, spp=spec.render.spp,

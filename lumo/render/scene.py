@@ -8,7 +8,7 @@ from typing import Any
 
 import mitsuba as mi
 
-from lumo.errors import SceneError, did_you_mean
+from lumo.errors import SceneError, SpecError, did_you_mean
 from lumo.plugins import protocol
 from lumo.render import backend
 
@@ -81,6 +81,35 @@ def outside_domain(params: mi.SceneParameters, key: str, values) -> str | None:
     if allowed is None or all(allowed.contains(float(v)) for v in values):
         return None
     return f"{name} must be {allowed}"
+
+
+# The most samples Mitsuba draws in one render (its wavefront, spp x pixels: a sampler
+# counts them in 32 bits).
+MAX_SAMPLES = 2**32
+
+
+def check_samples(scene: mi.Scene, spp: int | None, resolution=None, *, file=None,
+                  field=None) -> None:
+    """Refuse `spp` (None: not given) where a render of `scene`, at `resolution`
+    (width, height; None: its film's), would draw more than `MAX_SAMPLES`: the pixels
+    its camera samples (`lumo.plugins.protocol.sampled_pixels`, its film's border
+    where it samples it) times `spp`.
+
+    Raises:
+        SpecError: naming the field, the pixels and the largest spp they allow.
+    """
+    if spp is None:
+        return
+    film = scene.sensors()[0].film()
+    width, height = resolution if resolution is not None else film.crop_size()
+    if film.sample_border():  # as `sampled_pixels` counts them
+        border = 2 * film.rfilter().border_size()
+        width, height = width + border, height + border
+    pixels = int(width) * int(height)
+    if spp * pixels > MAX_SAMPLES:
+        raise SpecError(f"{spp} samples per pixel over {width}x{height} pixels exceed "
+                        f"Mitsuba's 2^32 samples per render; at most {MAX_SAMPLES // pixels}",
+                        file=file, field=field)
 
 
 def set_resolution(params: mi.SceneParameters, resolution, source=None) -> None:

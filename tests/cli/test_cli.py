@@ -92,6 +92,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     (["fit", "--max-steps", "-5"], "field '--max-steps': must be >= 1, got -5"),
     (["render", "{scene}", "-o", "x.exr", "--spp", "-3"], "field '--spp': must be >= 1, got -3"),
     (["render", "{scene}", "-o", "x.exr", "--spp", "0"], "field '--spp': must be >= 1, got 0"),
+    (["render", "{scene}", "-o", "x.exr", "--spp", "100000000", "--set", "resolution=16"],
+     "field '--spp': 100000000 samples per pixel over 16x16 pixels exceed Mitsuba's 2^32 "
+     "samples per render; at most 16777216"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=-1"],
      "field '--set': mat.ks=-1: ks must be >= 0"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.kd=[0.5,-0.1,0.2]"],

@@ -123,3 +123,22 @@ def test_fit_overrides_are_checked_as_a_fit_files_values_are(root):
         lumo.fit(path, max_steps=0)
     with pytest.raises(lumo.SpecError, match=r"unknown method 'lmm' \(did you mean 'lm'\?\)"):
         lumo.fit(path, method="lmm")
+
+
+@pytest.mark.parametrize("field", ["spp", "target_spp"])
+def test_more_samples_than_mitsuba_renders_at_once_are_refused(tmp_path, root, field):
+    """Mitsuba draws at most 2^32 samples per render (spp x pixels): a fit file's
+    `[render] spp` (or `target_spp`) past it, and a `FitSpec`'s through `lumo.fit`, are
+    one typed error naming the field and the limit, before anything renders."""
+    text = (root / "fits" / "phong_sphere.toml").read_text().replace(
+        'file = "../scenes/phong_sphere.xml"', f'file = "{root / "scenes" / "phong_sphere.xml"}"')
+    path = tmp_path / "many.toml"
+    path.write_text(text.replace("spp = 4", f"{field} = 100000000"))
+    message = (rf"many\.toml, field 'render\.{field}': 100000000 samples per pixel over "
+               r"64x64 pixels exceed Mitsuba's 2\^32 samples per render; at most 1048576")
+    with pytest.raises(lumo.SpecError, match=message):
+        lumo.fit(path)
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml")
+    spec = spec.replace(render=dataclasses.replace(spec.render, **{field: 100000000}))
+    with pytest.raises(lumo.SpecError, match=rf"field 'render\.{field}'.*2\^32"):
+        lumo.fit(spec)
