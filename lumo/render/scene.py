@@ -5,6 +5,7 @@ from __future__ import annotations
 import pathlib
 from collections.abc import Sequence
 from typing import Any
+from xml.etree import ElementTree
 
 import mitsuba as mi
 
@@ -42,8 +43,34 @@ def load_scene(path, values: dict[str, Any] | None = None) -> mi.Scene:
         return mi.load_file(str(path), **kwargs)  # type: ignore[arg-type]
     except RuntimeError as exc:
         message = str(exc).strip().splitlines()
+        if message and message[0].endswith("Found unused parameters:"):
+            # Mitsuba lists them as `  - $name=value`.
+            listed = {line.strip().removeprefix("- $").partition("=")[0] for line in message[1:]}
+            unused = [name for name in kwargs if name in listed]  # in the caller's order
+            raise SceneError(_unused_message(path, unused), file=path) from None
         raise SceneError(f"Mitsuba cannot load the scene: {message[-1] if message else exc}",
                          file=path) from exc
+
+
+def scene_defaults(path) -> list[str]:
+    """The `$name` parameters a scene file declares (its `<default name=...>`), in its
+    order; none for a file that is not XML."""
+    try:
+        tree = ElementTree.parse(path)
+    except (ElementTree.ParseError, OSError):
+        return []
+    return list(dict.fromkeys(e.get("name", "") for e in tree.iter("default") if e.get("name")))
+
+
+def _unused_message(path, unused: list[str]) -> str:
+    """What is wrong with `$name` values the scene at `path` does not use: which, the
+    closest of its own to each, and its own."""
+    known = scene_defaults(path)
+    names = ", ".join(f"'{name}'{did_you_mean(name, known)}" for name in unused)
+    plural = "s" if len(unused) > 1 else ""
+    have = (f"its $ parameters (<default> names) are: {', '.join(known)}" if known
+            else "it declares no $ parameters (<default> names)")
+    return f"the scene has no $ parameter{plural} {names}; {have}"
 
 
 def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None,

@@ -170,3 +170,18 @@ def test_an_output_folder_over_the_targets_is_refused_before_the_fit(tmp_path, r
     assert proc.stdout == ""  # the fit never started
     assert sorted(p.name for p in out.iterdir()) == ["render_0.exr"]
     assert target.read_bytes() == before
+
+
+def test_a_set_the_scene_does_not_take_names_the_scenes_parameters(tmp_path, root):
+    """`--set nosuch=3` (no dot: a `$name` of the scene's XML) that the scene does not
+    use says so, with the `$` parameters it has (its `<default>` names) and the
+    closest of them, on one line."""
+    proc = run(["render", str(root / "scenes" / "phong_sphere.xml"), "-o", "x.exr",
+                "--set", "nosuch=3", "--set", "resolutoin=8"], cwd=tmp_path)
+    assert proc.returncode == 2
+    line = proc.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in line
+    assert ("the scene has no $ parameters 'nosuch', 'resolutoin' (did you mean "
+            "'resolution'?); its $ parameters (<default> names) are: ks, n, kd, light_x, "
+            "light_y, light_z, intensity, resolution, spp, lobe, normalization") in line
+    assert not list(tmp_path.iterdir())
