@@ -7,7 +7,8 @@ A BSDF may declare, as class attributes:
   shape it. The analysis (`lumo inspect`) and the fit's diagnosis derive from them
   which lobes a scene uses and which parameters a zero weight leaves unidentified.
 - `DOMAINS`: the values each numeric or colour property takes (`Domain`); the plugin
-  refuses a scene property outside it, and a fit refuses bounds that leave it.
+  refuses a scene property outside it, and a fit refuses bounds that leave it (and
+  `lumo render` a `--set` value), as it does for Mitsuba's BSDFs (`BUILTIN_DOMAINS`).
 - `INTERACTION`: the fields of a `mi.SurfaceInteraction3f` its methods read; a trace
   keeps only those (`kept_interaction`). A BSDF that does not declare it is given the
   whole interaction.
@@ -73,9 +74,43 @@ class Domain:
         return f"> {self.low:g}" if self.open_low else f">= {self.low:g}"
 
 
+# The domains of the properties of Mitsuba's built-in BSDFs, by class name, as lumo's
+# BSDFs declare theirs (`DOMAINS`), from Mitsuba's plugin documentation: reflectances,
+# transmittances and weights in [0, 1], a microfacet roughness `alpha` above 0, an index
+# of refraction (`eta`: `int_ior / ext_ior` for a dielectric or plastic, a conductor's
+# real part) above 0 and a conductor's extinction `k` at least 0; the principled BSDFs'
+# shares and roughness in [0, 1] (`diff_trans`, in [0, 2], as documented).
+_UNIT, _POSITIVE = Domain(high=1.0), Domain(open_low=True)
+_ROUGH = {"alpha": _POSITIVE, "alpha_u": _POSITIVE, "alpha_v": _POSITIVE}
+_SPECULAR = {"specular_reflectance": _UNIT}
+_DIELECTRIC = {"eta": _POSITIVE, **_SPECULAR, "specular_transmittance": _UNIT}
+_CONDUCTOR = {"eta": _POSITIVE, "k": Domain(), **_SPECULAR}
+_PLASTIC = {"eta": _POSITIVE, "diffuse_reflectance": _UNIT, **_SPECULAR}
+_PRINCIPLED = {name: _UNIT for name in (
+    "base_color", "roughness", "metallic", "specular", "spec_tint", "anisotropic", "sheen",
+    "sheen_tint", "clearcoat", "clearcoat_gloss", "spec_trans", "flatness")}
+BUILTIN_DOMAINS = {
+    "SmoothDiffuse": {"reflectance": _UNIT},
+    "RoughConductor": {**_ROUGH, **_CONDUCTOR},
+    "SmoothConductor": _CONDUCTOR,
+    "RoughPlastic": {**_ROUGH, **_PLASTIC},
+    "SmoothPlastic": _PLASTIC,
+    "RoughDielectric": {**_ROUGH, **_DIELECTRIC},
+    "SmoothDielectric": _DIELECTRIC,
+    "ThinDielectric": _DIELECTRIC,
+    "Principled": {**_PRINCIPLED, "eta": _POSITIVE},
+    "PrincipledThin": {**_PRINCIPLED, "eta": _POSITIVE, "diff_trans": Domain(high=2.0)},
+    "BlendBSDF": {"weight": _UNIT},
+}
+
+
 def domain(bsdf, name: str) -> Domain | None:
-    """The domain `bsdf` declares for its property `name` (`DOMAINS`), or None."""
-    return getattr(bsdf, "DOMAINS", {}).get(name)
+    """The domain `bsdf` declares for its property `name` (`DOMAINS`), or, for one of
+    Mitsuba's built-in BSDFs, `BUILTIN_DOMAINS`'; None where there is none."""
+    declared = getattr(bsdf, "DOMAINS", None)
+    if declared is None and isinstance(bsdf, mi.BSDF):
+        declared = BUILTIN_DOMAINS.get(bsdf.class_name())
+    return (declared or {}).get(name)
 
 
 # The lobes of Mitsuba's built-in BSDFs, by class name, as lumo's BSDFs declare theirs:

@@ -98,11 +98,15 @@ def outside_domain(params: mi.SceneParameters, key: str, values) -> str | None:
     if key not in params:  # a light's direction (`lumo.render.values.TRANSFORMED`)
         return None
     owner, name = params.properties[key][2], key.rpartition(".")[2]
-    if isinstance(owner, mi.Texture) and name == "data":
-        # A bitmap's texels (`mat.kd.data`): the domain of the property they texture.
-        prefix, _, name = key.removesuffix(".data").rpartition(".")
-        owner = next((props[2] for k, props in params.properties.items()
-                      if k.startswith(f"{prefix}.") and isinstance(props[2], mi.BSDF)), owner)
+    if isinstance(owner, mi.Texture) and name in ("data", "value"):
+        # A bitmap's texels (`mat.kd.data`) or a constant texture's value (Mitsuba's
+        # BSDFs' `mat.reflectance.value`): the domain of the property they texture, of
+        # the BSDF that holds the texture.
+        prefix, _, name = key.rpartition(".")[0].rpartition(".")
+        parent = params.hierarchy.get(owner, (None,))[0]
+        owner = parent if isinstance(parent, mi.BSDF) else next(
+            (props[2] for k, props in params.properties.items()
+             if k.startswith(f"{prefix}.") and isinstance(props[2], mi.BSDF)), owner)
     allowed = protocol.domain(owner, name)
     values = list(values) if isinstance(values, list | tuple) else [values]
     if allowed is None or all(allowed.contains(float(v)) for v in values):

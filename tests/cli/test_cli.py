@@ -99,6 +99,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
      "field '--set': mat.ks=-1: ks must be >= 0"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.kd=[0.5,-0.1,0.2]"],
      "field '--set': mat.kd=[0.5, -0.1, 0.2]: kd must be >= 0"),
+    (["render", "{cornell}", "-o", "x.exr", "--set", "white.reflectance.value=1.5"],
+     "field '--set': white.reflectance.value=1.5: reflectance must be in [0, 1]"),
+    (["render", "{cornell}", "-o", "x.exr", "--set", "conductor.alpha.value=0"],
+     "field '--set': conductor.alpha.value=0: alpha must be > 0"),
     (["render", "{scene}", "-o", "out.png"],
      "field '--output': lumo render writes OpenEXR: name the file .exr, got 'out.png'"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=abc"],
@@ -109,7 +113,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
      "field '--set': mat.ks=1,2: its Float takes 1 number(s), not 2"),
 ])
 def test_numbers_and_formats_the_cli_cannot_use_are_refused(tmp_path, root, args, message):
-    args = [a.format(scene=root / "scenes" / "phong_sphere.xml") for a in args]
+    args = [a.format(scene=root / "scenes" / "phong_sphere.xml",
+                     cornell=root / "scenes" / "cornell_box.xml") for a in args]
     proc = run(args, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert message in proc.stderr

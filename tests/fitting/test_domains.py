@@ -2,6 +2,8 @@
 that leave it are bad input, named by file, parameter, bounds and domain, for every
 property of every lumo BSDF that has one."""
 
+import dataclasses
+
 import mitsuba as mi
 import pytest
 
@@ -88,3 +90,67 @@ def test_a_negative_exponent_is_bad_input(tmp_path, root):
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("lumo: error: fit.toml, field 'parameters.n.bounds': "
                                    "[-5, 100000] leaves the domain of 'mat.n': n must be >= 0")
+
+
+# Mitsuba's BSDFs by plugin name, as lumo's `BUILTIN_DOMAINS` names them by class, with
+# the properties whose domains Mitsuba's plugin documentation gives.
+BUILTINS = {
+    "diffuse": ("SmoothDiffuse", {"reflectance"}),
+    "roughconductor": ("RoughConductor", {"alpha", "alpha_u", "alpha_v", "eta", "k",
+                                          "specular_reflectance"}),
+    "conductor": ("SmoothConductor", {"eta", "k", "specular_reflectance"}),
+    "roughplastic": ("RoughPlastic", {"alpha", "eta", "diffuse_reflectance",
+                                      "specular_reflectance"}),
+    "plastic": ("SmoothPlastic", {"eta", "diffuse_reflectance", "specular_reflectance"}),
+    "roughdielectric": ("RoughDielectric", {"alpha", "alpha_u", "alpha_v", "eta",
+                                            "specular_reflectance", "specular_transmittance"}),
+    "dielectric": ("SmoothDielectric", {"eta", "specular_reflectance",
+                                        "specular_transmittance"}),
+    "thindielectric": ("ThinDielectric", {"eta", "specular_reflectance",
+                                          "specular_transmittance"}),
+}
+
+
+def test_mitsubas_bsdfs_declare_their_documented_domains():
+    for plugin, (name, properties) in BUILTINS.items():
+        assert mi.load_dict({"type": plugin}).class_name() == name
+        assert set(protocol.BUILTIN_DOMAINS.get(name, {})) >= properties, plugin
+
+
+def _builtin_cases():
+    """Every key a fit can name (`mi.traverse`) of a property with a declared domain,
+    of each of Mitsuba's BSDFs above: its texture's value (`mat.alpha.value`) or the
+    BSDF's own number (`mat.eta`)."""
+    cases = []
+    for plugin, (name, _) in BUILTINS.items():
+        keys = mi.traverse(_scene(plugin)).keys()
+        for prop, domain in protocol.BUILTIN_DOMAINS.get(name, {}).items():
+            for key in (f"mat.{prop}", f"mat.{prop}.value"):
+                if key in keys:
+                    cases.append(pytest.param(plugin, key, prop, domain, id=key + "-" + plugin))
+    return cases
+
+
+@pytest.mark.parametrize("plugin,key,prop,domain", _builtin_cases())
+def test_bounds_outside_a_builtin_bsdfs_domain_are_refused(plugin, key, prop, domain):
+    params = mi.traverse(_scene(plugin))
+    lo, hi = _bounds_outside(domain)
+    spec = _spec(prop, (lo, hi), False)
+    spec = spec.replace(parameters=(dataclasses.replace(spec.parameters[0], key=key),))
+    with pytest.raises(lumo.SpecError) as error:
+        check_domains(spec, params)
+    assert str(error.value) == (f"fit.toml, field 'parameters.{prop}.bounds': [{lo:g}, "
+                                f"{hi:g}] leaves the domain of '{key}': {prop} must be {domain}")
+
+
+def test_a_diffuse_reflectance_outside_0_1_is_refused(root):
+    """The user trial's case: bounds [-1, 2] on the Cornell box's white reflectance."""
+    params = mi.traverse(lumo.load_scene(root / "scenes" / "cornell_box.xml"))
+    spec = FitSpec(scene="scene.xml", targets=(TargetSpec(synthetic=True),),
+                   parameters=(ParameterSpec("white", "white.reflectance.value",
+                                             (0.5, 0.5, 0.5), (-1.0, 2.0)),),
+                   source="fit.toml")
+    with pytest.raises(lumo.SpecError, match=r"field 'parameters\.white\.bounds': \[-1, 2\] "
+                       r"leaves the domain of 'white\.reflectance\.value': reflectance must "
+                       r"be in \[0, 1\]"):
+        check_domains(spec, params)
