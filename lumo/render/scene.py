@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+import re
 from collections.abc import Sequence
 from typing import Any
 from xml.etree import ElementTree
@@ -80,15 +81,31 @@ def check_key(params: mi.SceneParameters, key: str, *, file=None, field=None,
     (`lumo.render.values.own_keys`)."""
     if key in params.keys():
         return
+    # Keys under an id Mitsuba made up change from run to run: never a suggestion.
+    stable = [k for k in params.keys() if not made_up(k)]
     differentiable = [k for k in params.keys()
                       if params.flags(k) & mi.ParamFlags.NonDifferentiable.value == 0]
+    hidden = sum(made_up(k) for k in differentiable)
+    differentiable = [k for k in differentiable if not made_up(k)]
+    unnamed = (f" ({hidden} more under ids Mitsuba made up, which change from run to run: "
+               f"give those objects an id)" if hidden else "")
     besides = f", and lumo's own: {', '.join(own)}" if own else ""
     raise SceneError(
-        f"the scene has no parameter '{key}'{did_you_mean(key, [*own, *params.keys()])}; "
-        f"its differentiable parameters are: {', '.join(differentiable)}{besides}",
+        f"the scene has no parameter '{key}'{did_you_mean(key, [*own, *stable])}; "
+        f"its differentiable parameters are: {', '.join(differentiable)}{unnamed}{besides}",
         file=file,
         field=field,
     )
+
+
+# The ids Mitsuba gives an object that has none: `object_<address>` (a camera, a mesh),
+# `_unnamed_<n>`.
+_MADE_UP = re.compile(r"(?:^|\.)(?:object_\d+|_unnamed_\d*)(?:\.|$)")
+
+
+def made_up(key: str) -> bool:
+    """Whether a `mi.traverse` key names its object by an id Mitsuba made up."""
+    return _MADE_UP.search(key) is not None
 
 
 def outside_domain(params: mi.SceneParameters, key: str, values) -> str | None:

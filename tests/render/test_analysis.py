@@ -155,3 +155,24 @@ def test_a_bsdf_inline_in_its_shape_is_named_and_its_fitted_keys_found(tmp_path,
     assert material.fitted == ("diffuse_reflectance", "alpha")
     assert material.lobes == ("diffuse", "specular")
     assert analysis.trace_once is None
+
+
+def test_a_missing_key_never_suggests_an_id_mitsuba_made_up(root):
+    """The Cornell box's camera and its cube carry no id: Mitsuba names them
+    `object_<address>`, a name that changes with every run. A key the scene lacks is
+    not told to use one (`did you mean 'object_94414237354112.vertex_positions'`), and
+    the list of keys says how many it left out and why."""
+    import mitsuba as mi
+
+    from lumo.render.scene import check_key
+
+    params = mi.traverse(lumo.load_scene(root / "scenes" / "cornell_box.xml"))
+    assert any(k.startswith("object_") for k in params.keys())  # the case exists
+    with pytest.raises(lumo.SceneError) as error:
+        check_key(params, "cube.vertex_positions")
+    message = str(error.value)
+    assert "object_" not in message and "did you mean" not in message
+    assert "white.reflectance.value" in message
+    assert "under ids Mitsuba made up" in message
+    with pytest.raises(lumo.SceneError, match=r"did you mean 'white\.reflectance\.value'"):
+        check_key(params, "white.reflectance.valeu")
