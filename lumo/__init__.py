@@ -4,6 +4,10 @@
     result = lumo.fit(lumo.load_spec("fits/phong_sphere.toml"))
     print(result.parameters["n"]["value"])
 
+A fit built in Python is a `FitSpec` of its tables' dataclasses, `TargetSpec`,
+`ParameterSpec`, `SolverSpec` and `RenderSpec` (`spec.replace(solver=lumo.SolverSpec(
+max_steps=20), render=lumo.RenderSpec(spp=16))`), whose defaults are a fit file's.
+
 Importing lumo activates a Mitsuba variant (`LUMO_VARIANT`, else `llvm_ad_rgb`) unless
 one is already active, after checking that its backend works, and registers lumo's
 plugins (`lumo_phong`, `lumo_cooktorrance`, `lumo_hall`, `lumo_blend`,
@@ -24,7 +28,15 @@ Modules:
 
 from lumo.errors import BackendError, ImageError, LumoError, SceneError, SpecError
 from lumo.fitting.result import FitResult
-from lumo.fitting.spec import FitSpec, ParameterSpec, TargetSpec, load_spec, parse_spec
+from lumo.fitting.spec import (
+    FitSpec,
+    ParameterSpec,
+    RenderSpec,
+    SolverSpec,
+    TargetSpec,
+    load_spec,
+    parse_spec,
+)
 from lumo.io import read_exr, write_exr, write_json
 from lumo.render.backend import set_variant
 from lumo.render.renderer import Renderer
@@ -37,8 +49,10 @@ __all__ = [
     "ImageError",
     "LumoError",
     "ParameterSpec",
+    "RenderSpec",
     "Renderer",
     "SceneError",
+    "SolverSpec",
     "SpecError",
     "TargetSpec",
     "fit",

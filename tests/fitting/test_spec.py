@@ -280,3 +280,18 @@ def test_the_readmes_fit_file_is_the_template(root):
     readme = (root / "README.md").read_text()
     block = readme.split("### Fit files\n", 1)[1].split("```toml\n", 1)[1].split("```", 1)[0]
     assert block == TEMPLATE
+
+
+def test_a_fit_built_in_python_takes_its_solver_and_render_from_lumo(root):
+    """`lumo` exports every table's dataclass: a user sets spp and steps with
+    `lumo.SolverSpec` and `lumo.RenderSpec`, without `dataclasses.replace`; their
+    defaults are a fit file's, the template's (`max_steps = 100`; the shipped fits write
+    their own, `fits/phong_sphere.toml` 50)."""
+    from lumo.fitting.spec import TEMPLATE, RenderSpec, SolverSpec
+
+    assert lumo.SolverSpec is SolverSpec and lumo.RenderSpec is RenderSpec
+    assert {"SolverSpec", "RenderSpec"} <= set(lumo.__all__)
+    assert "# max_steps = 100\n" in TEMPLATE and lumo.SolverSpec().max_steps == 100
+    spec = lumo.load_spec(root / "fits" / "phong_sphere.toml").replace(
+        solver=lumo.SolverSpec(max_steps=7), render=lumo.RenderSpec(spp=2))
+    assert spec.solver.max_steps == 7 and spec.render.spp == 2
