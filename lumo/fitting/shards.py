@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from lumo.errors import LumoError
+from lumo.errors import LumoError, SpecError
 from lumo.render.evaluator import Sums
 
 
@@ -105,6 +105,8 @@ class Shards:
         addresses = sorted(workers)
         if not addresses:
             raise WorkerLost("the Dask cluster has no workers")
+        # The workers resolve a relative path in their own folders, not the client's.
+        spec = spec.resolved()
         count = min(len(addresses), len(spec.targets))
         self.parts = [[int(i) for i in part]
                       for part in np.array_split(np.arange(len(spec.targets)), count)]
@@ -115,7 +117,9 @@ class Shards:
             futures = [client.submit(Shard, spec, part, mi.variant(), stride, actor=True,
                                      workers=[address], pure=False)
                        for part, address in zip(self.parts, addresses, strict=False)]
-            self.actors = [future.result() for future in futures]
+            self.actors = [_loaded(future, part, address)
+                           for future, part, address in zip(futures, self.parts, addresses,
+                                                            strict=False)]
 
     def sums(self, x, stride: int | None = None) -> Sums:
         """The sums of every shard at `x`, added.
@@ -136,6 +140,15 @@ class Shards:
         squares = sum(p[0] for p in parts)
         return Sums(float(squares), np.sum([p[1] for p in parts], axis=0),
                     np.sum([p[2] for p in parts], axis=0))
+
+
+def _loaded(future, part: list[int], address: str):
+    """The `Shard` actor of `future`, or the bad input its worker met loading the
+    targets `part` (a file it cannot read), raised as its type with the worker named."""
+    try:
+        return future.result()
+    except SpecError as exc:
+        raise type(exc)(f"the Dask worker {address} holding targets {part}: {exc}") from exc
 
 
 class ClusterSums:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import pathlib
 
 import numpy as np
 import pytest
@@ -109,3 +110,53 @@ def test_a_shard_bounds_its_traces_by_its_workers_memory(cluster):
         limits = {w["memory_limit"] for w in client.scheduler_info()["workers"].values()}
         assert client.submit(_worker_memory, pure=False).result() in limits
     assert _worker_memory() is None  # not on a worker: the fit's default
+
+
+def test_the_spec_sent_to_the_workers_has_absolute_paths(root, monkeypatch):
+    """A fit file named from the checkout (`fits/...`) holds paths relative to the
+    client's folder; what the workers are sent holds them resolved."""
+    monkeypatch.chdir(root)
+    spec = lumo.load_spec("fits/cooktorrance_sphere.toml")
+    assert not pathlib.Path(spec.scene).is_absolute()  # the case
+    sent = spec.resolved()
+    assert sent.inputs == tuple(str(pathlib.Path(p).resolve()) for p in spec.inputs)
+    assert all(pathlib.Path(p).is_absolute() for p in sent.inputs)
+    assert dataclasses.replace(sent, scene=spec.scene, source=spec.source) == spec
+
+
+@pytest.fixture(scope="module")
+def elsewhere(tmp_path_factory):
+    """A cluster whose workers run in a folder of their own, not the client's."""
+    folder = tmp_path_factory.mktemp("workers")
+    here = os.getcwd()
+    os.chdir(folder)
+    try:
+        cluster = distributed.LocalCluster(n_workers=2, threads_per_worker=1,
+                                           host="127.0.0.1", dashboard_address=":0",
+                                           processes=True)
+    finally:
+        os.chdir(here)
+    with cluster:
+        yield cluster
+
+
+def test_a_fit_from_a_relative_path_runs_on_workers_in_another_folder(root, elsewhere,
+                                                                       monkeypatch):
+    """The trial's case: `lumo fit fits/cooktorrance_sphere.toml --scheduler ...` from
+    the checkout, the workers started elsewhere."""
+    monkeypatch.chdir(root)
+    spec = lumo.load_spec("fits/cooktorrance_sphere.toml")
+    spec = spec.replace(solver=dataclasses.replace(spec.solver, max_steps=2, coarse=False))
+    result = lumo.fit(spec, scheduler=elsewhere.scheduler_address)
+    assert result.settings["cluster"]["lost"] is None
+    assert result.settings["cluster"]["shards"] == [[0, 1, 2], [3, 4]]
+
+
+def test_a_file_a_worker_cannot_read_names_the_worker_and_the_file(root, elsewhere, tmp_path):
+    from lumo.fitting.shards import Shards
+
+    spec = _spec(root).replace(scene=tmp_path / "gone.xml")
+    with distributed.Client(elsewhere.scheduler_address) as client:
+        with pytest.raises(lumo.SceneError, match=r"the Dask worker tcp://127\.0\.0\.1:\d+ "
+                           r"holding targets \[0, 1, 2\]: .*gone\.xml: no such scene file"):
+            Shards(client, spec, None)

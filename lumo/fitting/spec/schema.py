@@ -185,6 +185,25 @@ class FitSpec:
     def replace(self, **changes) -> FitSpec:
         return dataclasses.replace(self, **changes)
 
+    def resolved(self) -> FitSpec:
+        """The spec with every path it holds absolute, resolved in this process's
+        folder: what another process, started in another folder, reads as this one
+        does (a sharded fit's Dask workers)."""
+
+        def absolute(path):
+            return None if path is None else pathlib.Path(path).resolve()
+
+        def value(v):  # a parameter's init or truth: a number, or an image's path
+            return absolute(v) if isinstance(v, pathlib.Path) else v
+
+        return self.replace(
+            scene=absolute(self.scene), source=absolute(self.source),
+            targets=tuple(dataclasses.replace(t, image=absolute(t.image), mask=absolute(t.mask),
+                                              reference=absolute(t.reference))
+                          for t in self.targets),
+            parameters=tuple(dataclasses.replace(p, init=value(p.init), truth=value(p.truth))
+                             for p in self.parameters))
+
     @property
     def inputs(self) -> tuple[str, ...]:
         """The files the fit reads: its scene first, then its fit file, targets,
