@@ -6,6 +6,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from lumo.io import read_exr
@@ -91,10 +92,17 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
     (["fit", "--max-steps", "-5"], "field '--max-steps': must be >= 1, got -5"),
     (["render", "{scene}", "-o", "x.exr", "--spp", "-3"], "field '--spp': must be >= 1, got -3"),
     (["render", "{scene}", "-o", "x.exr", "--spp", "0"], "field '--spp': must be >= 1, got 0"),
+    (["render", "{scene}", "-o", "x.exr", "--spp", "100000000", "--set", "resolution=16"],
+     "field '--spp': 100000000 samples per pixel over 16x16 pixels exceed Mitsuba's 2^32 "
+     "samples per render; at most 16777216"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=-1"],
      "field '--set': mat.ks=-1: ks must be >= 0"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.kd=[0.5,-0.1,0.2]"],
      "field '--set': mat.kd=[0.5, -0.1, 0.2]: kd must be >= 0"),
+    (["render", "{cornell}", "-o", "x.exr", "--set", "white.reflectance.value=1.5"],
+     "field '--set': white.reflectance.value=1.5: reflectance must be in [0, 1]"),
+    (["render", "{cornell}", "-o", "x.exr", "--set", "conductor.alpha.value=0"],
+     "field '--set': conductor.alpha.value=0: alpha must be > 0"),
     (["render", "{scene}", "-o", "out.png"],
      "field '--output': lumo render writes OpenEXR: name the file .exr, got 'out.png'"),
     (["render", "{scene}", "-o", "x.exr", "--set", "mat.ks=abc"],
@@ -105,7 +113,8 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, args, message):
      "field '--set': mat.ks=1,2: its Float takes 1 number(s), not 2"),
 ])
 def test_numbers_and_formats_the_cli_cannot_use_are_refused(tmp_path, root, args, message):
-    args = [a.format(scene=root / "scenes" / "phong_sphere.xml") for a in args]
+    args = [a.format(scene=root / "scenes" / "phong_sphere.xml",
+                     cornell=root / "scenes" / "cornell_box.xml") for a in args]
     proc = run(args, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
     assert message in proc.stderr
@@ -143,3 +152,41 @@ def test_variant_from_the_environment(tmp_path, phong_scene_path):
     assert proc.returncode == 2
     assert "LUMO_VARIANT: unknown variant 'cuda_ad_rgbx'" in proc.stderr
     assert not pathlib.Path(tmp_path / "x.exr").exists()
+
+
+def test_an_output_folder_over_the_targets_is_refused_before_the_fit(tmp_path, root):
+    """A target named as a file the fit writes (`render_0.exr`) inside the `-o` folder:
+    refused before the fit runs (nothing printed of the fit, nothing written), not
+    after it, when its result would be lost."""
+    from lumo.io import write_exr
+
+    out = tmp_path / "out"
+    out.mkdir()
+    target = write_exr(out / "render_0.exr", np.full((16, 16, 3), 0.1, np.float32))
+    before = target.read_bytes()
+    (tmp_path / "over.toml").write_text(
+        f'[scene]\nfile = "{root / "scenes" / "phong_sphere.xml"}"\n'
+        '[scene.set]\nresolution = 16\n'
+        '[[targets]]\nimage = "out/render_0.exr"\n'
+        '[parameters.ks]\nkey = "mat.ks"\ninit = 0.2\nbounds = [0.0, 1.0]\n')
+    proc = run(["fit", "--quiet", "over.toml", "-o", "out"], cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "render_0.exr: the fit reads this file" in proc.stderr
+    assert proc.stdout == ""  # the fit never started
+    assert sorted(p.name for p in out.iterdir()) == ["render_0.exr"]
+    assert target.read_bytes() == before
+
+
+def test_a_set_the_scene_does_not_take_names_the_scenes_parameters(tmp_path, root):
+    """`--set nosuch=3` (no dot: a `$name` of the scene's XML) that the scene does not
+    use says so, with the `$` parameters it has (its `<default>` names) and the
+    closest of them, on one line."""
+    proc = run(["render", str(root / "scenes" / "phong_sphere.xml"), "-o", "x.exr",
+                "--set", "nosuch=3", "--set", "resolutoin=8"], cwd=tmp_path)
+    assert proc.returncode == 2
+    line = proc.stderr.strip()
+    assert len(line.splitlines()) == 1 and "Traceback" not in line
+    assert ("the scene has no $ parameters 'nosuch', 'resolutoin' (did you mean "
+            "'resolution'?); its $ parameters (<default> names) are: ks, n, kd, light_x, "
+            "light_y, light_z, intensity, resolution, spp, lobe, normalization") in line
+    assert not list(tmp_path.iterdir())
