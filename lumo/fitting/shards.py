@@ -124,18 +124,29 @@ class Shards:
             WorkerLost: a shard's worker did not answer.
         """
         x = np.asarray(x, dtype=np.float64)
-        parts = []
+        parts, futures = [], []
         with self.client.as_current():
-            futures = [actor.sums(x, stride) for actor in self.actors]
+            # A lost worker shows in one of two places, depending on whether the scheduler
+            # has told this client yet: calling its actor raises (it knows), or the call's
+            # result does (it does not, and the worker does not answer).
+            for part, actor in zip(self.parts, self.actors, strict=True):
+                try:
+                    futures.append(actor.sums(x, stride))
+                except Exception as exc:
+                    raise _lost(part, exc) from exc
             for part, future in zip(self.parts, futures, strict=True):
                 try:
                     parts.append(future.result())
                 except Exception as exc:  # its worker died, or the call failed there
-                    raise WorkerLost(f"the Dask worker holding targets {part} was lost: "
-                                     f"{type(exc).__name__}: {exc}") from exc
+                    raise _lost(part, exc) from exc
         squares = sum(p[0] for p in parts)
         return Sums(float(squares), np.sum([p[1] for p in parts], axis=0),
                     np.sum([p[2] for p in parts], axis=0))
+
+
+def _lost(part: list[int], exc: Exception) -> WorkerLost:
+    return WorkerLost(f"the Dask worker holding targets {part} was lost: "
+                      f"{type(exc).__name__}: {exc}")
 
 
 class ClusterSums:

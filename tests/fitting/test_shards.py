@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import time
 
 import numpy as np
 import pytest
@@ -67,14 +68,26 @@ def test_coarse_steps_are_sharded_too(root, cluster, monkeypatch):
     assert sharded.history[0]["coarse"] == 2 and sharded.settings["cluster"]["lost"] is None
 
 
-def test_a_worker_lost_mid_fit_leaves_the_fit_to_the_client(root, cluster, alone):
+@pytest.mark.parametrize("known", [False, True], ids=["at once", "once the scheduler knows"])
+def test_a_worker_lost_mid_fit_leaves_the_fit_to_the_client(root, cluster, alone, known):
+    """The worker of the last shard is killed after step 2's evaluation (the fit's third),
+    and the next evaluation finds it gone: whether the scheduler has told the client
+    (`known`: the kill waits for it, and the actor's handle raises) or not yet (the call
+    to the worker fails), the loss is found at evaluation 4, not at a time."""
     with distributed.Client(cluster.scheduler_address) as client:
+        client.wait_for_workers(2, timeout=60)
         pids = client.run(os.getpid)
-        victim = pids[sorted(pids)[-1]]  # the worker of the last shard
+        address = sorted(pids)[-1]  # the worker of the last shard
+        victim = pids[address]
 
         def kill(entry):
             if entry["step"] == 2:
                 os.kill(victim, 9)
+                if known:
+                    deadline = time.monotonic() + 60
+                    while address in client.scheduler_info(n_workers=-1)["workers"]:
+                        assert time.monotonic() < deadline, "the scheduler missed the kill"
+                        time.sleep(0.05)
 
         sharded = lumo.fit(_spec(root), scheduler=client, on_step=kill)
         client.wait_for_workers(2, timeout=60)  # its nanny starts it again
