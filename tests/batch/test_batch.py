@@ -32,10 +32,20 @@ TEMPORARY = re.compile(r"\..+\.[\w-]+\.(json|exr|txt|csv|md)")
 
 
 def hooked_fit(spec):
-    """The fit function of these batches (see the module's docstring)."""
+    """The fit function of these batches (see the module's docstring).
+
+    `[scene.set] test_gate` (a path) and `test_gated` (a ks truth): a fit whose ks truth
+    is above `test_gated` waits until the file `test_gate` exists, so that a test decides
+    how many fits finish before it stops a batch, whatever the machine's speed.
+    """
+    gate, gated = spec.scene_set.get("test_gate"), spec.scene_set.get("test_gated")
+    if gate and next(p.truth for p in spec.parameters if p.name == "ks") > gated:
+        while not os.path.exists(gate):
+            time.sleep(0.02)
     hook = spec.scene_set.get("test_hook")
-    if hook is None:
-        return lumo.fit(spec)
+    if hook is None:  # the scene has no parameter `test_gate`
+        return lumo.fit(spec.replace(scene_set={k: v for k, v in spec.scene_set.items()
+                                                if k not in ("test_gate", "test_gated")}))
     marker = spec.scene_set.get("test_marker")
     if marker and not os.path.exists(marker):
         pathlib.Path(marker).write_text(str(os.getpid()))  # "I am running this fit"
@@ -245,23 +255,48 @@ def test_running_again_skips_finished_fits_and_retries_failed_ones(tmp_path, pho
     assert not temporaries(out)
 
 
-def test_a_crash_or_a_timeout_costs_one_fit(tmp_path, phong_scene_path):
-    path = suite(tmp_path / "bad.toml", phong_scene_path, """
+class HangClock:
+    """The batch's clock (`time.monotonic`) in `test_a_crash_or_a_timeout_costs_one_fit`:
+    it stands still until the hanging fit has written `marker` ("I am running, and will
+    not return"), then jumps past the timeout. The hanging fit times out and no other
+    can, however long a worker takes to start or to import this module on a busy
+    machine."""
+
+    def __init__(self, marker: pathlib.Path, timeout: float):
+        self.marker, self.timeout = marker, timeout
+
+    def monotonic(self) -> float:
+        return self.timeout + 1 if self.marker.exists() else 0.0
+
+
+def test_a_crash_or_a_timeout_costs_one_fit(tmp_path, phong_scene_path, monkeypatch):
+    import types
+
+    from lumo.batch import pool, worker
+
+    marker = tmp_path / "hang.pid"
+    path = suite(tmp_path / "bad.toml", phong_scene_path, f"""
 [[suite.cases]]
 name = "segfault"
 scene.set.test_hook = "segfault"
 [[suite.cases]]
 name = "hang"
 scene.set.test_hook = "hang"
+scene.set.test_marker = "{marker}"
+scene.set.test_marker_delay = 600
 [[suite.cases]]
 name = "after"
 """, 'test_hook = "fake"')
+    clock = types.SimpleNamespace(monotonic=HangClock(marker, 2).monotonic)
+    for module in (pool, worker):  # their `time`, not the process's
+        monkeypatch.setattr(module, "time", clock)
     report = run_batch([path], tmp_path / "out", workers=1, timeout=2, quiet=True,
                        fit_function=HOOK)
     found = results(tmp_path / "out")
     assert found["bad/segfault"]["status"] == "crashed"
     assert found["bad/hang"]["status"] == "timeout"
     assert "no result after 2 s" in found["bad/hang"]["error"]
+    assert found["bad/hang"]["seconds"] == 3  # by the clock above
     assert found["bad/after"]["status"] == "successful"
     assert report.exit_code == 1
 
@@ -313,6 +348,10 @@ KILL = """
 "parameters.ks.truth" = [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
 """
 KILL_FITS = 10
+# The fits that finish before a batch is stopped: those of ks truth <= KILL_GATED; the
+# others wait at a gate (`hooked_fit`) that opens only for the second run.
+KILL_GATED = 0.15
+KILL_FINISHED = 3
 
 
 def start_batch(path: pathlib.Path, out: pathlib.Path, log: pathlib.Path) -> subprocess.Popen:
@@ -350,10 +389,12 @@ def check_complete(out: pathlib.Path) -> None:
 def test_a_batch_killed_midway_keeps_what_finished_and_resumes(tmp_path, phong_scene_path,
                                                                kill):
     psutil = pytest.importorskip("psutil")
-    marker = tmp_path / "victim.pid"
-    extra = 'test_hook = "fake"\ntest_delay = 0.4'
+    marker, gate = tmp_path / "victim.pid", tmp_path / "gate"
+    extra = 'test_hook = "fake"\ntest_delay = 0.1'
     if kill == "SIGKILL a worker":  # one fit tells us its process and waits to be killed
         extra += f'\ntest_marker = "{marker}"'
+    else:  # three fits finish; the others wait, running, until the batch is stopped
+        extra += f'\ntest_gate = "{gate}"\ntest_gated = {KILL_GATED}'
     path = suite(tmp_path / "kill.toml", phong_scene_path, KILL, extra)
     out = tmp_path / "out"
     batch = start_batch(path, out, tmp_path / "first.log")
@@ -364,7 +405,7 @@ def test_a_batch_killed_midway_keeps_what_finished_and_resumes(tmp_path, phong_s
             os.kill(int(marker.read_text()), signal.SIGKILL)
             assert batch.wait(timeout=120) == 1  # one fit crashed; the batch went on
         else:
-            wait_for(lambda: len(finished(out)) >= 3, what="three finished fits")
+            wait_for(lambda: len(finished(out)) >= KILL_FINISHED, what="three finished fits")
             workers = psutil.Process(batch.pid).children()
             batch.send_signal(getattr(signal, kill))
             code = batch.wait(timeout=60)
@@ -385,7 +426,8 @@ def test_a_batch_killed_midway_keeps_what_finished_and_resumes(tmp_path, phong_s
         assert crashed["status"] == "crashed" and "killed by SIGKILL" in crashed["error"], log
         assert len(done) == KILL_FITS - 1
     else:
-        assert 3 <= len(done) < KILL_FITS, log  # it was stopped midway
+        assert len(done) == KILL_FINISHED, log  # it was stopped midway, at the gate
+        gate.touch()  # the second run goes through
     if kill in ("SIGINT", "SIGTERM"):
         assert f"stopped by {kill}" in log
         assert not temporaries(out)  # a clean stop leaves none; after SIGKILL, see below
@@ -405,7 +447,9 @@ def test_a_batch_killed_midway_keeps_what_finished_and_resumes(tmp_path, phong_s
 
 @pytest.mark.slow
 def test_real_fits_killed_midway_resume_to_the_serial_results(tmp_path, phong_scene_path):
-    path = suite(tmp_path / "kill.toml", phong_scene_path, KILL)
+    gate = tmp_path / "gate"
+    path = suite(tmp_path / "kill.toml", phong_scene_path, KILL,
+                 f'test_gate = "{gate}"\ntest_gated = 0.1')  # two fits, then the gate
     out = tmp_path / "out"
     batch = start_batch(path, out, tmp_path / "first.log")
     try:
@@ -417,11 +461,12 @@ def test_real_fits_killed_midway_resume_to_the_serial_results(tmp_path, phong_sc
             batch.kill()
             batch.wait()
     before = set(finished(out))
-    assert 2 <= len(before) < KILL_FITS
+    assert len(before) == 2
+    gate.touch()
     again = start_batch(path, out, tmp_path / "second.log")
     assert again.wait(timeout=300) == 0, (tmp_path / "second.log").read_text()
     found = results(out)
     assert len(found) == KILL_FITS
     for case in load_cases(path)[::3]:  # a few, against the same fit in this process
-        expected = lumo.fit(case.spec)
+        expected = hooked_fit(case.spec)  # lumo.fit, without the gate
         assert found[case.name]["parameters"]["ks"]["value"] == expected.values["ks"]
