@@ -2,13 +2,22 @@
 central differences of the renderer itself."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import lumo
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
+
+@pytest.fixture(scope="module", autouse=True)
+def float64():
+    """JAX's float64 for this module's tests, as `lumo.jax_renderer` documents (importing
+    the bridge turns it on), and the worker's setting back after them: the tests that
+    follow on the same worker see JAX's default, as they do alone."""
+    before = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", before)
 
 
 @pytest.fixture(scope="module")

@@ -54,24 +54,24 @@ def test_jax_numpy_and_drjit_transforms_agree():
 
     from lumo.fitting.solvers import physical
 
-    jax.config.update("jax_enable_x64", True)
-    packing = _packing()
-    kinds, lo, hi = packing.arrays()
-    rng = np.random.default_rng(0)
-    for _ in range(20):
-        u = rng.normal(scale=3.0, size=5)
-        expected = np.array(packing.to_physical(list(u), np), dtype=np.float64)
-        got = np.asarray(physical(jnp.asarray(u), jnp.asarray(kinds), jnp.asarray(lo),
-                                  jnp.asarray(hi)))
-        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
-        drjit = packing.to_physical([mi.Float(float(v)) for v in u], dr)
-        np.testing.assert_allclose([float(v[0]) for v in drjit], expected, rtol=1e-5,
-                                   atol=1e-6)
-    # The derivative of fold is +-1 (never 0: a step past a bound does not stick there).
-    grad = jax.grad(lambda v: physical(v, jnp.asarray(kinds), jnp.asarray(lo),
-                                       jnp.asarray(hi))[0])
-    for ui, slope in [(0.3, 1.0), (-0.3, -1.0), (1.4, -1.0)]:
-        assert float(grad(jnp.array([ui, 0.5, 0.0, 0.0, 0.0]))[0]) == pytest.approx(slope)
+    with jax.enable_x64(True):  # for this test only: the ones after it see the default
+        packing = _packing()
+        kinds, lo, hi = packing.arrays()
+        rng = np.random.default_rng(0)
+        for _ in range(20):
+            u = rng.normal(scale=3.0, size=5)
+            expected = np.array(packing.to_physical(list(u), np), dtype=np.float64)
+            got = np.asarray(physical(jnp.asarray(u), jnp.asarray(kinds), jnp.asarray(lo),
+                                      jnp.asarray(hi)))
+            np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+            drjit = packing.to_physical([mi.Float(float(v)) for v in u], dr)
+            np.testing.assert_allclose([float(v[0]) for v in drjit], expected, rtol=1e-5,
+                                       atol=1e-6)
+        # The derivative of fold is +-1 (never 0: a step past a bound does not stick there).
+        grad = jax.grad(lambda v: physical(v, jnp.asarray(kinds), jnp.asarray(lo),
+                                           jnp.asarray(hi))[0])
+        for ui, slope in [(0.3, 1.0), (-0.3, -1.0), (1.4, -1.0)]:
+            assert float(grad(jnp.array([ui, 0.5, 0.0, 0.0, 0.0]))[0]) == pytest.approx(slope)
 
 
 def test_fold_is_the_default_for_a_range_from_zero():
