@@ -57,8 +57,11 @@ def modules() -> dict[str, pathlib.Path]:
     return out
 
 
-def room(module: str) -> str:
-    return max((r for r in ROOMS if module == r or module.startswith(r + ".")), key=len)
+def room(module: str) -> str | None:
+    """The longest room that `module` is in, or None: the room `lumo` is the package's
+    `__init__` alone (a module `lumo.x` outside the rooms below it is in none)."""
+    rooms = [r for r in ROOMS if module == r or (r != "lumo" and module.startswith(r + "."))]
+    return max(rooms, key=len, default=None)
 
 
 def package_of(module: str, path: pathlib.Path) -> str:
@@ -113,7 +116,9 @@ def violations(module: str, path: pathlib.Path) -> list[str]:
         imported = imported_module(target, name)
         if imported != "lumo" or name is None:
             other = room(imported)
-            if other != own and other not in ROOMS[own]:
+            if other is None:
+                out.append(f"{where}: imports {imported}, which is in no room")
+            elif own is not None and other != own and other not in ROOMS[own]:
                 out.append(f"{where}: {own} imports {imported} ({other} is above it)")
         private = [part for part in imported.split(".") if part.startswith("_")
                    and not part.startswith("__")]
@@ -128,8 +133,10 @@ MODULES = modules()
 
 
 def test_every_module_has_a_room():
-    for module in MODULES:
-        assert room(module) in ROOMS, module
+    assert [m for m in MODULES if room(m) is None] == []
+    # ... which a module outside them would fail: a stray file, a package of no room.
+    assert room("lumo.stray") is None and room("lumo.newroom.thing") is None
+    assert room("lumo") == "lumo" and room("lumo.fitting.bridge") == "lumo.fitting"
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))
