@@ -345,3 +345,26 @@ def test_3_final_figure_names_each_fit(count):
     assert len(texts) == count and texts[0] == "fit00 (lm, 4 spp, 24x24)"
     assert len({(tuple(line.get_color()), line.get_marker()) for line in ax.get_lines()}) == count
     assert tick_label_overlaps(fig) == []
+
+
+def test_the_figures_plot_the_values_in_result_json(results):
+    """Read back from the drawn lines: each fit's curve in a parameter's panel is its
+    history's relative errors against the solve's seconds, and its marker in the final
+    figure is its largest final relative error, as result.json has them."""
+    loaded = load_results([results])
+    saved = {r["method"]: json.loads((results / r["method"] / "result.json").read_text())
+             for r in loaded}
+    fig = error_figure(loaded)
+    panels = {ax.get_title(): ax for ax in fig.axes}
+    for name in ("ks", "n"):
+        lines = panels[f"{name}: relative error"].get_lines()
+        assert len(lines) == len(loaded)
+        for r, line in zip(loaded, lines, strict=True):
+            history = [h for h in saved[r["method"]]["history"] if h["seconds"] > 0]
+            np.testing.assert_array_equal(line.get_xdata(), [h["seconds"] for h in history])
+            np.testing.assert_array_equal(line.get_ydata(),
+                                          [h["errors"][name] for h in history])
+    (ax,) = final_figure(loaded).axes
+    for r, line in zip(loaded, ax.get_lines(), strict=True):
+        result = saved[r["method"]]
+        assert line.get_ydata()[0] == max(result["relative_errors"].values())
