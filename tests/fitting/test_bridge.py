@@ -55,6 +55,19 @@ def test_jacobian_matches_central_differences(setup, transform):
         assert err < 1e-2
 
 
+def test_reverse_mode_is_forward_modes_transpose(setup):
+    """Central differences of float32 renders bound the Jacobian to about 1% (above);
+    reverse mode is held to more: both modes transform the same Jacobian `J` (float32,
+    cast to float64), forward as `J t`, reverse as its transpose `J^T c`, so with unit
+    `t` and `c` each entry is one product `J_ij * 1`, and the two agree to float64
+    rounding (1e-12 leaves room for a summation order)."""
+    _, render = setup
+    x = jnp.asarray(X)
+    forward = np.asarray(jax.jit(jax.jacfwd(render))(x))
+    reverse = np.asarray(jax.jit(jax.jacrev(render))(x))
+    np.testing.assert_allclose(reverse, forward, rtol=1e-12, atol=1e-12 * np.abs(forward).max())
+
+
 def test_grad_of_a_user_loss(setup):
     renderer, render = setup
     target = jnp.asarray(renderer.render(np.array([0.5, 30.0])))
