@@ -2,13 +2,22 @@
 central differences of the renderer itself."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import lumo
 
-jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
+
+@pytest.fixture(scope="module", autouse=True)
+def float64():
+    """JAX's float64 for this module's tests, as `lumo.jax_renderer` documents (importing
+    the bridge turns it on), and the worker's setting back after them: the tests that
+    follow on the same worker see JAX's default, as they do alone."""
+    before = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", before)
 
 
 @pytest.fixture(scope="module")
@@ -44,6 +53,19 @@ def test_jacobian_matches_central_differences(setup, transform):
         fd = central_difference(renderer, X, i, h)
         err = np.abs(jac[..., i] - fd).max() / np.abs(fd).max()
         assert err < 1e-2
+
+
+def test_reverse_mode_is_forward_modes_transpose(setup):
+    """Central differences of float32 renders bound the Jacobian to about 1% (above);
+    reverse mode is held to more: both modes transform the same Jacobian `J` (float32,
+    cast to float64), forward as `J t`, reverse as its transpose `J^T c`, so with unit
+    `t` and `c` each entry is one product `J_ij * 1`, and the two agree to float64
+    rounding (1e-12 leaves room for a summation order)."""
+    _, render = setup
+    x = jnp.asarray(X)
+    forward = np.asarray(jax.jit(jax.jacfwd(render))(x))
+    reverse = np.asarray(jax.jit(jax.jacrev(render))(x))
+    np.testing.assert_allclose(reverse, forward, rtol=1e-12, atol=1e-12 * np.abs(forward).max())
 
 
 def test_grad_of_a_user_loss(setup):
