@@ -52,16 +52,22 @@ class Analysis:
     sums: str | None  # why a fit's step cannot keep its sums in Dr.Jit; None if it can
     texels: bool = False  # whether a fitted key is a bitmap's texels
     tree: bool = False  # whether a fit traces the mirror and refracted rays once too
+    # Whether the integrator is Mitsuba's own, which renders every path in full (its
+    # depth is its max_depth, every pixel takes part), not lumo's recursion.
+    full_paths: bool = False
 
     def lines(self) -> list[str]:
         w, h = self.resolution
         depth = ("1 (camera rays and their direct light)" if self.depth == 1
                  else "unbounded or unknown (the integrator's)" if self.depth is None
                  else f"up to {self.depth} (the integrator's max_depth, {self.depth + 1})")
+        paths = ("paths: the integrator's own, every bounce (interreflections included) "
+                 f"to a depth of {depth}" if self.full_paths else
+                 "recursion (mirror/refraction rays): "
+                 + ("needed" if self.recursion else "not needed") + f"; ray depth {depth}")
         out = [f"integrator {self.integrator}, film {w}x{h}",
                f"emitters: {', '.join(self.emitters) or 'none'}",
-               "recursion (mirror/refraction rays): "
-               + ("needed" if self.recursion else "not needed") + f"; ray depth {depth}",
+               paths,
                f"shadow rays: {'needed' if self.shadows else 'not needed (no occluder)'}",
                "trace once, shade each step: "
                + (f"no ({self.trace_once})" if self.trace_once is not None
@@ -91,7 +97,10 @@ class Analysis:
             out.append(f"material {m.id} ({m.plugin}): lobes {', '.join(m.lobes) or 'none'}"
                        f"{unused}{fitted}; covers {100 * m.coverage:.1f}% of the pixels")
         if any(m.fitted for m in self.materials):
-            out.append(f"pixels covered by fitted materials: {100 * self.fitted_coverage:.1f}%")
+            covered = f"{100 * self.fitted_coverage:.1f}%"
+            out.append(f"pixels taking part: all (a path from any pixel may meet a fitted "
+                       f"material); seen first by fitted materials: {covered}"
+                       if self.full_paths else f"pixels covered by fitted materials: {covered}")
         return out
 
 
@@ -300,7 +309,8 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         ))
     shadows = occluders(scene)
     fitted_coverage = sum(m.coverage for m in materials if m.fitted)
-    recursion = not local_only(scene)
+    full_paths = not isinstance(scene.integrator(), TraceOnce)
+    recursion = full_paths or not local_only(scene)
     # Mitsuba stores an unbounded max_depth (-1) as 0xFFFFFFFF; a C++ integrator has none.
     max_depth = getattr(scene.integrator(), "max_depth", None)
     depth = 1 if not recursion else (
@@ -322,4 +332,5 @@ def analyse(scene: mi.Scene, fitted_keys=()) -> Analysis:
         texels=any(k in params and k.endswith(".data")
                    and isinstance(params.properties[k][2], mi.Texture) for k in fitted_keys),
         tree=tree,
+        full_paths=full_paths,
     )

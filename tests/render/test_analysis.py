@@ -176,3 +176,14 @@ def test_a_missing_key_never_suggests_an_id_mitsuba_made_up(root):
     assert "under ids Mitsuba made up" in message
     with pytest.raises(lumo.SceneError, match=r"did you mean 'white\.reflectance\.value'"):
         check_key(params, "white.reflectance.valeu")
+
+
+def test_mitsubas_path_tracers_are_said_to_render_every_bounce_and_every_pixel(root):
+    # `prb` renders the full path, and every pixel takes part in the fit: not lumo's
+    # "ray depth 1" of direct light, nor the share a fitted material covers first.
+    box = lumo.load_scene(root / "scenes" / "cornell_box.xml", {"resolution": 16})
+    lines = analyse(box, ["red.reflectance.value"]).lines()
+    assert ("paths: the integrator's own, every bounce (interreflections included) to a "
+            "depth of up to 7 (the integrator's max_depth, 8)") in lines
+    assert any(line.startswith("pixels taking part: all") for line in lines), lines
+    assert not any("ray depth 1" in line or line.startswith("pixels covered") for line in lines)
