@@ -241,7 +241,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
     analysis = kind.analyse(problem, solution.x, solution)
     restarts = None
     if method != "adam" and problem.structure == "dense" and client is None \
-            and _restartable(problem, solution, analysis):
+            and spec.solver.restarts > 0 and _restartable(problem, solution, analysis):
         solution, analysis, restarts = _restarts(problem, solution, analysis, solved,
                                                  kind, history)
         seconds = time.perf_counter() - history.start
@@ -372,8 +372,9 @@ def _restarts(problem: Problem, solution: Solution, analysis: Analysis, solved, 
     best = (problem.loss(solution.x), solution, analysis)
     tried = [{"start": problem.values(own), "status": analysis.status, "loss": best[0]}]
     kept = 0
+    starts = _starts(problem)[:problem.spec.solver.restarts]
     try:
-        for k, start in enumerate(_starts(problem)[:problem.spec.solver.restarts], start=1):
+        for k, start in enumerate(starts, start=1):
             problem.x_init = start
             history.restart = k
             again = solved()
