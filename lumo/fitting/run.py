@@ -450,7 +450,10 @@ def _decorrelate(problem: Problem, solution: Solution, history: History
         decrement = float(g @ inverse @ g)
         if decrement < nearest[0]:
             nearest = (decrement, x)
-        if np.all(pinned | (np.abs(step) <= SETTLED_WITHIN * se)):
+        if np.all(pinned | (np.abs(step) <= SETTLED_WITHIN * se)) or np.all(
+                problem.gauss_newton_excess(x, g, h) <= 1.0):
+            # Within the noise, or within the solver's tolerance (targets that share
+            # the fit's samples though read from files: no noise to measure by).
             said["settled"] = True
             break
         longest = float(np.max(np.abs(step) / np.maximum(se, 1e-300)))

@@ -49,9 +49,15 @@ def test03_eta_through_a_mesh(root):
 
 
 @pytest.mark.slow
-def test04_the_basin_is_bounded(root):
+def test04_the_basin_is_bounded_and_a_restart_leaves_it(root):
     # Truth 1.05 (a weak lens): from 2.6 the image through the sphere looks more like
-    # a strong lens's at about 2.57 than like anything in between, and LM stays there.
+    # a strong lens's at about 2.57 than like anything in between, and LM stays there;
+    # the fit then starts again (`[solver] restarts`), from halfway to the middle of
+    # eta's bounds, and reaches the truth.
     spec = _spec(root, "hall_sphere_eta", eta={"truth": 1.05, "init": 2.6})
+    once = lumo.fit(spec.replace(solver=dataclasses.replace(spec.solver, restarts=0)))
+    assert once.relative_errors()["eta"] > 0.5
+    assert once.status == "local_minimum", once.reason
     result = lumo.fit(spec)
-    assert result.relative_errors()["eta"] > 0.5
+    assert result.relative_errors()["eta"] < 1e-4, result.settings.get("restarts")
+    assert result.settings["restarts"]["kept"] >= 1
