@@ -67,6 +67,28 @@ def read_exr(path, *, shape: tuple[int, ...] | None = None, field: str | None = 
     return image
 
 
+def exr_encoding_attributes(path) -> tuple[int, tuple[float, ...] | None]:
+    """An EXR's bits a channel (16 for half, 32 for float: the deepest of its channels)
+    and its `chromaticities` attribute (x y of red, green, blue, white), or None.
+
+    Raises:
+        ImageError: the file is missing or unreadable.
+    """
+    import OpenEXR
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ImageError(f"no such image file: {path}", file=path)
+    try:
+        with OpenEXR.File(str(path), separate_channels=True) as exr:
+            bits = max(np.asarray(c.pixels).dtype.itemsize * 8
+                       for c in exr.channels().values())
+            chromaticities = exr.header().get("chromaticities")
+    except Exception as exc:  # OpenEXR raises plain RuntimeErrors on corrupt files
+        raise ImageError(f"cannot read EXR: {exc}", file=path) from exc
+    return bits, None if chromaticities is None else tuple(float(c) for c in chromaticities)
+
+
 def write_exr(path, image: np.ndarray) -> pathlib.Path:
     """Write a float image (height, width, 3 or 1) as a float32 EXR, atomically."""
     import OpenEXR

@@ -34,12 +34,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import pathlib
 
 import mitsuba as mi
 import numpy as np
 
-from lumo.errors import ImageError
+from lumo.errors import ImageError, SpecError
+from lumo.fitting.colour import Encoding, exr_encoding, png_encoding
+from lumo.io import exr_encoding_attributes, read_exr
 from lumo.render import backend
 
 
@@ -85,14 +88,41 @@ class PhotometricSet:
         return read_mask(self.mask)
 
 
-def _rows(path: pathlib.Path, columns: int) -> np.ndarray:
-    try:
-        rows = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    except (OSError, ValueError) as exc:
-        raise ImageError(f"cannot read {columns} numbers a row: {exc}", file=path) from exc
-    if rows.shape[1] != columns:
-        raise ImageError(f"expected {columns} numbers a row, got {rows.shape[1]}", file=path)
+def _rows(path: pathlib.Path, columns: int, what: str, skip: int = 0) -> np.ndarray:
+    """The rows of `columns` numbers in a text file, after `skip` lines; a line that is
+    not (an empty line inside too: NumPy's `loadtxt` would skip it, and every row after
+    it would be another image's) is named by its number."""
+    if not path.is_file():
+        raise ImageError(f"no {path.name}: it gives the {what}", file=path)
+    lines = path.read_text().splitlines()[skip:]
+    while lines and not lines[-1].strip():
+        lines.pop()
+    rows = []
+    for n, line in enumerate(lines, skip + 1):
+        words = line.split()
+        try:
+            if len(words) != columns:
+                raise ValueError
+            rows.append([float(w) for w in words])
+        except ValueError:
+            raise ImageError(f"line {n}: expected {columns} numbers ({what}), got "
+                             f"{line.strip()!r}", file=path) from None
+    return np.array(rows, dtype=np.float64).reshape(-1, columns)
+
+
+def _one_row_per_image(rows: np.ndarray, path: pathlib.Path, images, names_file: str):
+    """`rows`, checked to have one row for each of `images` (listed in `names_file`)."""
+    if len(rows) != len(images):
+        first = images[len(rows)].name if len(rows) < len(images) else None
+        raise ImageError(f"{len(rows)} lines for the {len(images)} images of {names_file}"
+                         + (f": none for {first} (line {len(rows) + 1})" if first else
+                            f": line {len(images) + 1} onward has no image"), file=path)
     return rows
+
+
+def _diligent_images(folder: pathlib.Path) -> tuple[pathlib.Path, ...]:
+    names = (folder / "filenames.txt").read_text().split()
+    return tuple(folder / n for n in names)
 
 
 def load_set(folder) -> PhotometricSet:
@@ -104,48 +134,98 @@ def load_set(folder) -> PhotometricSet:
     lights in the parent folder's `lights.txt`: a count, then one `x y z` a row).
 
     Raises:
-        ImageError: the folder holds neither layout, or its files disagree.
+        ImageError: the folder holds neither layout, or its files disagree (naming the
+            file and the line).
     """
     return _load_set(pathlib.Path(folder).resolve())
 
 
-def _is_set(folder: pathlib.Path) -> bool:
-    """Whether `folder` is laid out as one of `load_set`'s photometric-stereo sets."""
-    return (folder / "light_directions.txt").is_file() or (folder.parent / "lights.txt").is_file()
+def _is_diligent(folder: pathlib.Path) -> bool:
+    return (folder / "filenames.txt").is_file() or (folder / "light_directions.txt").is_file()
+
+
+def _is_uw(folder: pathlib.Path) -> bool:
+    return (folder.parent / "lights.txt").is_file()
+
+
+def _uw_lights(folder: pathlib.Path) -> np.ndarray:
+    path = folder.parent / "lights.txt"
+    head = path.read_text().split("\n", 1)[0].strip()
+    if not head.isdigit():
+        raise ImageError(f"line 1: expected the number of lights, got {head!r}", file=path)
+    rows = _rows(path, 3, "light directions x y z", skip=1)
+    if len(rows) != int(head):
+        raise ImageError(f"line 1 says {head} lights, and {len(rows)} lines follow: "
+                         + (f"none for light {len(rows)} (line {len(rows) + 2})"
+                            if len(rows) < int(head) else f"line {int(head) + 2} onward "
+                            f"has no light"), file=path)
+    return rows
 
 
 @functools.cache
 def _load_set(folder: pathlib.Path) -> PhotometricSet:
-    if (folder / "light_directions.txt").is_file():
+    if _is_diligent(folder):
         if not (folder / "filenames.txt").is_file():
             raise ImageError("a DiLiGenT folder needs filenames.txt", file=folder)
-        names = (folder / "filenames.txt").read_text().split()
-        images = tuple(folder / n for n in names)
-        directions = _rows(folder / "light_directions.txt", 3)
-        intensities = _rows(folder / "light_intensities.txt", 3)
+        images = _diligent_images(folder)
+        directions = _one_row_per_image(
+            _rows(folder / "light_directions.txt", 3, "light directions x y z"),
+            folder / "light_directions.txt", images, "filenames.txt")
+        intensities = _diligent_intensities(folder)
         normals_file = folder / "normals.npy"
         normals = np.load(normals_file).astype(np.float64) if normals_file.is_file() else None
         data = PhotometricSet(folder.name, images, directions, intensities,
                               folder / "mask.png", normals)
-    elif (folder.parent / "lights.txt").is_file():
+    elif _is_uw(folder):
         name = folder.name
-        rows = (folder.parent / "lights.txt").read_text().split()
-        count = int(rows[0])
-        directions = np.array(rows[1:], dtype=np.float64).reshape(count, 3)
-        images = tuple(folder / f"{name}.{i}.png" for i in range(count))
-        data = PhotometricSet(f"uw_{name}", images, directions, np.ones((count, 3)),
+        directions = _uw_lights(folder)
+        images = tuple(folder / f"{name}.{i}.png" for i in range(len(directions)))
+        data = PhotometricSet(f"uw_{name}", images, directions, np.ones((len(images), 3)),
                               folder / f"{name}.mask.png")
     else:
         raise ImageError("not a photometric-stereo folder: no light_directions.txt here "
                          "and no lights.txt above", file=folder)
-    if len(data.directions) != len(data.images) or len(data.intensities) != len(data.images):
-        raise ImageError(f"{len(data.images)} images, {len(data.directions)} light "
-                         f"directions and {len(data.intensities)} intensities", file=folder)
     missing = [p for p in data.images + (data.mask,) if not p.is_file()]
     if missing:
         raise ImageError(f"{len(missing)} files missing, the first {missing[0]}", file=folder)
     norms = np.linalg.norm(data.directions, axis=1)
     return dataclasses.replace(data, directions=data.directions / norms[:, None])
+
+
+@functools.cache
+def _diligent_intensities(folder: pathlib.Path) -> np.ndarray:
+    """A DiLiGenT folder's `light_intensities.txt`, a row for each image of
+    `filenames.txt` (its `light_directions.txt` not read: a fit file may give the
+    directions)."""
+    path = folder / "light_intensities.txt"
+    return _one_row_per_image(_rows(path, 3, "light intensities r g b"), path,
+                              _diligent_images(folder), "filenames.txt")
+
+
+def set_intensity(path) -> tuple[np.ndarray, str] | None:
+    """The RGB intensity of the light of a photometric-stereo set's image, and where it
+    comes from; None for an image of no set. An image of a set is one listed in its
+    folder's `filenames.txt` (DiLiGenT's layout) or named `<folder>.<i>.png` under a
+    `lights.txt` (the UW data's, which gives no intensities: 1). Only the intensities
+    are read: the light directions may be the fit file's.
+
+    Raises:
+        ImageError: the set's intensities are missing or do not match its images.
+    """
+    path = pathlib.Path(path).resolve()
+    folder = path.parent
+    if (folder / "filenames.txt").is_file():
+        images = [p.resolve() for p in _diligent_images(folder)]
+        if path in images:
+            i = images.index(path)
+            return (_diligent_intensities(folder)[i],
+                    f"light_intensities.txt line {i + 1} of {folder.name}")
+    elif _is_uw(folder):
+        stem = path.name.removesuffix(".png")
+        index = stem.removeprefix(f"{folder.name}.")
+        if path.suffix == ".png" and index.isdigit():
+            return np.ones(3), f"set uw_{folder.name} (no intensities: 1)"
+    return None
 
 
 # --------------------------------------------------------------------------------------
@@ -195,25 +275,176 @@ def read_mask(path) -> np.ndarray:
     return np.any(read_png_raw(pathlib.Path(path)) > 0, axis=-1)
 
 
-def read_target(path, *, shape=None, field=None) -> tuple[np.ndarray, np.ndarray]:
-    """A photograph as a fit target: linear, divided by its light's intensity where
-    it belongs to a photometric-stereo set (see `load_set`), float32
-    (height, width, 3); and its valid pixels (not clipped), (height, width) bool.
+@dataclasses.dataclass(frozen=True)
+class Photograph:
+    """An image file as a fit's target: how its values decode (`lumo.fitting.colour`),
+    what they are divided by, and from what level a channel saturated.
+
+    The rule for the normalisation, whatever the format: an image of a photometric-stereo
+    set (`set_intensity`) is divided by its light's RGB intensity; any other image
+    (an EXR, a PNG outside a set) by the fit file's `intensity`, else by nothing. The
+    clipping rule: a pixel with a channel at or above `clip` (the file's linear values,
+    before the division) saturated and takes no part: a PNG's default is its depth's
+    maximum (1); an EXR's floats have none of their own, and where the fit file gives
+    none nothing is clipped.
+
+    Attributes:
+        path: the file; encoding: its `lumo.fitting.colour.Encoding`.
+        intensity: (3,) what its linear values are divided by; intensity_from: why.
+        clip: the saturation level (inf: none); clip_from: why.
+    """
+
+    path: pathlib.Path
+    encoding: Encoding
+    intensity: np.ndarray = dataclasses.field(repr=False)
+    intensity_from: str
+    clip: float
+    clip_from: str
+
+    @property
+    def in_set(self) -> bool:
+        return self.intensity_from.startswith(("light_intensities", "set "))
+
+    def read(self, *, shape=None, field=None) -> tuple[np.ndarray, np.ndarray]:
+        """Its values, linear Rec. 709 RGB divided by `intensity`, float32
+        (height, width, 3), and its valid (not clipped) pixels, (height, width) bool.
+
+        Raises:
+            ImageError: unreadable, or not of `shape` (height, width, channels).
+        """
+        if self.encoding.format == "png":
+            raw = read_png_raw(self.path)
+            top = np.iinfo(raw.dtype).max
+            stored = raw.astype(np.float64) / top
+        else:
+            stored = read_exr(self.path, shape=shape, field=field).astype(np.float64)
+        if shape is not None and stored.shape != tuple(shape):
+            raise ImageError(f"image is {stored.shape[1]}x{stored.shape[0]} with "
+                             f"{stored.shape[2]} channels; the sensor needs "
+                             f"{shape[1]}x{shape[0]} with {shape[2]}",
+                             file=self.path, field=field)
+        linear = self.encoding.linear(stored)
+        # Clipping is judged on the file's own channels, before primaries and intensity
+        # mix or scale them; a PNG's default on its stored codes, exactly.
+        if self.clip_from == "the PNG's maximum":
+            clipped = np.any(raw == top, axis=-1)
+        else:
+            clipped = np.any(linear >= self.clip, axis=-1)
+        linear = self.encoding.rec709(linear)
+        return (linear / self.intensity).astype(np.float32), ~clipped
+
+    def to_json(self, clipped: int) -> dict:
+        """Its entry in `result.json`'s `settings.photographs`, `clipped` the pixels left
+        out as clipped."""
+        return {"image": str(self.path), **self.encoding.to_json(),
+                "intensity": [float(v) for v in self.intensity],
+                "intensity_from": self.intensity_from,
+                "clip": None if np.isinf(self.clip) else float(self.clip),
+                "clip_from": self.clip_from, "clipped": int(clipped)}
+
+
+def photograph(path, *, transfer: str | None = None, intensity=None, clip: float | None = None,
+               field: str | None = None) -> Photograph:
+    """What an image file (PNG or EXR) is as a target, from its header, its folder (a
+    photometric-stereo set's intensities) and the fit file's `transfer`, `intensity`
+    and `clip` (None: the file's, the set's or the format's; `field` the target's
+    table, `targets[i]`, named in errors). No pixel is read.
+
+    Raises:
+        ImageError: missing or unreadable; an ICC profile other than sRGB.
+        SpecError: a fit-file value the file contradicts (a transfer function, an
+            intensity for a set's image).
+    """
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ImageError(f"no such image file: {path}", file=path,
+                         field=field and f"{field}.image")
+    sub = (lambda key: f"{field}.{key}") if field else (lambda key: None)
+    if path.suffix.lower() == ".png":
+        encoding = png_encoding(path, _png_bits(path), transfer, sub("transfer"))
+        default_clip, clip_default_from = 1.0, "the PNG's maximum"
+    else:
+        bits, chromaticities = exr_encoding_attributes(path)
+        encoding = exr_encoding(path, bits, chromaticities, transfer, sub("transfer"))
+        default_clip, clip_default_from = math.inf, "none: an EXR has no maximum"
+    from_set = set_intensity(path)
+    if from_set is not None and intensity is not None:
+        raise SpecError(f"an image of a photometric-stereo set is divided by its "
+                        f"{from_set[1]}; give no intensity", file=path, field=sub("intensity"))
+    if from_set is not None:
+        value, why = from_set
+    elif intensity is not None:
+        value, why = np.broadcast_to(np.asarray(intensity, np.float64), (3,)), "fit file"
+    else:
+        value, why = np.ones(3), "none: not an image of a photometric-stereo set"
+    return Photograph(path, encoding, np.array(value, dtype=np.float64), why,
+                      default_clip if clip is None else float(clip),
+                      clip_default_from if clip is None else "fit file")
+
+
+def _png_bits(path: pathlib.Path) -> int:
+    """A PNG's bits a channel: IHDR's bit-depth byte (after the 8-byte signature, the
+    chunk's length and type and the width and height, 4 bytes each)."""
+    with open(path, "rb") as f:
+        head = f.read(25)
+    if len(head) < 25 or head[:8] != b"\x89PNG\r\n\x1a\n" or head[12:16] != b"IHDR":
+        raise ImageError("not a PNG file", file=path)
+    return head[24]
+
+
+def check_photographs(photographs: dict[int, Photograph]) -> None:
+    """Refuse a fit whose image targets (by target index) would be silently read in
+    different ways: an 8-bit PNG that says nothing of its transfer function among
+    deeper images (8-bit files are most often sRGB-encoded); images of a
+    photometric-stereo set, divided by their lights' intensities, beside images that
+    are not and for which the fit file says no `intensity`; images with a clipping level
+    (PNG) beside EXRs for which the fit file gives none.
+
+    Raises:
+        SpecError: naming the target, its file and the field that settles it.
+    """
+    if not photographs:
+        return
+    deepest = max(photographs.items(), key=lambda item: item[1].encoding.bits)
+    for i, p in photographs.items():
+        if p.encoding.format == "png" and p.encoding.bits == 8 and p.encoding.assumed \
+                and deepest[1].encoding.bits > 8:
+            raise SpecError(
+                f"an 8-bit PNG that says nothing of its transfer function (no sRGB, iCCP "
+                f"or gAMA chunk), beside {deepest[1].encoding.bits}-bit targets "
+                f"(targets[{deepest[0]}], {deepest[1].path.name}): say transfer = "
+                f"\"srgb\" or \"linear\"", file=p.path, field=f"targets[{i}].transfer")
+    in_set = [i for i, p in photographs.items() if p.in_set]
+    for i, p in photographs.items():
+        if in_set and not p.in_set and p.intensity_from != "fit file":
+            raise SpecError(
+                f"not an image of a photometric-stereo set, beside images of one "
+                f"(targets[{in_set[0]}], divided by its {photographs[in_set[0]].intensity_from})"
+                f": give the intensity its values are divided by (1 if normalised already)",
+                file=p.path, field=f"targets[{i}].intensity")
+    clipping = [i for i, p in photographs.items() if np.isfinite(p.clip)]
+    for i, p in photographs.items():
+        if clipping and p.clip_from.startswith("none"):
+            raise SpecError(
+                f"an EXR has no saturation level of its own, and the clipped pixels of "
+                f"targets[{clipping[0]}] ({photographs[clipping[0]].path.name}) are left out:"
+                f" give the level at which its channels saturated (inf for none)",
+                file=p.path, field=f"targets[{i}].clip")
+
+
+def read_target(path, *, shape=None, field=None, transfer=None, intensity=None,
+                clip=None) -> tuple[np.ndarray, np.ndarray]:
+    """A photograph (PNG or EXR) as a fit target, as `photograph(...).read()` gives it:
+    linear Rec. 709, divided by its light's intensity where it belongs to a
+    photometric-stereo set (see `Photograph`), float32 (height, width, 3); and its
+    valid pixels (not clipped), (height, width) bool.
 
     Raises:
         ImageError: unreadable, or not of `shape` (height, width, channels).
     """
-    path = pathlib.Path(path)
-    image, clipped = read_png(path)
-    # A set's files that disagree are an error, not a photograph left unnormalised.
-    if _is_set(path.parent.resolve()):
-        data = load_set(path.parent)
-        image = image / data.intensities[data.index(path)]
-    if shape is not None and image.shape != tuple(shape):
-        raise ImageError(f"image is {image.shape[1]}x{image.shape[0]} with {image.shape[2]} "
-                         f"channels; the sensor needs {shape[1]}x{shape[0]} with {shape[2]}",
-                         file=path, field=field)
-    return image.astype(np.float32), ~clipped
+    table = field.removesuffix(".image") if field else None
+    return photograph(path, transfer=transfer, intensity=intensity, clip=clip,
+                      field=table).read(shape=shape, field=field)
 
 
 # --------------------------------------------------------------------------------------

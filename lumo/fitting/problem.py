@@ -17,7 +17,7 @@ import numpy as np
 
 from lumo.errors import SpecError
 from lumo.fitting.params import Packing, components
-from lumo.fitting.photometric import read_mask, read_target
+from lumo.fitting.photometric import check_photographs, photograph, read_mask
 from lumo.fitting.reference import render_reference
 from lumo.fitting.result import relative_error
 from lumo.fitting.spec import FitSpec, default_memory_limit
@@ -79,6 +79,8 @@ class Problem:
         self.x_truth = self.packing.flatten(truth)
         self.x_init = self.packing.flatten([p.init for p in self.packing.parameters])
         self._prepare()
+        # Per image target, how it was read: `result.json`'s `settings.photographs`.
+        self.photographs: list[dict] = []
         self.targets, self.masks = self._targets()
         # Pixels that no fitted material reaches are constant in every parameter: they
         # leave the residual and the Jacobian (only when the scenes are traced once).
@@ -168,6 +170,12 @@ class Problem:
         # decoded images besides.
         images = np.empty((len(spec.targets),) + shape, np.float32)
         masks = []
+        # The image files first, from their headers: a fit whose targets would be read
+        # in silently different ways is refused before a pixel is decoded.
+        photographs = {i: photograph(t.image, transfer=t.transfer, intensity=t.intensity,
+                                     clip=t.clip, field=f"targets[{i}]")
+                       for i, t in enumerate(spec.targets) if t.image is not None}
+        check_photographs(photographs)
         for i, t in enumerate(spec.targets):
             unclipped = None  # a photograph's pixels that are not clipped
             if t.synthetic:
@@ -179,13 +187,12 @@ class Problem:
                     images[i] += rng.normal(0.0, t.noise, shape).astype(np.float32)
             elif t.reference is not None:
                 images[i] = render_reference(spec, t, shape, field=f"targets[{i}].reference")
-            elif t.image.suffix.lower() == ".png":
-                # A photograph: linear, normalised by its light's intensity; clipped
-                # pixels take no part (lumo.fitting.photometric).
-                images[i], unclipped = read_target(t.image, shape=shape,
-                                                   field=f"targets[{i}].image")
             else:
-                images[i] = read_exr(t.image, shape=shape, field=f"targets[{i}].image")
+                # An image file: linear Rec. 709, normalised by its light's intensity,
+                # clipped pixels taking no part, the same rules for every format
+                # (lumo.fitting.photometric.Photograph).
+                images[i], unclipped = photographs[i].read(shape=shape,
+                                                           field=f"targets[{i}].image")
             if t.mask is not None:
                 if t.mask.suffix.lower() == ".png":
                     mask = read_mask(t.mask)
@@ -202,7 +209,9 @@ class Problem:
             else:
                 masks.append(np.ones(shape, dtype=bool))
             if unclipped is not None:
+                clipped = int((masks[-1][..., 0] & ~unclipped).sum())
                 masks[-1] = masks[-1] & unclipped[..., None]
+                self.photographs.append({"target": i, **photographs[i].to_json(clipped)})
         return images, np.stack(masks)
 
     def _synthetic(self) -> np.ndarray:

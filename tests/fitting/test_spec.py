@@ -218,7 +218,8 @@ def test_the_template_reads_as_a_fit_of_the_readers_keys():
         assert set(keys) == set(KEYS[table]), table
     parameters = [*every["parameters"].values(), *target["parameters"].values()]
     assert set().union(*parameters) == set(KEYS["parameters"])
-    alternatives = {"synthetic": ("synthetic",), "image": ("image",),
+    alternatives = {"synthetic": ("synthetic",),
+                    "image": ("image", "transfer", "intensity", "clip"),
                     "reference": ("reference", "reference_set")}
     for kind in alternatives:
         data = copy.deepcopy(every)
@@ -265,10 +266,10 @@ def test_a_key_the_template_comments_out_shows_the_schemas_default():
 def test_the_templates_lists_of_names_are_the_schemas():
     """The methods, transforms and samplers the template's comments list are the
     schema's, in its order."""
-    from lumo.fitting.spec import METHODS, SAMPLERS, TEMPLATE, TRANSFORM_NAMES
+    from lumo.fitting.spec import METHODS, SAMPLERS, TEMPLATE, TRANSFERS, TRANSFORM_NAMES
 
     prose = " ".join(" ".join(line.split("#")[-1] for line in TEMPLATE.splitlines()).split())
-    for names in (METHODS, TRANSFORM_NAMES, SAMPLERS):
+    for names in (METHODS, TRANSFORM_NAMES, SAMPLERS, TRANSFERS):
         assert " | ".join(names) in prose
 
 

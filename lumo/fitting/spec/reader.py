@@ -15,6 +15,7 @@ from lumo.fitting.spec.schema import (
     KEYS,
     METHODS,
     SAMPLERS,
+    TRANSFERS,
     TRANSFORM_NAMES,
     FitSpec,
     ParameterSpec,
@@ -170,6 +171,21 @@ def _target(r: _Reader, t: Any, field: str) -> TargetSpec:
         r.fail(f"{field}.noise", f"must be >= 0, got {noise}")
     if noise > 0 and not synthetic:
         r.fail(f"{field}.noise", "noise is added to synthetic targets only")
+    for key in ("transfer", "intensity", "clip"):
+        if key in t and not has_image:
+            r.fail(f"{field}.{key}", f"{key} is an image file's: give `image`")
+    transfer = t.get("transfer", _TARGET.transfer)
+    if transfer is not None and transfer not in TRANSFERS:
+        r.fail(f"{field}.transfer", f"expected one of {', '.join(TRANSFERS)}, got "
+                                    f"{transfer!r}{did_you_mean(str(transfer), TRANSFERS)}")
+    intensity = None
+    if "intensity" in t:
+        intensity = _positive_scalar(r, t["intensity"], f"{field}.intensity")
+    clip = None
+    if "clip" in t:
+        clip = r.number(t["clip"], f"{field}.clip")
+        if not clip > 0:
+            r.fail(f"{field}.clip", f"must be > 0 (inf for none), got {clip}")
     return TargetSpec(
         image=r.path(t["image"], f"{field}.image") if has_image else None,
         synthetic=synthetic,
@@ -180,7 +196,21 @@ def _target(r: _Reader, t: Any, field: str) -> TargetSpec:
         noise_seed=r.integer(t.get("noise_seed", _TARGET.noise_seed), f"{field}.noise_seed", 0),
         reference=r.path(t["reference"], f"{field}.reference") if "reference" in t else None,
         reference_set=r.table(t, "reference_set", f"{field}.reference_set"),
+        transfer=transfer,
+        intensity=intensity,
+        clip=clip,
     )
+
+
+def _positive_scalar(r: _Reader, value: Any, field: str) -> float | tuple[float, ...]:
+    """A number or three (RGB), each > 0."""
+    values = value if isinstance(value, list) else [value]
+    if len(values) not in (1, 3):
+        r.fail(field, f"expected a number or 3 (RGB), got {value!r}")
+    numbers = tuple(r.number(v, field) for v in values)
+    if not all(0 < v < math.inf for v in numbers):
+        r.fail(field, f"each must be > 0 and finite, got {value!r}")
+    return numbers[0] if len(numbers) == 1 else numbers
 
 
 def _bounds(r: _Reader, p: dict, field: str) -> tuple[float, float]:

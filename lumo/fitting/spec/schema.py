@@ -25,6 +25,7 @@ MINIMISER_METHODS = ("bfgs",)
 METHODS = LEAST_SQUARES_METHODS + MINIMISER_METHODS + ("adam",)
 # `lumo.fitting.params.TRANSFORMS`' keys, in its order (a transform's code is its index).
 TRANSFORM_NAMES = ("bounded", "fold", "log", "identity")
+TRANSFERS = ("srgb", "linear")  # a target image's `transfer` (`lumo.fitting.colour`)
 SAMPLERS = ("auto", "scene", "independent", "stratified", "multijitter", "orthogonal",
             "ldsampler")
 
@@ -40,6 +41,11 @@ class TargetSpec:
         set: `$name` values of the fit's scene for this target (its light, its view).
         mask: an image whose pixels > 0 take part; weight: the residuals' weight.
         noise, noise_seed: Gaussian noise of this sigma added to a synthetic target.
+        transfer: an image's transfer function (`srgb` or `linear`) where its file says
+            none (None: the file's, else linear); intensity: what an image that is not a
+            photometric-stereo set's is divided by (a number or RGB; None: 1); clip: the
+            linear value at or above which a channel saturated (None: a PNG's maximum,
+            an EXR none). See `lumo.fitting.photometric.Photograph`.
     """
 
     image: pathlib.Path | None = None
@@ -51,6 +57,9 @@ class TargetSpec:
     noise_seed: int = 0
     reference: pathlib.Path | None = None
     reference_set: dict[str, Any] = dataclasses.field(default_factory=dict)
+    transfer: str | None = None
+    intensity: Scalar | None = None
+    clip: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,6 +288,15 @@ set = { light_x = -3, light_y = 1 }     # $name values for this target (its ligh
 # weight = 1.0                          # the weight of its residuals
 # noise = 0.0                           # Gaussian noise of this sigma added to a
 # noise_seed = 0                        #   synthetic target, drawn from this seed
+# transfer = "srgb"                     # an image's transfer function where its file
+                                        #   says none: srgb | linear (default: linear;
+                                        #   an 8-bit PNG beside deeper ones must say)
+# intensity = 1.0                       # what an image of no photometric set is
+                                        #   divided by, 1 or RGB (default: 1; one
+                                        #   beside a set's images must say)
+# clip = 1.0                            # the linear value from which a channel
+                                        #   saturated (default: a PNG's maximum, for
+                                        #   an EXR none; one beside PNGs must say)
 
 # [targets.parameters.light_a]          # a parameter of this target's scene alone
 # key = "light.position"                #   (its light, its exposure), as below;

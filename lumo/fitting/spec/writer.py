@@ -24,6 +24,10 @@ def _target(t: TargetSpec) -> dict[str, Any]:
         del target["synthetic"]
     if t.mask is not None:
         target["mask"] = str(t.mask)
+    for key in ("transfer", "intensity", "clip"):
+        value = getattr(t, key)
+        if value is not None:
+            target[key] = list(value) if isinstance(value, tuple) else value
     return target
 
 
