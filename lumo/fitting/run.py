@@ -163,6 +163,7 @@ class History:
         self.problem, self.render_seconds, self.on_step = problem, render_seconds, on_step
         self.entries: list[dict] = []
         self._pending: list[tuple] = []
+        self._last: np.ndarray | None = None  # the point of the last entry
         self.restart: int | None = None  # the restart whose steps these are (`_restarts`)
         self.start = time.perf_counter()
 
@@ -178,9 +179,25 @@ class History:
             extra = {**extra, "restart": self.restart}
         self._pending.append((np.array(x, dtype=np.float64), loss,
                               (time.perf_counter(), self.problem.renderer.renders), extra))
+        self._last = self._pending[-1][0]
         if self.on_step:
             self.flush()
             self.on_step(self.entries[-1])
+
+    def end(self, x) -> None:
+        """The solve ended at `x`: its entry (`final`), where the last step's entry is
+        at another point (a solver that stops on a small step it took, without a
+        Jacobian there), so that the history ends at the result's values and loss.
+        Its loss is evaluated when the entry is made at the last `flush`, after the
+        fit's renders are counted, and `on_step` does not see it."""
+        x = np.array(x, dtype=np.float64)
+        if self._last is not None and np.array_equal(x, self._last):
+            return
+        extra = {"final": True} if self.restart is None else {"final": True,
+                                                              "restart": self.restart}
+        self._pending.append((x, None, (time.perf_counter(), self.problem.renderer.renders),
+                              extra))
+        self._last = x
 
     def flush(self) -> list[dict]:
         problem = self.problem
@@ -232,6 +249,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         return solution
 
     solution = solved()
+    history.end(solution.x)
     seconds = time.perf_counter() - history.start
     images = problem.render(solution.x)
     renders = renderer.renders
@@ -244,6 +262,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
             and _restartable(problem, solution, analysis):
         solution, analysis, restarts = _restarts(problem, solution, analysis, solved,
                                                  kind, history)
+        history.end(solution.x)
         seconds = time.perf_counter() - history.start
         images = problem.render(solution.x)
         renders = renderer.renders
@@ -260,7 +279,11 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         settings={"spp": renderer.spp, "seed": spec.render.seed,
                   "sampler": renderer.sampler_name or "scene",
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
-                  "targets": len(spec.targets), **cluster,
+                  "targets": len(spec.targets), "target": targets_label(spec),
+                  "integrator": plugin_name(renderer.scenes[0].integrator(), "Integrator"),
+                  "filter": plugin_name(renderer.scenes[0].sensors()[0].film().rfilter(),
+                                        "Filter"),
+                  **cluster,
                   **({} if decorrelated is None else {"jacobian": decorrelated}),
                   **({} if restarts is None else {"restarts": restarts})},
         residual_count=int(problem.masks.sum()),
@@ -276,6 +299,33 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         analysis=tuple(analyse(renderer.scenes[0], [p.key for p in spec.parameters]).lines()),
         maps=analysis.maps,
     )
+
+
+def plugin_name(plugin, kind: str) -> str:
+    """A Mitsuba plugin's short name, its class's less `kind` (`WhittedIntegrator`:
+    `whitted`, `GaussianFilter`: `gaussian`), lower case."""
+    # Mitsuba's C++ plugins print as their class (`PathIntegrator[...]`), where the
+    # Python type is a base (`MonteCarloIntegrator`); Python plugins print as theirs.
+    name = str(plugin).split("[", 1)[0].strip() or type(plugin).__name__
+    return name.removesuffix(kind).lower() or name.lower()
+
+
+def targets_label(spec: FitSpec) -> str:
+    """What a fit's targets are, in a few words: `synthetic` (with its noise), the
+    image files' names (the first two, and how many more), or the reference scenes'."""
+    kinds = []
+    synthetic = [t for t in spec.targets if t.synthetic]
+    if synthetic:
+        noise = sorted({t.noise for t in synthetic if t.noise})
+        kinds.append("synthetic" + (f", noise {', '.join(f'{n:g}' for n in noise)}"
+                                    if noise else ""))
+    for attribute in ("image", "reference"):
+        names = list(dict.fromkeys(pathlib.Path(getattr(t, attribute)).name
+                                   for t in spec.targets if getattr(t, attribute) is not None))
+        if names:
+            more = f" (+{len(names) - 2})" if len(names) > 2 else ""
+            kinds.append(", ".join(names[:2]) + more)
+    return "; ".join(kinds)
 
 
 # ------------------------------------------------------------------ the solves

@@ -81,7 +81,7 @@ class TexelProblem(Problem):
             self.maps.append(TexelMap(p, shape, offset))
             offset += self.maps[-1].size
         self.texel_count = offset
-        self.observed_texels: np.ndarray | None = None  # known after the first Jacobian
+        self.observed_texels: np.ndarray | None = None  # after a Jacobian, or Adam's steps
         self.determined_texels: np.ndarray | None = None  # known after the analysis
         return check_scalars(spec, scalars)
 
@@ -185,6 +185,13 @@ class TexelProblem(Problem):
                 dr.backward(loss)
                 total += float(np.asarray(loss).reshape(-1)[0])
             renderer.renders += 2 * len(renderer.scenes)
+            if self.jacobian is None:
+                # No texel Jacobian to say what the targets observe: the texels some
+                # step's pixels send a gradient to (before the smoothness terms add
+                # their own), for the maps' errors (`errors`) and `analyse`.
+                reached = np.asarray(dr.grad(u))[:t] != 0
+                self.observed_texels = (reached if self.observed_texels is None
+                                        else self.observed_texels | reached)
             if pairs:  # the smoothness terms, `0.5 |S x|^2`, on the physical texels
                 loss = mi.Float(0.0)
                 for k, (a, b, w) in pairs.items():
@@ -330,10 +337,13 @@ def analyse(problem: TexelProblem, x, solution: Solution) -> Analysis:
     the reason the fit gives; its status is the solve's."""
     maps = {}
     if problem.jacobian is None:
-        # No sparse Jacobian (a scene that does not trace once): values, no errors.
+        # No sparse Jacobian (a scene that does not trace once): values, no standard
+        # errors; the texels observed where Adam's gradients found them.
+        seen = problem.observed_texels
         for m in problem.maps:
-            maps[m.name] = {"texels": x[m.span].reshape(m.shape),
-                            "std": None, "observed": None, "determined": None}
+            maps[m.name] = {"texels": x[m.span].reshape(m.shape), "std": None,
+                            "observed": None if seen is None else seen[m.span].reshape(m.shape),
+                            "determined": None}
         return Analysis(solution.status,
                         f"the fit ended {solution.status} after {solution.steps} steps",
                         None, maps)

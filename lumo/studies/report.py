@@ -52,7 +52,8 @@ COLUMNS = {
                       "loading or compiling its steps; 0 for Adam; once per process and "
                       "configuration); '-' where the result predates it"),
     "render_equivalents": "seconds over the time of one plain render of every target",
-    "settings": "samples per pixel and resolution of the fit's renders",
+    "settings": ("samples per pixel and resolution of the fit's renders, its integrator, "
+                 "reconstruction filter and sampler, and what its targets are"),
     "unidentifiable": "parameters the targets carry no information about (no standard error)",
     "standard_errors_meaningful": ("False where the fit stopped short of a minimum: its "
                                    "standard errors describe the Jacobian where it stopped, "
@@ -62,7 +63,9 @@ COLUMNS = {
 PARAMETER_COLUMNS = {
     "": "the fitted value of parameter p, in physical units (a list for RGB)",
     "_se": "its standard error, from the Jacobian at the solution (lumo.fitting.uncertainty)",
-    "_error": "its relative error max |value - truth| / |truth|; '-' where the truth is unknown",
+    "_error": ("its relative error |value - truth| / |truth|; for a colour (RGB) the worst "
+               "channel's, max over r, g, b; for a point the vectors' norms; for a texture "
+               "map the RMS over its observed texels; '-' where the truth is unknown"),
 }
 # Shown under the table of summary.md and the page, not in it: a sentence per fit.
 NOTE_COLUMNS = ("standard_errors_caveat",)
@@ -145,10 +148,38 @@ def _rmse(result, loss) -> float | None:
     return math.sqrt(2 * loss / count) if count else None
 
 
-def _setting_label(result) -> str:
+# The settings besides spp and resolution that tell fits apart, each as a label shows
+# it (a result written before one was recorded lacks it).
+TOLD_APART = {"integrator": "{}", "filter": "{} filter", "sampler": "{} sampler",
+              "target": "targets: {}"}
+
+
+def _setting_label(result, keys=tuple(TOLD_APART)) -> str:
+    """The result's samples per pixel and resolution, and its settings of `keys`."""
     s = result.get("settings") or {}
     res = s.get("resolution")
-    return f"{s.get('spp', '?')} spp, {res[0]}x{res[1]}" if res else f"{s.get('spp', '?')} spp"
+    parts = [f"{s.get('spp', '?')} spp"] + ([f"{res[0]}x{res[1]}"] if res else [])
+    parts += [TOLD_APART[k].format(s[k]) for k in keys if s.get(k) not in (None, "")]
+    return ", ".join(parts)
+
+
+def _differing(results) -> tuple[str, ...]:
+    """The settings of `TOLD_APART` in which some of the results differ."""
+    return tuple(k for k in TOLD_APART
+                 if len({str((r.get("settings") or {}).get(k)) for r in results}) > 1)
+
+
+def _legend_labels(results, *, settings: bool) -> list[str]:
+    """Each fit's legend entry: its name and method, then (`settings`) its spp and
+    resolution; and whichever of its integrator, filter, sampler and targets differ
+    among the fits, so that no two fits share a label for want of them."""
+    keys = _differing(results)
+    labels = []
+    for r in results:
+        told = _setting_label(r, keys) if settings else ", ".join(
+            TOLD_APART[k].format((r.get("settings") or {}).get(k)) for k in keys)
+        labels.append(f"{r['_name']} ({r['method']}{', ' + told if told else ''})")
+    return labels
 
 
 def _parameter_names(results) -> list[str]:
@@ -424,7 +455,8 @@ def error_figure(results):
     axes = grid[:len(panels)]
     handles = []
     drawn = [False] * len(panels)
-    for r, style in zip(results, _fit_styles(len(results)), strict=True):
+    labels = _legend_labels(results, settings=False)
+    for r, style, label in zip(results, _fit_styles(len(results)), labels, strict=True):
         colour, line = style["color"], style["linestyle"]
         # `seconds` of every entry is on the solve's clock, whatever the method.
         history = [h for h in r["history"] if h.get("seconds", 0) > 0]
@@ -438,8 +470,7 @@ def error_figure(results):
             if pts:
                 ax.plot(*zip(*pts, strict=True), color=colour, linestyle=line, alpha=0.85)
                 drawn[i] = True
-        handles.append(Line2D([], [], color=colour, linestyle=line,
-                              label=f"{r['_name']} ({r['method']})"))
+        handles.append(Line2D([], [], color=colour, linestyle=line, label=label))
     for ax, panel, has_data in zip(axes, panels, drawn, strict=True):
         ax.set_title(panel if panel == "image RMSE" else f"{panel}: relative error")
         ax.set_xlabel("solve seconds")
@@ -464,13 +495,13 @@ def final_figure(results):
     fig, ax = plt.subplots(figsize=(6.0, 4.2 + _legend_height(len(results), columns)),
                            layout="constrained")
     handles = []
-    for r, style in zip(results, _fit_styles(len(results)), strict=True):
+    labels = _legend_labels(results, settings=True)
+    for r, style, label in zip(results, _fit_styles(len(results)), labels, strict=True):
         err = _max_error(r.get("relative_errors"))
         if err is None or err <= 0:
             continue
         (point,) = ax.plot([r["seconds"]], [err], linestyle="none", marker=style["marker"],
-                           color=style["color"],
-                           label=f"{r['_name']} ({r['method']}, {_setting_label(r)})")
+                           color=style["color"], label=label)
         handles.append(point)
     ax.set_xlabel("solve seconds (the solver's start-up excluded)")
     ax.set_ylabel("final largest relative error")
@@ -537,8 +568,8 @@ def page_text(rows, results) -> str:
         "start-up, once per process, shown apart in the <code>setup_seconds</code> "
         "column.</p>\n"
         "<h2>Error against time</h2>\n"
-        "<p>A panel per parameter: its relative error |value - truth| / |truth| (the "
-        "largest component for RGB) at each step against the solve's seconds; the last "
+        "<p>A panel per parameter: its relative error |value - truth| / |truth| (for a "
+        "colour, the worst channel's) at each step against the solve's seconds; the last "
         "panel the image RMSE, sqrt(2 loss / residuals). Log-log, a curve per fit, "
         "coloured and named (with its method) in the legend.</p>\n"
         "<img src='error_vs_time.svg' alt='relative error of each parameter and image RMSE "

@@ -108,7 +108,11 @@ def test_under_the_front_light_alone_the_fit_stalls_and_names_ks_f_eta(sphere_sp
     # resolve no change there).
     every = lumo.fit(spec.replace(targets=sphere_spec.targets))
     assert every.status == "successful" and max(every.relative_errors().values()) < 1e-4
-    assert len(every.history) == every.steps
+    # ... and the history ends at the result (its `final` entry where the last step's
+    # point is not the solution).
+    steps = [h for h in every.history if not h.get("final")]
+    assert len(steps) == every.steps
+    assert every.history[-1]["loss"] == pytest.approx(every.loss, rel=1e-12)
 
 
 def test_a_converged_fit_is_not_stalled_by_tolerances_below_float32(sphere_spec):

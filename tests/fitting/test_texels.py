@@ -193,6 +193,9 @@ def test_lm_is_exact_on_same_sample_targets_maps_and_exponent(root, truth_files,
     # The history records the maps' errors for the curve of error against time.
     assert {"kd", "ks", "n"} <= set(result.history[-1]["errors"])
     assert result.history[0]["errors"]["kd"] > 0.1
+    # ... up to the final state: the curve ends where the table does.
+    assert result.history[-1]["errors"]["kd"] == pytest.approx(errors["kd"], rel=1e-9)
+    assert result.history[-1]["loss"] == pytest.approx(result.loss, rel=1e-9)
     result.save(tmp_path)
     saved = json.loads((tmp_path / "result.json").read_text())
     assert saved["parameters"]["kd"]["value"] == "kd.exr"
@@ -228,6 +231,22 @@ def test_adam_fits_the_same_maps(root, truth_files):
     losses = [h["loss"] for h in result.history]
     assert losses[-1] < 0.05 * losses[0]
     assert result.history[-1]["errors"]["kd"] < result.history[0]["errors"]["kd"]
+
+
+def test_adam_on_a_scene_not_traced_once_has_the_maps_errors(root, truth_files, tmp_path):
+    """Mitsuba's `prb` (no texel Jacobian) under Adam: the maps' errors over the texels
+    the targets observe (those Adam's gradients reach), in the result and the history."""
+    xml = (root / "scenes" / "phong_textured_plane.xml").read_text().replace(
+        '<integrator type="lumo_whitted"/>', '<integrator type="prb"/>')
+    (tmp_path / "prb.xml").write_text(xml)
+    spec = _spec(root, truth_files, method="adam", max_steps=5).replace(
+        scene=tmp_path / "prb.xml")
+    result = lumo.fit(spec)
+    errors = result.relative_errors()
+    assert errors["kd"] is not None and errors["ks"] is not None, errors
+    assert result.parameters["kd"]["observed"] == 12 * 12 * 3
+    assert result.history[0]["errors"]["kd"] > result.history[-1]["errors"]["kd"] > 0
+    assert result.history[-1]["errors"]["kd"] == pytest.approx(errors["kd"], rel=1e-9)
 
 
 # --------------------------------------------------------------------------- bad input

@@ -368,3 +368,38 @@ def test_the_figures_plot_the_values_in_result_json(results):
     for r, line in zip(loaded, ax.get_lines(), strict=True):
         result = saved[r["method"]]
         assert line.get_ydata()[0] == max(result["relative_errors"].values())
+
+
+# --- Fits told apart, colours' errors said (issue 36) ----------------------------------
+
+
+def test_labels_tell_apart_fits_that_differ_in_integrator_filter_or_target(tmp_path):
+    base = {"spp": 16, "seed": 0, "sampler": "scene", "resolution": [128, 128], "targets": 2,
+            "integrator": "whitted", "filter": "box", "target": "synthetic"}
+    named = {"a": result_json(settings=base),
+             "b": result_json(settings=dict(base, integrator="prb")),
+             "c": result_json(settings=dict(base, filter="gaussian")),
+             "d": result_json(settings=dict(base, target="target.exr"))}
+    fig = final_figure(with_names(named))
+    texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert len(set(t.split(" ", 1)[1] for t in texts)) == 4, texts
+    assert "prb" in texts[1] and "gaussian" in texts[2] and "target.exr" in texts[3]
+    legend = error_figure(with_names(named)).axes[0].get_legend()
+    assert len({t.get_text().split(" ", 1)[1] for t in legend.get_texts()}) == 4
+    report(write_results(tmp_path / "r", named), tmp_path / "out")
+    with (tmp_path / "out" / "summary.csv").open() as f:
+        settings = [row["settings"] for row in csv.DictReader(f)]
+    assert len(set(settings)) == 4 and "prb" in settings[1], settings
+
+
+def test_real_fits_name_their_integrator_filter_and_targets(results):
+    saved = json.loads((results / "lm" / "result.json").read_text())
+    assert saved["settings"]["integrator"] == "whitted"
+    assert saved["settings"]["filter"] in ("box", "gaussian", "tent")
+    assert saved["settings"]["target"].startswith("synthetic")
+
+
+def test_a_colours_relative_error_is_said_to_be_its_worst_channel(written, root):
+    page, md, _ = written
+    for text in (page, md, (root / "README.md").read_text()):
+        assert "worst channel" in text
