@@ -60,6 +60,7 @@ __all__ = [
     "load_scene",
     "load_spec",
     "parse_spec",
+    "predict",
     "read_exr",
     "set_variant",
     "write_exr",
@@ -87,6 +88,29 @@ def fit(spec, **kwargs):
     from lumo.fitting.run import fit as _fit
 
     return _fit(spec, **kwargs)
+
+
+def predict(result, spec, **kwargs):
+    """Render a fit's result for the targets of another fit (held-out lights, views,
+    exposures) and score it, with the fit's own masking and normalisation.
+
+    Arguments:
+        result: a `FitResult`, or a `result.json` (its path or its folder).
+        spec: the held-out fit: a `FitSpec` or a fit file's path; its targets are
+            scored, its parameters take the result's fitted values.
+        output: a folder for `prediction.json` and each target's render and residual.
+        scene_set: `$name` values over the fit file's `[scene.set]`.
+
+    Returns:
+        A `lumo.fitting.predict.Prediction`: `error.rmse`, `error.relative` and
+        `error.per_target`, beside the result's own `fit_error`.
+
+    Raises:
+        SpecError, SceneError, ImageError: bad input, named by file, field and value.
+    """
+    from lumo.fitting.predict import predict as _predict
+
+    return _predict(result, spec, **kwargs)
 
 
 def jax_renderer(renderer):

@@ -2,7 +2,7 @@
 
 The `lumo` command, one module per subcommand and one error handler:
 
-    lumo fit | render | inspect | report | batch | stress | real
+    lumo fit | render | inspect | predict | report | batch | stress | real
 
 Each subcommand's module adds its parser (`add_parser`) and runs it (`run`). Bad input
 prints one line, `lumo: error: <file>, field '<field>': <what>`, and exits with code 2
@@ -13,6 +13,7 @@ Modules:
     fit: `lumo fit [FIT.toml]`, one fit with progress and a closing table.
     render: `lumo render SCENE.xml -o out.exr`, a scene rendered to an EXR file.
     inspect: `lumo inspect SCENE.xml [FIT.toml]`, what the scene and the fit need.
+    predict: `lumo predict RESULT.json FIT.toml -o DIR`, a fit scored on held-out targets.
     report: `lumo report RESULT... -o DIR`, error against time, figures and tables.
     batch: `lumo batch FIT_OR_DIR... -o RESULTS`, many fits, resumable.
     stress: `lumo stress`, the stress matrix and a verdict on every outcome.
@@ -26,11 +27,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from lumo.cli import batch, fit, inspect, real, render, report, stress
+from lumo.cli import batch, fit, inspect, predict, real, render, report, stress
 from lumo.fitting import solvers
 
 EXIT_BAD_INPUT = 2
-COMMANDS = (render, fit, batch, stress, real, inspect, report)
+COMMANDS = (render, fit, predict, batch, stress, real, inspect, report)
 
 
 def build_parser() -> argparse.ArgumentParser:

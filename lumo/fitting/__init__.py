@@ -18,6 +18,7 @@ Modules:
     diagnosis: what a fit's status claims, checked against what its targets support.
     result: `FitResult`, what a fit found, how it ended and what it cost.
     run: `fit()`, a fit definition in, a `FitResult` out, the one driver.
+    predict: a result rendered for another fit file's targets and scored (`predict`).
 
 `bridge` and `solvers` are the only modules that import JAX. The room imports
 `lumo.render` and below, never `lumo.batch`, `lumo.cli` or `lumo.studies`.

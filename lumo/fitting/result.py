@@ -1,8 +1,10 @@
-"""`FitResult`: what a fit found, how it ended, and what it cost."""
+"""`FitResult`: what a fit found, how it ended, and what it cost; the loss's and the
+image error's definitions (`LOSS_DEFINITION`, `ImageError`)."""
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
 from typing import Any
 
@@ -10,6 +12,72 @@ import numpy as np
 
 from lumo.errors import LumoError
 from lumo.io import write_exr, write_json
+
+LOSS_DEFINITION = (
+    "0.5 * sum over the targets t and their fitted pixels p (in the mask, not clipped) and "
+    "channels c of w_t * (render[t,p,c] - target[t,p,c])^2, w_t the target's weight; a "
+    "texture map's smoothness terms 0.5 * w * (x_a - x_b)^2 are added to it")
+IMAGE_ERROR_DEFINITION = (
+    "rmse: sqrt(mean over the fitted pixels' channels of (render - target)^2), unweighted, "
+    "in the targets' units; relative: sqrt(sum (render - target)^2 / sum target^2) over the "
+    "same pixels, the RMSE over the targets' RMS value; per target the same over its pixels")
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageError:
+    """An image error over fitted pixels (`IMAGE_ERROR_DEFINITION`).
+
+    Attributes:
+        rmse: over every target's fitted pixels; relative: over the targets' RMS there.
+        per_target, per_target_relative: the same per target (NaN for one with no
+            fitted pixel).
+        residuals: the number of residuals (pixels times channels) it is over.
+    """
+
+    rmse: float
+    relative: float
+    per_target: tuple[float, ...] = ()
+    per_target_relative: tuple[float, ...] = ()
+    residuals: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"rmse": self.rmse, "relative": self.relative,
+                "per_target": list(self.per_target),
+                "per_target_relative": list(self.per_target_relative),
+                "residuals": self.residuals, "definition": IMAGE_ERROR_DEFINITION}
+
+
+class Sums:
+    """The running sums of `ImageError` over targets, added one at a time."""
+
+    def __init__(self):
+        self.squares = self.total = 0.0
+        self.count = 0
+        self.per_target: list[float] = []
+        self.per_relative: list[float] = []
+
+    def add(self, image, target, mask) -> None:
+        r = (np.asarray(image, np.float64) - target)[mask]
+        kept = np.asarray(target, np.float64)[mask]
+        squares, total = float(r @ r), float(kept @ kept)
+        self.per_target.append(math.sqrt(squares / r.size) if r.size else math.nan)
+        self.per_relative.append(math.sqrt(squares / total) if total > 0 else math.nan)
+        self.squares, self.total, self.count = (self.squares + squares, self.total + total,
+                                                self.count + r.size)
+
+    def error(self) -> ImageError:
+        return ImageError(math.sqrt(self.squares / self.count) if self.count else math.nan,
+                          math.sqrt(self.squares / self.total) if self.total > 0 else math.nan,
+                          tuple(self.per_target), tuple(self.per_relative), self.count)
+
+
+def image_error(images, targets, masks) -> ImageError:
+    """`ImageError` of `images` against `targets` over `masks`, each `(targets, h, w,
+    c)` (a mask `(targets, h, w)` or with its channels)."""
+    sums = Sums()
+    for image, target, mask in zip(images, targets, masks, strict=True):
+        sums.add(image, target, mask)
+    return sums.error()
 
 
 def check_output(directory, inputs, written=("result.json",)) -> None:
@@ -106,7 +174,13 @@ class FitResult:
             from the Jacobian at the solution (`lumo.fitting.uncertainty`).
         settings: `spp`, `resolution` `[w, h]`, `seed`, the `sampler` of the fit's
             samples and the number of `targets`.
-        residual_count: the number of residuals (image RMSE = `sqrt(2 loss / count)`).
+        residual_count: the number of residuals (image RMSE = `sqrt(2 loss / count)`
+            where every weight is 1). target_squares: the targets' weighted sum of
+            squares over the same residuals (relative RMSE = `sqrt(2 loss /
+            target_squares)`, as the history's curves take it).
+        image_error: the final renders' image error on the fit targets, unweighted
+            (`ImageError`'s `to_json`: `rmse`, `relative`, per
+            target, and its `definition`); `result.json` adds `loss_definition`.
         images, targets: the final renders and the targets, `(targets, h, w, c)`.
         analysis: what the scene needs and what the fit left out (`lumo inspect`'s
             lines for the first target's scene).
@@ -136,6 +210,8 @@ class FitResult:
     setup_seconds: float = 0.0
     maps: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict, repr=False)
     inputs: tuple[str, ...] = ()  # the files the fit read: `save` never writes over them
+    target_squares: float | None = None
+    image_error: dict[str, Any] | None = None
 
     @property
     def values(self) -> dict[str, Any]:
@@ -169,7 +245,10 @@ class FitResult:
             "render_equivalents": (None if not self.render_seconds
                                    else self.seconds / self.render_seconds),
             "loss": self.loss,
+            "loss_definition": LOSS_DEFINITION,
             "residual_count": self.residual_count,
+            "target_squares": self.target_squares,
+            "image_error": self.image_error,
             "settings": self.settings,
             "parameters": self.parameters,
             "relative_errors": self.relative_errors(),

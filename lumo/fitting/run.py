@@ -33,7 +33,7 @@ from lumo.errors import SpecError
 from lumo.fitting import diagnosis, texture_fit
 from lumo.fitting.problem import Problem, load_scenes
 from lumo.fitting.residuals import Residuals, coarse_stride, strided
-from lumo.fitting.result import Analysis, FitResult, Solution
+from lumo.fitting.result import Analysis, FitResult, Solution, image_error
 from lumo.fitting.shards import ClusterSums, Shards, connect
 from lumo.fitting.solvers import prepare, solve_adam, solve_optimistix
 from lumo.fitting.sparse import levenberg_marquardt
@@ -287,6 +287,10 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
                   **({} if decorrelated is None else {"jacobian": decorrelated}),
                   **({} if restarts is None else {"restarts": restarts})},
         residual_count=int(problem.masks.sum()),
+        target_squares=float(sum(w * w * float(np.sum(np.square(t[m], dtype=np.float64)))
+                                 for w, t, m in zip(problem.sqrt_w, problem.targets,
+                                                    problem.masks, strict=True))),
+        image_error=image_error(images, problem.targets, problem.masks).to_json(),
         parameters=problem.parameters_json(x, analysis),
         uncertainty=None if analysis.uncertainty is None else analysis.uncertainty.to_json(),
         history=entries,

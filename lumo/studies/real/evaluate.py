@@ -4,65 +4,24 @@ over the Blinn-Phong exponent (`gray_profile`)."""
 
 from __future__ import annotations
 
-import dataclasses
-import math
 import pathlib
 from typing import Any
 
 import numpy as np
 
+from lumo.fitting.predict import ImageError, spec_error
 from lumo.studies.real.data import DEFAULT_DATA, ball_lights, light_direction, light_set
 
-
-@dataclasses.dataclass(frozen=True)
-class ImageFit:
-    """An RMSE over the fitted pixels, and the same over the targets' RMS value."""
-
-    rmse: float
-    relative: float
-    per_target: tuple[float, ...] = ()
+# The fit's and the held-out lights' errors are `lumo predict`'s: the same targets read
+# and masked as the fit reads them, the same measure (`ImageError`).
+ImageFit = ImageError
 
 
-def started_at(spec, values: dict[str, Any], targets: range | None = None) -> tuple:
-    """The parameters of `spec` started at `values` (name -> value), clipped to their
-    bounds: the fit's problem built there renders the fitted model. `targets`: the
-    targets kept (default all), a target's own parameters renumbered among them and
-    the others' left out."""
-    targets = range(len(spec.targets)) if targets is None else targets
-    return tuple(dataclasses.replace(p, init=_clip(values[p.name], p.bounds),
-                                     target=None if p.target is None
-                                     else targets.index(p.target))
-                 for p in spec.parameters if p.target is None or p.target in targets)
-
-
-def _clip(value, bounds):
-    lo, hi = bounds
-    if isinstance(value, list):
-        return tuple(min(max(v, lo), hi) for v in value)
-    return min(max(value, lo), hi)
-
-
-def image_error(spec, values: dict[str, Any], *, chunk: int = 20) -> ImageFit:
+def image_error(spec, values: dict[str, Any], *, chunk: int = 20) -> ImageError:
     """The RMSE of the render at `values` against the targets of `spec` over their
-    fitted pixels (the masks, less clipped pixels), by chunks of `chunk` targets."""
-    from lumo.fitting.problem import Problem
-
-    squares = total = count = 0.0
-    per_target = []
-    for start in range(0, len(spec.targets), chunk):
-        part = spec.targets[start:start + chunk]
-        problem = Problem(spec.replace(targets=part, parameters=started_at(
-            spec, values, range(start, start + len(part)))))
-        images = problem.renderer.render(problem.x_init).astype(np.float64)
-        for i in range(len(part)):
-            mask = problem.masks[i]
-            r = (images[i] - problem.targets[i])[mask]
-            per_target.append(float(np.sqrt(np.mean(r * r))) if r.size else math.nan)
-            squares += float(r @ r)
-            total += float(np.sum(problem.targets[i][mask].astype(np.float64) ** 2))
-            count += r.size
-    return ImageFit(math.sqrt(squares / count), math.sqrt(squares / total),
-                    tuple(per_target))
+    fitted pixels (the masks, less clipped pixels), by chunks of `chunk` targets:
+    `lumo.fitting.predict.spec_error`, the path of `lumo predict`."""
+    return spec_error(spec, values, chunk=chunk)
 
 
 def heldout_spec(case_spec, data_root=DEFAULT_DATA):

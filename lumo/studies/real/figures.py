@@ -8,7 +8,8 @@ import pathlib
 
 import numpy as np
 
-from lumo.studies.real.evaluate import heldout_spec, started_at
+from lumo.fitting.predict import started_at
+from lumo.studies.real.evaluate import heldout_spec
 
 
 def _fitted(result) -> dict:
