@@ -8,6 +8,7 @@ import pathlib
 from typing import TYPE_CHECKING
 
 from lumo.batch.records import FAILED, FitOutcome
+from lumo.fitting.result import solve_time
 
 if TYPE_CHECKING:  # rich is imported when a display opens, not with lumo
     from rich.progress import Progress
@@ -61,7 +62,10 @@ class Display:
             errors = [e for e in outcome.result.relative_errors().values() if e is not None]
             line += f", {outcome.result.steps} steps"
             line += f", max rel. error {max(errors):.1e}" if errors else ""
-        line += f" ({outcome.seconds:.1f} s)"
+        line += f" ({outcome.seconds:.1f} s"
+        if outcome.result is not None:
+            line += f"; {solve_time(outcome.result.to_json())}"
+        line += ")"
         if outcome.error:
             line += f": {outcome.error}"
         self.progress.console.print(line, markup=False, highlight=False)

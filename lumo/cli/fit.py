@@ -28,7 +28,7 @@ def run(args) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
     from rich.table import Table
 
-    from lumo.fitting.result import check_spec_output
+    from lumo.fitting.result import check_spec_output, solve_time
     from lumo.fitting.run import fit
     from lumo.fitting.spec import default_spec_path, load_spec
     from lumo.render import backend
@@ -61,7 +61,7 @@ def run(args) -> int:
         for line in result.analysis:
             console.print(line, style="dim", markup=False, highlight=False, soft_wrap=True)
     table = Table(title=f"{result.method}: {result.status} after {result.steps} steps, "
-                        f"{result.renders} renders, {result.seconds:.2f} s")
+                        f"{result.renders} renders, {solve_time(result.to_json())}")
     for column in ("parameter", "truth", "start", "fitted", "std. error", "rel. error"):
         # Numbers wrap, never shortened with an ellipsis, on a narrow terminal.
         table.add_column(column, justify="right" if column != "parameter" else "left",

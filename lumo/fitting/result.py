@@ -127,6 +127,19 @@ def relative_error(value, truth, axes: str | None = None) -> float:
     return float(np.max(np.abs(value - truth) / np.maximum(np.abs(truth), 1e-30)))
 
 
+def solve_time(data: dict[str, Any]) -> str:
+    """A result's solve time as `lumo fit`, `lumo batch` and `lumo report` state it
+    (`data`: `result.json`'s dict): the solve's seconds, warm or cold (`settings.clock`;
+    a result written before it does not say), the solver's start-up apart."""
+    seconds = f"{data['seconds']:.3g} s solve"
+    warmth = ((data.get("settings") or {}).get("clock") or {})
+    if "warm" in warmth:
+        seconds += (f" ({'warm' if warmth['warm'] else 'cold'}: fit "
+                    f"{warmth['fit_in_process']} of its process)")
+    setup = data.get("setup_seconds")
+    return seconds + (f", {setup:.3g} s start-up apart" if setup else "")
+
+
 @dataclasses.dataclass(frozen=True)
 class Solution:
     """Where a solve ended (`x`, physical), how (`status`), after how many steps, and

@@ -212,8 +212,23 @@ class History:
         return self.entries
 
 
+# How many fits this process has run: its first is cold (Dr.Jit compiles its kernels,
+# JAX its steps, Mitsuba loads its plugins), later ones warm; `result.json`'s `clock`.
+_FITS_RUN = [0]
+
+
+def clock() -> dict[str, Any]:
+    """The clock a fit's `seconds` are read on, the same for `lumo fit`, a batch's
+    workers and a fit across a Dask cluster: `warm` (False for the first fit of its
+    process, which compiles what later fits reuse) and `fit_in_process` (1, 2, ...)."""
+    return {"seconds": "wall clock of the solve alone (perf_counter), from the solver "
+                       "ready to its end", "warm": _FITS_RUN[0] > 1,
+            "fit_in_process": _FITS_RUN[0]}
+
+
 # ------------------------------------------------------------------ the driver
 def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
+    _FITS_RUN[0] += 1
     problem = load_problem(spec, client)
     kind = next(k for k in KINDS if type(problem) is k.problem)
     renderer, method = problem.renderer, spec.solver.method
@@ -285,7 +300,8 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
                                         "Filter"),
                   **cluster,
                   **({} if decorrelated is None else {"jacobian": decorrelated}),
-                  **({} if restarts is None else {"restarts": restarts})},
+                  **({} if restarts is None else {"restarts": restarts}),
+                  "clock": clock()},
         residual_count=int(problem.masks.sum()),
         target_squares=float(sum(w * w * float(np.sum(np.square(t[m], dtype=np.float64)))
                                  for w, t, m in zip(problem.sqrt_w, problem.targets,

@@ -19,8 +19,13 @@ Every time is on one footing: the solve's clock (`seconds`, and each history ent
 `seconds`) starts after the solver is ready, for every method; readying it (importing
 JAX, loading or compiling its steps; 0 for Adam) is `setup_seconds`, shown apart.
 
-Values, standard errors and relative errors are written in full (`repr`, which reads
-back to the same float) in summary.md and the page; summary.csv holds them exactly.
+Values are written to the digits their standard errors support (`value ± se`, the
+standard error to two significant digits: `readable`) in summary.md and the page;
+summary.csv holds them exactly. Fits without a truth get the image error: the RMSE and
+relative RMSE of each history entry (`sqrt(2 loss / residual_count)`, `sqrt(2 loss /
+target_squares)`), the final renders' (`image_error`) and, where a `prediction.json` of
+`lumo predict` names the result, the held-out error, an open marker at the solve's end;
+a parameter's panel appears where some fit knows its truth.
 """
 
 from __future__ import annotations
@@ -51,7 +56,16 @@ COLUMNS = {
     "setup_seconds": ("readying the solver before the solve's clock starts (importing JAX, "
                       "loading or compiling its steps; 0 for Adam; once per process and "
                       "configuration); '-' where the result predates it"),
+    "clock": ("warm or cold: cold for the first fit of its process (which compiles the "
+              "kernels and steps later fits reuse), the same for lumo fit, batches and Dask"),
     "render_equivalents": "seconds over the time of one plain render of every target",
+    "loss": "the final loss, 0.5 * sum w_t (render - target)^2 (result.json's loss_definition)",
+    "image_rmse": ("the final renders' RMSE over the fit targets' fitted pixels, unweighted "
+                   "(result.json's image_error)"),
+    "image_relative": "the same over the targets' RMS value on those pixels",
+    "heldout_rmse": ("the same on held-out targets, from a prediction.json (lumo predict) "
+                     "beside the result.json or among the report's paths; '-' where none"),
+    "heldout_relative": "the held-out RMSE over the held-out targets' RMS value",
     "settings": ("samples per pixel and resolution of the fit's renders, its integrator, "
                  "reconstruction filter and sampler, and what its targets are"),
     "unidentifiable": "parameters the targets carry no information about (no standard error)",
@@ -61,8 +75,10 @@ COLUMNS = {
     "standard_errors_caveat": "why not (empty where they are meaningful)",
 }
 PARAMETER_COLUMNS = {
-    "": "the fitted value of parameter p, in physical units (a list for RGB)",
-    "_se": "its standard error, from the Jacobian at the solution (lumo.fitting.uncertainty)",
+    "": ("the fitted value of parameter p, in physical units (a list for RGB), to the "
+         "digits its standard error supports, '± se' beside it (summary.csv: exact)"),
+    "_se": ("its standard error, from the Jacobian at the solution "
+            "(lumo.fitting.uncertainty), two significant digits"),
     "_error": ("its relative error |value - truth| / |truth|; for a colour (RGB) the worst "
                "channel's, max over r, g, b; for a point the vectors' norms; for a texture "
                "map the RMS over its observed texels; '-' where the truth is unknown"),
@@ -71,6 +87,7 @@ PARAMETER_COLUMNS = {
 NOTE_COLUMNS = ("standard_errors_caveat",)
 
 PANELS_PER_ROW = 3
+RELATIVE_PANEL = "image relative RMSE"
 LEGEND_INSIDE = 4  # up to this many fits the legend sits in a panel; beyond, under them
 
 
@@ -120,6 +137,53 @@ def load_results(paths) -> list[dict[str, Any]]:
     return results
 
 
+def readable(value, se=None, *, meaningful: bool = True) -> str:
+    """A value to the digits its standard error `se` supports (the standard error to
+    two significant digits, the value to the same decimal place), `value ± se`; where
+    the standard error is not `meaningful`, the value to four digits and `(± not
+    meaningful)` instead of a number; without one, four significant digits. Lists
+    (RGB) component by component."""
+    if value is None:
+        return "-"
+    if isinstance(value, (list, tuple)):
+        ses = se if isinstance(se, (list, tuple)) else [se] * len(value)
+        inner = ", ".join(readable(v, s) for v, s in zip(value, ses, strict=True))
+        if se is not None and not meaningful:
+            return f"({inner}) (± not meaningful)"
+        return f"({inner})"
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return str(value)
+    if se is not None and not meaningful:
+        return f"{value:.4g} (± not meaningful)"
+    if not isinstance(se, (int, float)) or not math.isfinite(se) or se <= 0:
+        return f"{value:.4g}"
+    place = math.floor(math.log10(se)) - 1  # the standard error's second digit
+    if place >= 0:
+        return f"{round(value, -place):.0f} ± {round(se, -place):.0f}"
+    return f"{value:.{-place}f} ± {se:.{-place}f}"
+
+
+def find_predictions(paths, results) -> dict[str, dict[str, Any]]:
+    """Per result (`_path`), the `prediction.json` of `lumo predict` made from it: beside
+    its `result.json`, or under `paths` naming it as its `result`."""
+    found = [pathlib.Path(r["_path"]).parent / "prediction.json" for r in results]
+    for path in map(pathlib.Path, paths):
+        found += sorted(path.rglob("prediction.json")) if path.is_dir() else []
+    out: dict[str, dict[str, Any]] = {}
+    by_result = {str(pathlib.Path(r["_path"]).resolve()): r["_path"] for r in results}
+    for path in dict.fromkeys(found):
+        if not path.is_file():
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise SpecError(f"not valid JSON: {exc}", file=path) from exc
+        source = str(pathlib.Path(data.get("result") or "").resolve())
+        if source in by_result and data.get("heldout_error"):
+            out.setdefault(by_result[source], data)
+    return out
+
+
 def standard_errors_meaningful(result) -> tuple[bool, str]:
     """Whether the result's standard errors describe its values' uncertainty, and if
     not, why.
@@ -146,6 +210,18 @@ def _max_error(errors: dict | None) -> float | None:
 def _rmse(result, loss) -> float | None:
     count = result.get("residual_count")
     return math.sqrt(2 * loss / count) if count else None
+
+
+def _relative_rmse(result, loss) -> float | None:
+    squares = result.get("target_squares")
+    return math.sqrt(2 * loss / squares) if squares else None
+
+
+def _clock(result) -> str | None:
+    clock = (result.get("settings") or {}).get("clock") or {}
+    if "warm" not in clock:
+        return None
+    return f"{'warm' if clock['warm'] else 'cold'} (fit {clock['fit_in_process']} of its process)"
 
 
 # The settings besides spp and resolution that tell fits apart, each as a label shows
@@ -206,8 +282,12 @@ def summary_rows(results) -> list[dict[str, Any]]:
         meaningful, caveat = standard_errors_meaningful(r)
         row = {"fit": r["_name"], "method": r["method"], "status": r["status"],
                "steps": r["steps"], "renders": r["renders"], "seconds": r["seconds"],
-               "setup_seconds": r.get("setup_seconds"),
-               "render_equivalents": r.get("render_equivalents"),
+               "setup_seconds": r.get("setup_seconds"), "clock": _clock(r),
+               "render_equivalents": r.get("render_equivalents"), "loss": r.get("loss"),
+               "image_rmse": (r.get("image_error") or {}).get("rmse"),
+               "image_relative": (r.get("image_error") or {}).get("relative"),
+               "heldout_rmse": (r.get("_heldout") or {}).get("rmse"),
+               "heldout_relative": (r.get("_heldout") or {}).get("relative"),
                "settings": _setting_label(r)}
         for name, p in r["parameters"].items():
             row[name] = p["value"]
@@ -301,13 +381,33 @@ def _table(rows, results) -> tuple[list[str], list[list[tuple[str, str]]]]:
             elif suffix == "_se" and value is not None and not row["standard_errors_meaningful"]:
                 cells.append(("not meaningful", "not-meaningful"))
             else:
-                # Values and their errors in full; times and counts vary between runs
-                # far more than four digits say.
-                text = full(value) if suffix is not None else fmt(value)
                 number = isinstance(value, (int, float, list)) and not isinstance(value, bool)
+                if suffix == "":
+                    # A value to the digits its standard error supports, the ± beside
+                    # it (where it is not meaningful, the standard error's cell says so).
+                    se = row.get(f"{parameter}_se")
+                    meaningful = bool(row["standard_errors_meaningful"])
+                    text = readable(value, None if isinstance(se, str) or not meaningful
+                                    else se)
+                elif suffix == "_se":
+                    text = _two_digits(value)
+                elif suffix == "_error":
+                    text = _three_digits(value)
+                else:  # times and counts vary between runs far more than four digits say
+                    text = fmt(value)
                 cells.append((text, "number" if number else "text"))
         lines.append(cells)
     return header, lines
+
+
+def _two_digits(v) -> str:
+    if isinstance(v, list):
+        return "(" + ", ".join(_two_digits(x) for x in v) + ")"
+    return "-" if v is None else f"{v:.2g}" if isinstance(v, float) else str(v)
+
+
+def _three_digits(v) -> str:
+    return f"{v:.3g}" if isinstance(v, float) else fmt(v)
 
 
 def _column_notes() -> list[tuple[str, str]]:
@@ -444,7 +544,13 @@ def error_figure(results):
     from matplotlib.lines import Line2D
 
     plt = _pyplot()
-    panels = sorted(_parameter_names(results)) + ["image RMSE"]
+    # A parameter's panel where some fit knows its truth; the image error's always (a
+    # relative one where the results hold their targets' sum of squares).
+    known = {n for r in results for h in r["history"] for n, e in (h.get("errors") or {}).items()
+             if e is not None}
+    panels = [n for n in sorted(_parameter_names(results)) if n in known] + ["image RMSE"]
+    if any(r.get("target_squares") for r in results):
+        panels.append(RELATIVE_PANEL)
     columns = min(PANELS_PER_ROW, len(panels))
     rows = math.ceil(len(panels) / columns)
     fig = plt.figure(figsize=(4.2 * columns, 3.3 * rows + _legend_height(len(results), columns)),
@@ -462,8 +568,14 @@ def error_figure(results):
         history = [h for h in r["history"] if h.get("seconds", 0) > 0]
         t = [h["seconds"] for h in history]
         for i, (ax, panel) in enumerate(zip(axes, panels, strict=True)):
-            if panel == "image RMSE":
-                y = [_rmse(r, h["loss"]) for h in history]
+            if panel in ("image RMSE", RELATIVE_PANEL):
+                measure = _rmse if panel == "image RMSE" else _relative_rmse
+                y = [measure(r, h["loss"]) for h in history]
+                held = (r.get("_heldout") or {}).get("rmse" if panel == "image RMSE"
+                                                     else "relative")
+                if held and t:  # held-out: an open marker at the solve's end
+                    ax.plot([t[-1]], [held], linestyle="none", marker=style["marker"],
+                            markerfacecolor="none", color=colour, markersize=8)
             else:
                 y = [(h.get("errors") or {}).get(panel) for h in history]
             pts = [(a, b) for a, b in zip(t, y, strict=True) if b is not None and b > 0]
@@ -472,7 +584,8 @@ def error_figure(results):
                 drawn[i] = True
         handles.append(Line2D([], [], color=colour, linestyle=line, label=label))
     for ax, panel, has_data in zip(axes, panels, drawn, strict=True):
-        ax.set_title(panel if panel == "image RMSE" else f"{panel}: relative error")
+        ax.set_title(panel if panel in ("image RMSE", RELATIVE_PANEL)
+                     else f"{panel}: relative error")
         ax.set_xlabel("solve seconds")
         if has_data:
             _log_log(ax)
@@ -496,21 +609,27 @@ def final_figure(results):
                            layout="constrained")
     handles = []
     labels = _legend_labels(results, settings=True)
+    # Fits that know their truth: the largest relative error of their parameters; where
+    # none does, the relative image error (held out where a prediction gives it).
+    truth = any(_max_error(r.get("relative_errors")) for r in results)
     for r, style, label in zip(results, _fit_styles(len(results)), labels, strict=True):
-        err = _max_error(r.get("relative_errors"))
+        err = (_max_error(r.get("relative_errors")) if truth else
+               (r.get("_heldout") or r.get("image_error") or {}).get("relative"))
         if err is None or err <= 0:
             continue
         (point,) = ax.plot([r["seconds"]], [err], linestyle="none", marker=style["marker"],
                            color=style["color"], label=label)
         handles.append(point)
     ax.set_xlabel("solve seconds (the solver's start-up excluded)")
-    ax.set_ylabel("final largest relative error")
+    ax.set_ylabel("final largest relative error" if truth
+                  else "final relative image RMSE (held out where predicted)")
     ax.set_title("final error against the solve's time")
     if handles:
         _log_log(ax)
         _legend(fig, ax, handles, columns)
     else:
-        ax.text(0.5, 0.5, "no fit knows its truth", ha="center", va="center",
+        ax.text(0.5, 0.5, "no fit knows its truth or its image error", ha="center",
+                va="center",
                 transform=ax.transAxes)
     return fig
 
@@ -581,9 +700,10 @@ def page_text(rows, results) -> str:
         "<img src='final_vs_time.svg' alt='final largest relative error against solve "
         "seconds, a point per fit'>\n"
         "<h2>Summary</h2>\n"
-        "<p>A row per fit. Values, standard errors and relative errors in full (they "
-        "read back as the same numbers); times to four digits. Also as summary.csv "
-        "(exact) and summary.md.</p>\n"
+        "<p>A row per fit. Values to the digits their standard errors support, with "
+        "± beside them; standard errors to two digits, relative errors to three, times "
+        "to four; the image error on the fit targets and, where lumo predict scored "
+        "them, on held-out ones. Also as summary.csv (exact) and summary.md.</p>\n"
         f"<div class='wide'>{html_table(rows, results)}</div>\n"
         f"{notes}\n"
         f"<h3>Columns</h3><dl>{columns}</dl>\n"
@@ -600,6 +720,10 @@ def report(paths, output) -> list[pathlib.Path]:
         SpecError: a path names no result, or a file is not a lumo result.
     """
     results = load_results(paths)
+    for path, prediction in find_predictions(paths, results).items():
+        for r in results:
+            if r["_path"] == path:
+                r["_heldout"] = prediction["heldout_error"]
     directory = pathlib.Path(output)
     directory.mkdir(parents=True, exist_ok=True)
     rows = summary_rows(results)

@@ -304,14 +304,21 @@ def test_the_report_tables(tmp_path):
     text = report_text({"ball": [ball], "gray": [], "measured": measured},
                        SimpleNamespace(failed=("real_gray/x",)), "/data")
     assert "| phong_half_lecture | successful | 0.0077 | 0.085 | 0.0082 | 0.091 |" in text
-    assert "1769 ± 3.2" in text and "0.3 (unidentifiable)" in text
+    assert "1769.0 ± 3.2" in text and "0.3 (unidentifiable)" in text
+    # A fit that stopped short: no bare ±, and the caveat under the tables (issue 39).
+    eta = dict(ball, model="cooktorrance_eta", status="max_steps_reached", ks=3.0, ks_se=360.0,
+               se_meaningful=False, se_caveat="the fit ended max_steps_reached")
+    short = report_text({"ball": [eta], "gray": [], "measured": []},
+                        SimpleNamespace(failed=()), "/data")
+    assert "± 360" not in short and "3 (± not meaningful)" in short
+    assert "- ball cooktorrance_eta: the fit ended max_steps_reached" in short
     assert "| paper_white | 0.08 | 0.07 | successful | successful |" in text
     assert "Fits that failed (see `batch/`): real_gray/x" in text
     from lumo.studies.real import gray_verdict
 
     gray = {"model": "phong_half_lecture", "status": "successful", "reason": "converged",
             "ks": 0.0473, "ks_se": 0.0038, "n": 87.1, "n_se": 40.0, "unidentifiable": ""}
-    assert "12.4 standard errors" in gray_verdict([gray]) and "87.1 ± 40" in gray_verdict([gray])
+    assert "12.4 standard errors" in gray_verdict([gray]) and "87 ± 40" in gray_verdict([gray])
     named = dict(gray, ks=0.005, unidentifiable="n", reason="n unidentifiable: ks = 0.005 ± 0.004")
     assert "not reported" in gray_verdict([named])
     path = write_table(measured, tmp_path / "measured.csv")

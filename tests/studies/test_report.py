@@ -242,13 +242,15 @@ def test_2_page_is_html_with_an_escaped_table(written):
         assert f"<dt>{column}</dt>" in page
 
 
-def test_4_values_and_standard_errors_in_full(written):
+def test_4_values_to_their_standard_errors_digits_and_exact_in_csv(written):
+    """summary.md and the page: a value to the digits its standard error supports,
+    `value ± se` (issue 39: not 17-digit floats); summary.csv exact."""
     page, md, rows = written
     for text in (markdown_rows(md)["full"], page):
-        assert "0.123456789" in text
-        assert "1.234567891234e-05" in text
-        assert "(0.1, 0.2345678912345, 0.3)" in text
-        assert "(0.001, 0.002000000000001, 0.003)" in text
+        assert "0.123457 ± 0.000012" in text
+        assert "1.2e-05" in text
+        assert "(0.1000 ± 0.0010, 0.2346 ± 0.0020, 0.3000 ± 0.0030)" in text
+        assert "0.2345678912345" not in text and "0.123456789 " not in text
     assert float(rows["full"]["ks"]) == 0.123456789
     assert float(rows["full"]["ks_se"]) == 1.234567891234e-05
     assert json.loads(rows["full"]["albedo"]) == [0.1, 0.2345678912345, 0.3]
@@ -403,3 +405,47 @@ def test_a_colours_relative_error_is_said_to_be_its_worst_channel(written, root)
     page, md, _ = written
     for text in (page, md, (root / "README.md").read_text()):
         assert "worst channel" in text
+
+
+# --- Fits without a truth (issue 39) -------------------------------------------------
+
+
+def no_truth(**changes) -> dict:
+    """A real fit's result: no truths, its image error and targets' sum of squares."""
+    r = result_json(**changes)
+    for p in r["parameters"].values():
+        p["truth"] = None
+    r["relative_errors"] = {n: None for n in r["parameters"]}
+    for h in r["history"]:
+        h["errors"] = None
+    r.update(target_squares=2e4, image_error={"rmse": 0.031, "relative": 0.0224})
+    r["settings"]["clock"] = {"warm": False, "fit_in_process": 1}
+    return r
+
+
+def test_a_fit_without_a_truth_draws_its_image_error_fit_and_held_out(tmp_path):
+    paths = write_results(tmp_path / "r", {"ball": no_truth()})
+    prediction = {"result": str(paths[0]), "heldout_error": {"rmse": 0.05, "relative": 0.04}}
+    (tmp_path / "r" / "ball" / "prediction.json").write_text(json.dumps(prediction))
+    loaded = load_results([tmp_path / "r"])
+    from lumo.studies.report import find_predictions
+    loaded[0]["_heldout"] = find_predictions([tmp_path / "r"], loaded)[loaded[0]["_path"]][
+        "heldout_error"]
+    fig = error_figure(loaded)
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles == ["image RMSE", "image relative RMSE"]  # no empty parameter panels
+    held, curve = fig.axes[1].get_lines()
+    history = loaded[0]["history"]
+    np.testing.assert_allclose(curve.get_ydata(),
+                               [np.sqrt(2 * h["loss"] / 2e4) for h in history])
+    assert list(held.get_ydata()) == [0.04] and list(held.get_xdata()) == [history[-1]["seconds"]]
+    (ax,) = final_figure(loaded).axes
+    assert list(ax.get_lines()[0].get_ydata()) == [0.04]
+    assert "relative image" in ax.get_ylabel()
+    report([tmp_path / "r"], tmp_path / "out")
+    with (tmp_path / "out" / "summary.csv").open() as f:
+        (row,) = csv.DictReader(f)
+    assert float(row["heldout_relative"]) == 0.04 and float(row["image_relative"]) == 0.0224
+    assert row["clock"] == "cold (fit 1 of its process)"
+    md = (tmp_path / "out" / "summary.md").read_text()
+    assert "| cold (fit 1 of its process) |" in md and "loss_definition" in md

@@ -85,6 +85,7 @@ from lumo.studies.real.evaluate import (
 )
 from lumo.studies.real.figures import write_figures
 from lumo.studies.real.text import gray_verdict, report_text, strongest_correlation, write_table
+from lumo.studies.report import standard_errors_meaningful
 
 __all__ = [
     "BALL_STRIDE",
@@ -167,6 +168,7 @@ def run(output, *, data_root=DEFAULT_DATA, workers: int = 1, force: bool = False
         for k, p in result["parameters"].items():
             row[k] = p["value"]
             row[f"{k}_se"] = p.get("standard_error")
+        row["se_meaningful"], row["se_caveat"] = standard_errors_meaningful(result)
         uncertainty = result.get("uncertainty") or {}
         row["unidentifiable"] = " ".join(uncertainty.get("unidentifiable") or [])
         row["correlation"] = strongest_correlation(uncertainty)

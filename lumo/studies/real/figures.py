@@ -81,7 +81,9 @@ def write_figures(rows, per_light, cases, results, output, data_root) -> list[pa
                    [table.get((m, model), np.nan) for m in materials], w, label=model)
         ax.set_xticks(x, materials, rotation=30, ha="right")
         ax.set_ylabel("relative RMSE")
-        ax.set_yscale("log")
+        # A linear axis from 0: a log axis starting near the smallest bar (0.055 on
+        # the measured set) makes its gaps look several times what they are.
+        ax.set_ylim(bottom=0)
         ax.set_title("measured materials: fit error per model")
         ax.legend()
         fig.tight_layout()

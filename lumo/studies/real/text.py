@@ -8,7 +8,7 @@ import pathlib
 from lumo.io import write_text
 from lumo.studies.real.data import BALL_STRIDE, MEASURED_SETUPS, ball_lights, light_direction
 from lumo.studies.real.evaluate import gray_lights, gray_profile
-from lumo.studies.report import csv_text, fmt, markdown_table
+from lumo.studies.report import csv_text, fmt, markdown_table, readable
 
 
 def strongest_correlation(uncertainty: dict) -> str:
@@ -34,9 +34,9 @@ def _with_se(row, name) -> str:
         return f"{fmt(value)} (unidentifiable)"
     if se is None or (isinstance(se, list) and None in se):
         return fmt(value)
-    if isinstance(value, list):
-        return "(" + ", ".join(f"{v:.4g} ± {s:.2g}" for v, s in zip(value, se, strict=True)) + ")"
-    return f"{value:.4g} ± {se:.2g}"
+    # `lumo report`'s rule: the value to its standard error's digits, and no bare ± for
+    # a fit that stopped short (`se_meaningful`, from the result's own check).
+    return readable(value, se, meaningful=row.get("se_meaningful", True))
 
 
 def write_table(rows, path) -> pathlib.Path:
@@ -133,6 +133,14 @@ def report_text(rows, batch, data_root) -> str:
                   "\n![measured materials: relative RMSE](measured_errors.png)\n\n"
                   "![each material beside its fits, light 45 degrees from the camera]"
                   "(measured_images.png)\n"]
+    short = [(suite, r) for suite in ("ball", "gray", "measured") for r in rows[suite]
+             if not r.get("se_meaningful", True)]
+    if short:
+        parts.append("\nStandard errors not meaningful (marked so above; the CSV files keep "
+                     "the numbers):\n\n")
+        parts += [f"- {suite} {' '.join(str(r[k]) for k in ('material', 'model') if k in r)}: "
+                  f"{r.get('se_caveat') or 'the fit stopped short of a minimum'}\n"
+                  for suite, r in short]
     if batch.failed:
         parts.append(f"\nFits that failed (see `batch/`): {', '.join(batch.failed)}\n")
     return "".join(parts)
