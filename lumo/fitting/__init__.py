@@ -5,6 +5,7 @@ Modules:
     suite: suites, one TOML file of many fits as cases over a base fit.
     params: the transforms between physical values and the solver's unconstrained `u`.
     photometric: photometric-stereo photographs as targets, and their lights.
+    colour: an image's bit depth, transfer and primaries, decoded to linear Rec. 709.
     reference: targets rendered from another scene (a measured material).
     problem: one fit's scenes, renderer, targets, masks and packing.
     residuals: the residuals reduced to `P + 1` numbers, the host's sums, coarse steps.
@@ -18,6 +19,7 @@ Modules:
     diagnosis: what a fit's status claims, checked against what its targets support.
     result: `FitResult`, what a fit found, how it ended and what it cost.
     run: `fit()`, a fit definition in, a `FitResult` out, the one driver.
+    predict: a result rendered for another fit file's targets and scored (`predict`).
 
 `bridge` and `solvers` are the only modules that import JAX. The room imports
 `lumo.render` and below, never `lumo.batch`, `lumo.cli` or `lumo.studies`.

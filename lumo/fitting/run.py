@@ -33,7 +33,7 @@ from lumo.errors import SpecError
 from lumo.fitting import diagnosis, texture_fit
 from lumo.fitting.problem import Problem, load_scenes
 from lumo.fitting.residuals import Residuals, coarse_stride, strided
-from lumo.fitting.result import Analysis, FitResult, Solution
+from lumo.fitting.result import Analysis, FitResult, Solution, image_error
 from lumo.fitting.shards import ClusterSums, Shards, connect
 from lumo.fitting.solvers import prepare, solve_adam, solve_optimistix
 from lumo.fitting.sparse import levenberg_marquardt
@@ -163,6 +163,7 @@ class History:
         self.problem, self.render_seconds, self.on_step = problem, render_seconds, on_step
         self.entries: list[dict] = []
         self._pending: list[tuple] = []
+        self._last: np.ndarray | None = None  # the point of the last entry
         self.restart: int | None = None  # the restart whose steps these are (`_restarts`)
         self.start = time.perf_counter()
 
@@ -178,9 +179,25 @@ class History:
             extra = {**extra, "restart": self.restart}
         self._pending.append((np.array(x, dtype=np.float64), loss,
                               (time.perf_counter(), self.problem.renderer.renders), extra))
+        self._last = self._pending[-1][0]
         if self.on_step:
             self.flush()
             self.on_step(self.entries[-1])
+
+    def end(self, x) -> None:
+        """The solve ended at `x`: its entry (`final`), where the last step's entry is
+        at another point (a solver that stops on a small step it took, without a
+        Jacobian there), so that the history ends at the result's values and loss.
+        Its loss is evaluated when the entry is made at the last `flush`, after the
+        fit's renders are counted, and `on_step` does not see it."""
+        x = np.array(x, dtype=np.float64)
+        if self._last is not None and np.array_equal(x, self._last):
+            return
+        extra = {"final": True} if self.restart is None else {"final": True,
+                                                              "restart": self.restart}
+        self._pending.append((x, None, (time.perf_counter(), self.problem.renderer.renders),
+                              extra))
+        self._last = x
 
     def flush(self) -> list[dict]:
         problem = self.problem
@@ -195,8 +212,23 @@ class History:
         return self.entries
 
 
+# How many fits this process has run: its first is cold (Dr.Jit compiles its kernels,
+# JAX its steps, Mitsuba loads its plugins), later ones warm; `result.json`'s `clock`.
+_FITS_RUN = [0]
+
+
+def clock() -> dict[str, Any]:
+    """The clock a fit's `seconds` are read on, the same for `lumo fit`, a batch's
+    workers and a fit across a Dask cluster: `warm` (False for the first fit of its
+    process, which compiles what later fits reuse) and `fit_in_process` (1, 2, ...)."""
+    return {"seconds": "wall clock of the solve alone (perf_counter), from the solver "
+                       "ready to its end", "warm": _FITS_RUN[0] > 1,
+            "fit_in_process": _FITS_RUN[0]}
+
+
 # ------------------------------------------------------------------ the driver
 def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
+    _FITS_RUN[0] += 1
     problem = load_problem(spec, client)
     kind = next(k for k in KINDS if type(problem) is k.problem)
     renderer, method = problem.renderer, spec.solver.method
@@ -232,6 +264,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         return solution
 
     solution = solved()
+    history.end(solution.x)
     seconds = time.perf_counter() - history.start
     images = problem.render(solution.x)
     renders = renderer.renders
@@ -244,6 +277,7 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
             and spec.solver.restarts > 0 and _restartable(problem, solution, analysis):
         solution, analysis, restarts = _restarts(problem, solution, analysis, solved,
                                                  kind, history)
+        history.end(solution.x)
         seconds = time.perf_counter() - history.start
         images = problem.render(solution.x)
         renders = renderer.renders
@@ -260,11 +294,20 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         settings={"spp": renderer.spp, "seed": spec.render.seed,
                   "sampler": renderer.sampler_name or "scene",
                   "resolution": [int(problem.targets.shape[2]), int(problem.targets.shape[1])],
-                  "targets": len(spec.targets), **cluster,
+                  "targets": len(spec.targets), "target": targets_label(spec),
+                  "integrator": plugin_name(renderer.scenes[0].integrator(), "Integrator"),
+                  "filter": plugin_name(renderer.scenes[0].sensors()[0].film().rfilter(),
+                                        "Filter"),
+                  **cluster,
                   **({} if decorrelated is None else {"jacobian": decorrelated}),
                   **({} if restarts is None else {"restarts": restarts}),
-                  **({"photographs": problem.photographs} if problem.photographs else {})},
+                  **({"photographs": problem.photographs} if problem.photographs else {}),
+                  "clock": clock()},
         residual_count=int(problem.masks.sum()),
+        target_squares=float(sum(w * w * float(np.sum(np.square(t[m], dtype=np.float64)))
+                                 for w, t, m in zip(problem.sqrt_w, problem.targets,
+                                                    problem.masks, strict=True))),
+        image_error=image_error(images, problem.targets, problem.masks).to_json(),
         parameters=problem.parameters_json(x, analysis),
         uncertainty=None if analysis.uncertainty is None else analysis.uncertainty.to_json(),
         history=entries,
@@ -277,6 +320,33 @@ def _fit(spec: FitSpec, on_step, client=None) -> FitResult:
         analysis=tuple(analyse(renderer.scenes[0], [p.key for p in spec.parameters]).lines()),
         maps=analysis.maps,
     )
+
+
+def plugin_name(plugin, kind: str) -> str:
+    """A Mitsuba plugin's short name, its class's less `kind` (`WhittedIntegrator`:
+    `whitted`, `GaussianFilter`: `gaussian`), lower case."""
+    # Mitsuba's C++ plugins print as their class (`PathIntegrator[...]`), where the
+    # Python type is a base (`MonteCarloIntegrator`); Python plugins print as theirs.
+    name = str(plugin).split("[", 1)[0].strip() or type(plugin).__name__
+    return name.removesuffix(kind).lower() or name.lower()
+
+
+def targets_label(spec: FitSpec) -> str:
+    """What a fit's targets are, in a few words: `synthetic` (with its noise), the
+    image files' names (the first two, and how many more), or the reference scenes'."""
+    kinds = []
+    synthetic = [t for t in spec.targets if t.synthetic]
+    if synthetic:
+        noise = sorted({t.noise for t in synthetic if t.noise})
+        kinds.append("synthetic" + (f", noise {', '.join(f'{n:g}' for n in noise)}"
+                                    if noise else ""))
+    for attribute in ("image", "reference"):
+        names = list(dict.fromkeys(pathlib.Path(getattr(t, attribute)).name
+                                   for t in spec.targets if getattr(t, attribute) is not None))
+        if names:
+            more = f" (+{len(names) - 2})" if len(names) > 2 else ""
+            kinds.append(", ".join(names[:2]) + more)
+    return "; ".join(kinds)
 
 
 # ------------------------------------------------------------------ the solves

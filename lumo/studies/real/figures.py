@@ -8,7 +8,8 @@ import pathlib
 
 import numpy as np
 
-from lumo.studies.real.evaluate import heldout_spec, started_at
+from lumo.fitting.predict import started_at
+from lumo.studies.real.evaluate import heldout_spec
 
 
 def _fitted(result) -> dict:
@@ -80,7 +81,9 @@ def write_figures(rows, per_light, cases, results, output, data_root) -> list[pa
                    [table.get((m, model), np.nan) for m in materials], w, label=model)
         ax.set_xticks(x, materials, rotation=30, ha="right")
         ax.set_ylabel("relative RMSE")
-        ax.set_yscale("log")
+        # A linear axis from 0: a log axis starting near the smallest bar (0.055 on
+        # the measured set) makes its gaps look several times what they are.
+        ax.set_ylim(bottom=0)
         ax.set_title("measured materials: fit error per model")
         ax.legend()
         fig.tight_layout()
