@@ -20,7 +20,7 @@ def run(args) -> int:
     from lumo.fitting.spec import load_spec
     from lumo.render import backend
     from lumo.render.analysis import analyse
-    from lumo.render.scene import check_key, load_scene
+    from lumo.render.scene import check_key, declared_defaults, load_scene
     from lumo.render.values import own_keys, transform_of
 
     backend.set_variant(args.variant)
@@ -39,4 +39,9 @@ def run(args) -> int:
                           own=own_keys(scene, params))
     for line in analyse(scene, keys).lines():
         print(line)
+    declared = declared_defaults(args.scene)
+    if declared:  # what `[scene.set]`, a target's `set` and `--set` may give
+        print("$ parameters: " + "; ".join(
+            f"{name} = {values[name]} (set)" if name in values else f"{name} = {value}"
+            for name, value in declared.items()))
     return 0

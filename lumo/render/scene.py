@@ -56,11 +56,22 @@ def load_scene(path, values: dict[str, Any] | None = None) -> mi.Scene:
 def scene_defaults(path) -> list[str]:
     """The `$name` parameters a scene file declares (its `<default name=...>`), in its
     order; none for a file that is not XML."""
+    return list(declared_defaults(path))
+
+
+def declared_defaults(path) -> dict[str, str]:
+    """The `$name` parameters a scene file declares, each with its default value as
+    written (the first where one is declared twice), in its order; none for a file
+    that is not XML."""
     try:
         tree = ElementTree.parse(path)
     except (ElementTree.ParseError, OSError):
-        return []
-    return list(dict.fromkeys(e.get("name", "") for e in tree.iter("default") if e.get("name")))
+        return {}
+    out: dict[str, str] = {}
+    for e in tree.iter("default"):
+        if e.get("name"):
+            out.setdefault(e.get("name", ""), e.get("value", ""))
+    return out
 
 
 def _unused_message(path, unused: list[str]) -> str:

@@ -187,3 +187,15 @@ def test_mitsubas_path_tracers_are_said_to_render_every_bounce_and_every_pixel(r
             "depth of up to 7 (the integrator's max_depth, 8)") in lines
     assert any(line.startswith("pixels taking part: all") for line in lines), lines
     assert not any("ray depth 1" in line or line.startswith("pixels covered") for line in lines)
+
+
+def test_inspect_lists_the_scenes_dollar_parameters(root):
+    # What `[scene.set]`, a target's `set` and `--set` may give, with the values in use.
+    proc = subprocess.run([sys.executable, "-m", "lumo.cli", "inspect",
+                           str(root / "scenes" / "cornell_box.xml"), "--set", "spp=4",
+                           "--set", "resolution=8"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    line = next(x for x in proc.stdout.splitlines() if x.startswith("$ parameters"))
+    assert "integrator = prb" in line and "spp = 4 (set)" in line, line
+    assert "large_box = white" in line and "alpha = 0.2" in line, line
