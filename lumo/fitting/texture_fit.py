@@ -375,6 +375,12 @@ def analyse(problem: TexelProblem, x, solution: Solution) -> Analysis:
     if inflation is not None:
         with np.errstate(invalid="ignore"):
             determined &= np.isfinite(inflation) & (inflation <= INFLATION_LIMIT)
+    # ... and not on a bound, where the fit cannot move it (a rim texel the targets
+    # would take past 0 or 1): its standard error describes no estimate.
+    lo, hi = problem.lo[:t], problem.hi[:t]
+    width = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    at_bounds = observed & ((x[:t] <= lo + 1e-6 * width) | (x[:t] >= hi - 1e-6 * width))
+    determined &= ~at_bounds
     problem.determined_texels = determined
     for m in problem.maps:
         maps[m.name] = {"texels": x[m.span].reshape(m.shape),
@@ -385,7 +391,8 @@ def analyse(problem: TexelProblem, x, solution: Solution) -> Analysis:
     texels = {}
     for m in problem.maps:
         texels[m.name] = {"texels": int(m.size), "observed": int(observed[m.span].sum()),
-                          "determined": int(determined[m.span].sum())}
+                          "determined": int(determined[m.span].sum()),
+                          "at_bounds": int(at_bounds[m.span].sum())}
     uncertainty = Uncertainty(
         labels=tuple(problem.labels), standard_errors=tuple(float(s) for s in scalar_se),
         correlations=(), unidentifiable=(), sigma=float(np.sqrt(sigma2)),
@@ -410,8 +417,9 @@ def analyse(problem: TexelProblem, x, solution: Solution) -> Analysis:
     if mixed:
         parts.append("observed texels the targets do not determine (a standard error over "
                      f"half the bounds' width or {RELATIVE_LIMIT:g} times the map's median"
-                     + ("" if inflation is None else ", or a variance its neighbours "
-                        f"inflate over {INFLATION_LIMIT:g} times") + "): " + ", ".join(mixed))
+                     + ("" if inflation is None else ", a variance its neighbours "
+                        f"inflate over {INFLATION_LIMIT:g} times")
+                     + ", or a value on its bounds): " + ", ".join(mixed))
     return Analysis(solution.status, "; ".join(parts), uncertainty, maps)
 
 

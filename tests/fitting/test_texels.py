@@ -350,3 +350,18 @@ def test_output_never_writes_over_what_the_fit_read(root, truth_files):
     with pytest.raises(lumo.LumoError, match="the scene's own folder"):
         result.save(root / "scenes")
     assert kd_truth.read_bytes() == before
+
+
+def test_texels_on_their_bounds_are_not_counted_determined(root, truth_files):
+    # kd's truth reaches 0.45; bounds of [0, 0.3] pin the brighter texels at 0.3, where
+    # the fit cannot move them: their standard errors describe no estimate.
+    kd = lumo.ParameterSpec("kd", "mat.kd.data", 0.2, (0.0, 0.3))  # the scene holds the truth
+    ks = lumo.ParameterSpec("ks", "mat.ks.data", 0.3, (0.0, 1.0), truth_files["ks"])
+    n = lumo.ParameterSpec("n", "mat.n", 8.0, (1.0, 1000.0), 12.0)
+    result = lumo.fit(_spec(root, truth_files, parameters=(kd, ks, n)))
+    counts = result.uncertainty["texels"]["kd"]
+    assert counts["at_bounds"] > 0, counts
+    assert counts["determined"] <= counts["observed"] - counts["at_bounds"], counts
+    kd_map = result.maps["kd"]
+    on_bound = (kd_map["texels"] <= 1e-6) | (kd_map["texels"] >= 0.3 - 1e-6)
+    assert not np.any(kd_map["determined"] & on_bound)
