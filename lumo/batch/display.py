@@ -5,6 +5,8 @@ line per fit as it ends, and a closing line.
 from __future__ import annotations
 
 import pathlib
+import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from lumo.batch.records import FAILED, FitOutcome
@@ -15,15 +17,21 @@ if TYPE_CHECKING:  # rich is imported when a display opens, not with lumo
 
 
 class Display:
-    """A progress bar with an ETA, a line per fit as it ends, and a closing line."""
+    """A progress bar with an ETA, a line per fit as it ends, and a closing line.
 
-    def __init__(self, total: int, *, quiet: bool, console=None):
+    The ETA is the fits left times the batch's wall seconds per fit ended so far (every
+    worker's fits counted: their throughput, not one fit's time), none before the first
+    ends; `clock` gives the seconds (`time.monotonic`)."""
+
+    def __init__(self, total: int, *, quiet: bool, console=None,
+                 clock: Callable[[], float] = time.monotonic):
         from rich.console import Console
 
         self.total, self.quiet = total, quiet
         self.console = console or Console()
         self.progress: Progress | None = None
         self.counts: dict[str, int] = {}
+        self.clock, self.start, self.ended = clock, clock(), 0
 
     def announce(self, fits: int, skipped: int, changed: int, output: pathlib.Path) -> None:
         if self.quiet:
@@ -42,18 +50,26 @@ class Display:
             Progress,
             TextColumn,
             TimeElapsedColumn,
-            TimeRemainingColumn,
         )
 
         self.progress = Progress(TextColumn("fitting"), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                                 TimeElapsedColumn(), TextColumn("ETA {task.fields[eta]}"),
                                  TextColumn("{task.fields[counts]}"), console=self.console)
         self.progress.__enter__()
-        self.task = self.progress.add_task("fits", total=self.total, counts="")
+        self.task = self.progress.add_task("fits", total=self.total, counts="", eta="-")
         return self
+
+    def eta(self) -> str:
+        """The time the fits left should take, `h:mm:ss`, or `-` before one has ended."""
+        if not self.ended:
+            return "-"
+        left = (self.total - self.ended) * (self.clock() - self.start) / self.ended
+        seconds = max(int(round(left)), 0)
+        return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
 
     def done(self, outcome: FitOutcome) -> None:
         self.counts[outcome.status] = self.counts.get(outcome.status, 0) + 1
+        self.ended += 1
         if self.progress is None:
             return
         mark = "x" if outcome.status in FAILED else "+"
@@ -70,7 +86,7 @@ class Display:
             line += f": {outcome.error}"
         self.progress.console.print(line, markup=False, highlight=False)
         counts = ", ".join(f"{n} {s}" for s, n in sorted(self.counts.items()))
-        self.progress.update(self.task, advance=1, counts=counts)
+        self.progress.update(self.task, advance=1, counts=counts, eta=self.eta())
 
     def __exit__(self, *exc) -> None:
         if self.progress is not None:
