@@ -15,8 +15,9 @@ not write its own.
   (`jax.export`, kept in `cache_dir()`) and a new process loads them instead of
   tracing the solver again.
 - `adam`: `mi.ad.Adam` in Dr.Jit's reverse mode through `mi.render`, the usual
-  Mitsuba workflow, as the baseline. The learning rate decays exponentially to 1% of
-  its start over `max_steps`; it stops once every `u` moves less than
+  Mitsuba workflow, as the baseline, as Mitsuba's tutorials run it: a constant
+  learning rate unless `learning_rate_decay` asks for a geometric one, new samples at
+  every step (the problem's `adam_pass`); it stops once every `u` moves less than
   `atol + rtol |u|` for 10 steps in a row.
 """
 
