@@ -41,20 +41,45 @@ def _dask_fit(task: Task, init: dict, threads_per_host: dict[str, int]) -> FitOu
         return worker.run(task)
 
 
-def run_dask(tasks: list[Task], client, init: dict,
-             stopped: Callable[[], bool]) -> Generator[FitOutcome, None, None]:
+# How often, in seconds, a batch on a cluster looks at its workers while no fit ends.
+WATCH_SECONDS = 2.0
+
+
+def _workers(client) -> dict:
+    """The cluster's workers, by address, with what the scheduler says of each."""
+    try:
+        return client.scheduler_info(n_workers=-1)["workers"]
+    except TypeError:  # distributed before 2025.4 lists every worker unasked
+        return client.scheduler_info()["workers"]
+
+
+def _watch(client, known: set[str], say: Callable[[str], None]) -> set[str]:
+    """The cluster's workers now, having said which of `known` left and which joined:
+    Dask runs a lost worker's fits again on the others, and the batch waits meanwhile
+    (with no worker left, until one joins)."""
+    now = set(_workers(client))
+    for address in sorted(known - now):
+        say(f"a Dask worker left ({address}): its fits run again on the {len(now)} left"
+            if now else f"a Dask worker left ({address}) and none is left: the batch waits "
+            f"for one to join (Ctrl-C stops it; the same command resumes it)")
+    for address in sorted(now - known):
+        say(f"a Dask worker joined ({address}): {len(now)} now")
+    return now
+
+
+def run_dask(tasks: list[Task], client, init: dict, stopped: Callable[[], bool],
+             say: Callable[[str], None] | None = None) -> Generator[FitOutcome, None, None]:
     """Run `tasks` on the cluster of `client`, each Dask worker's processes set up with
     `init`; yield their outcomes as the fits end, return once `stopped()` says the batch
-    was asked to stop, and cancel the fits not yet done when closed."""
+    was asked to stop, and cancel the fits not yet done when closed. While no fit ends,
+    `say` is told of the workers that leave or join (`_watch`)."""
     from urllib.parse import urlsplit
 
     pending: dict = {}
     try:
         threads: dict[str, int] = {}
-        try:
-            workers = client.scheduler_info(n_workers=-1)["workers"]
-        except TypeError:  # distributed before 2025.4 lists every worker unasked
-            workers = client.scheduler_info()["workers"]
+        workers = _workers(client)
+        known, watched = set(workers), time.monotonic()
         for address_, info in workers.items():
             host = urlsplit(address_).hostname
             threads[host] = threads.get(host, 0) + int(info.get("nthreads", 1))
@@ -66,6 +91,8 @@ def run_dask(tasks: list[Task], client, init: dict,
         while pending and not stopped():
             done = [f for f in pending if f.done()]
             if not done:
+                if say is not None and time.monotonic() - watched >= WATCH_SECONDS:
+                    known, watched = _watch(client, known, say), time.monotonic()
                 time.sleep(0.1)
                 continue
             for future in done:

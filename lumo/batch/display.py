@@ -88,6 +88,13 @@ class Display:
         counts = ", ".join(f"{n} {s}" for s, n in sorted(self.counts.items()))
         self.progress.update(self.task, advance=1, counts=counts, eta=self.eta())
 
+    def say(self, text: str) -> None:
+        """A line of what happens besides the fits (a Dask worker lost), unless quiet."""
+        if self.quiet:
+            return
+        console = self.progress.console if self.progress is not None else self.console
+        console.print(text, markup=False, highlight=False)
+
     def __exit__(self, *exc) -> None:
         if self.progress is not None:
             self.progress.__exit__(*exc)

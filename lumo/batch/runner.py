@@ -148,7 +148,7 @@ def run_batch(fits: Iterable, output, *, workers: int = 1, scheduler: str | None
         signals = _Signals()
         if client is not None:
             init: dict[str, Any] = {"variant": variant, "threads": None}
-            outcomes = run_dask(tasks, client, init, signals.stopped)
+            outcomes = run_dask(tasks, client, init, signals.stopped, say=display.say)
         else:
             threads = max(1, (os.cpu_count() or 1) // workers)
             init = {"variant": variant, "threads": threads}
