@@ -34,20 +34,11 @@ def frozen_call(function, *args, keep=()):
     """`function(*args)`, a frozen function, with `keep` (the values it replaces)
     referenced and the garbage collector paused: while a frozen function records,
     nothing made before it may be freed (Dr.Jit cannot record the release of that
-    memory and aborts the process). A recording refused for derivative edges outside
-    its `dr.isolate_grad` scope is tried once more after a collection: a recording
-    through pointers visits every BSDF alive, and one of a scene no longer referenced
-    but kept by a reference cycle until the collector runs may still hold gradients."""
+    memory and aborts the process)."""
     collecting = gc.isenabled()
     gc.disable()
     try:
-        try:
-            return function(*args)
-        except RuntimeError as exc:
-            if not isolated(exc):
-                raise
-            gc.collect()
-            return function(*args)
+        return function(*args)
     finally:
         if collecting:
             gc.enable()
