@@ -127,8 +127,11 @@ def read_result(path) -> dict[str, Any]:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise SpecError(f"not valid JSON: {exc}", file=path) from exc
-    if not isinstance(data, dict) or "parameters" not in data:
-        raise SpecError("not a lumo result: no 'parameters'", file=path)
+    if not isinstance(data, dict):
+        raise SpecError("not a lumo result: not a JSON object", file=path)
+    for key in ("method", "status", "history", "parameters"):
+        if key not in data:
+            raise SpecError(f"not a lumo result: no '{key}'", file=path)
     return data | {"_path": str(path)}
 
 

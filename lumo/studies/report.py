@@ -40,6 +40,7 @@ import pathlib
 from typing import Any
 
 from lumo.errors import SpecError
+from lumo.fitting.predict import read_result
 from lumo.io import write_text
 
 # The columns of the summary, each with what it shows (the page and summary.md list
@@ -122,19 +123,8 @@ def load_results(paths) -> list[dict[str, Any]]:
     """The results under `paths` as dicts, each with its file (`_path`) and its fit's
     name (`_name`) added."""
     files = find_results(paths)
-    results = []
-    for path, name in zip(files, _fit_names(files), strict=True):
-        try:
-            data = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise SpecError(f"not valid JSON: {exc}", file=path) from exc
-        for key in ("method", "status", "history", "parameters"):
-            if key not in data:
-                raise SpecError(f"not a lumo result: no '{key}'", file=path)
-        data["_path"] = str(path)
-        data["_name"] = name
-        results.append(data)
-    return results
+    return [read_result(path) | {"_name": name}
+            for path, name in zip(files, _fit_names(files), strict=True)]
 
 
 def readable(value, se=None, *, meaningful: bool = True) -> str:
