@@ -417,8 +417,10 @@ def _restartable(problem: Problem, solution: Solution, analysis: Analysis) -> bo
     status says (a lobe gone to 0 on the way: `ks F(eta)` with `eta` at its bound)."""
     if analysis.status in RESTART_ON:
         return True
-    return solution.status == "successful" and diagnosis.local_minimum(
-        problem, solution.x) is not None
+    # A `successful` analysis has found no local minimum already; another status (a
+    # parameter named unidentifiable first) has not looked.
+    return (solution.status == "successful" and analysis.status != "successful"
+            and diagnosis.local_minimum(problem, solution.x) is not None)
 
 
 def _starts(problem: Problem) -> list[np.ndarray]:
@@ -532,7 +534,6 @@ def _decorrelate(problem: Problem, solution: Solution, history: History
         said["steps"] += 1
     else:
         x = nearest[1]
-    problem.renderer.forget()
     # Steps that did not settle ran out as a solve runs out of steps.
     status = solution.status if said["settled"] else "max_steps_reached"
     return Solution(x, status, solution.steps + said["steps"], solution.iterations), said
