@@ -14,6 +14,14 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 settings.register_profile("lumo", derandomize=True)
 settings.load_profile("lumo")
 
+# Test files that run in a process of their own (`tests/test_isolated.py`): their frozen
+# passes through pointers record every BSDF alive, and in a worker that ran other tests
+# first some are refused for derivative edges outside their `dr.isolate_grad` scope
+# (issue 36: 2 of 8 full runs, 9 tests in a fresh clone with an empty HOME; the value
+# holding the edges not yet found). Alone they pass.
+ISOLATED = ["render/test_specialise.py"]
+collect_ignore = [] if os.environ.get("LUMO_ISOLATED") else ISOLATED
+
 
 @pytest.fixture(scope="session")
 def root() -> pathlib.Path:
